@@ -1,0 +1,60 @@
+// Grey conversion and rectification with maps computed once per calibration.
+#include "core/image.h"
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+
+namespace vodom {
+
+cv::Mat to_grey8(const cv::Mat& image) {
+  cv::Mat grey = image;
+  if (image.channels() == 3) {
+    cv::cvtColor(image, grey, cv::COLOR_BGR2GRAY);
+  } else if (image.channels() == 4) {
+    cv::cvtColor(image, grey, cv::COLOR_BGRA2GRAY);
+  }
+  if (grey.depth() == CV_16U) {
+    cv::Mat out;
+    grey.convertTo(out, CV_8U, 1.0 / 257.0);
+    return out;
+  }
+  if (grey.depth() != CV_8U) {
+    cv::Mat out;
+    grey.convertTo(out, CV_8U);
+    return out;
+  }
+  return grey;
+}
+
+RectificationMaps make_rectification_maps(const StereoCalibration& c, cv::Size size) {
+  RectificationMaps maps;
+  maps.size = size;
+  if (c.rectified_input) {
+    maps.identity = true;
+    return maps;
+  }
+  cv::initUndistortRectifyMap(cv::Mat(c.K_left), c.dist_left, cv::Mat(c.R_left),
+                              cv::Mat(c.P_left), size, CV_16SC2, maps.left_x, maps.left_y);
+  cv::initUndistortRectifyMap(cv::Mat(c.K_right), c.dist_right, cv::Mat(c.R_right),
+                              cv::Mat(c.P_right), size, CV_16SC2, maps.right_x, maps.right_y);
+  return maps;
+}
+
+namespace {
+cv::Mat remap_with(const cv::Mat& grey, const cv::Mat& mx, const cv::Mat& my, bool identity) {
+  if (identity) return grey;
+  cv::Mat out;
+  cv::remap(grey, out, mx, my, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+  return out;
+}
+}  // namespace
+
+cv::Mat rectify_left(const RectificationMaps& maps, const cv::Mat& grey) {
+  return remap_with(grey, maps.left_x, maps.left_y, maps.identity);
+}
+
+cv::Mat rectify_right(const RectificationMaps& maps, const cv::Mat& grey) {
+  return remap_with(grey, maps.right_x, maps.right_y, maps.identity);
+}
+
+}  // namespace vodom

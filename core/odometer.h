@@ -1,0 +1,88 @@
+// The stereo odometer: one call per stereo pair, returning a result that carries its status.
+//
+// Frame convention: the pose T_origin_cam is the left rectified camera (x right,
+// y down, z forward) expressed in the frame of the same camera at the first
+// processed frame (or at the last reset): p_origin = T_origin_cam * p_cam. Each
+// step's motion T_prev_cur maps points of the current frame into the previous
+// one, and T_origin_cam(k) = T_origin_cam(k-1) * T_prev_cur(k).
+#pragma once
+
+#include <vector>
+
+#include <Eigen/Core>
+#include <opencv2/core.hpp>
+
+#include "core/calibration.h"
+#include "core/image.h"
+#include "core/motion.h"
+#include "core/params.h"
+#include "core/types.h"
+
+namespace vodom {
+
+enum class TrackingState { initializing, tracking, lost };
+
+const char* to_string(TrackingState state);
+
+// A feature as the operator would see it: position in the rectified left image and depth.
+struct FeatureView {
+  cv::Point2f pixel;
+  double depth_m;
+};
+
+struct OdometryResult {
+  std::int64_t index = 0;
+  std::int64_t t_ns = 0;
+  TrackingState state = TrackingState::initializing;
+  // Outcome of this frame's motion estimate; on anything but ok the pose is held.
+  MotionStatus motion = MotionStatus::too_few_points;
+  Pose T_origin_cam = Pose::Identity();
+  Pose T_prev_cur = Pose::Identity();
+  int tracked = 0;      // features carried over from the previous frame with a new 3D point
+  int inliers = 0;      // of those, used by the final motion estimate
+  int features = 0;     // features with a 3D point after replenishment, for the next frame
+  double residual_rms_m = 0.0;
+  // 0 (no usable estimate) .. 1 (many well-agreeing points).
+  double quality = 0.0;
+  std::vector<FeatureView> feature_views;
+};
+
+class Odometer {
+ public:
+  Odometer(StereoCalibration calibration, Params params);
+
+  // Processes one stereo pair (raw images unless the calibration says they are
+  // already rectified). Never throws on image content: degenerate input is
+  // reported in the result and the pose is held.
+  OdometryResult process(const StereoFrame& frame);
+
+  // The current pose becomes the new origin; tracking continues.
+  void reset_origin();
+
+  const Params& params() const { return params_; }
+  const StereoCalibration& calibration() const { return calibration_; }
+  const Pose& pose() const { return T_origin_cam_; }
+
+ private:
+  struct Feature {
+    cv::Point2f pixel;      // rectified left image
+    Eigen::Vector3d point;  // left rectified camera frame, metres
+  };
+
+  void ensure_maps(cv::Size size);
+  // Stereo-matches and triangulates candidates, appending the good ones to features_.
+  void add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left,
+                    const cv::Mat& right);
+  void detect_all(const cv::Mat& left, const cv::Mat& right);
+  void replenish(const cv::Mat& left, const cv::Mat& right);
+
+  StereoCalibration calibration_;
+  Params params_;
+  RectificationMaps maps_;
+  cv::Mat prev_left_;
+  std::vector<Feature> features_;
+  Pose T_origin_cam_ = Pose::Identity();
+  bool started_ = false;
+};
+
+}  // namespace vodom

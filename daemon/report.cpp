@@ -1,0 +1,61 @@
+// Evaluation tables for the terminal and for scripts.
+#include "daemon/report.h"
+
+#include <cstdio>
+
+namespace vodom {
+
+nlohmann::json to_json(const Evaluation& ev) {
+  nlohmann::json segments = nlohmann::json::array();
+  for (const SegmentError& s : ev.segments) {
+    segments.push_back({{"length_m", s.length_m},
+                        {"count", s.count},
+                        {"translation_pct", s.translation_pct},
+                        {"rotation_deg_per_m", s.rotation_deg_per_m}});
+  }
+  return {{"poses", ev.poses},
+          {"path_length_m", ev.path_length_m},
+          {"translation_error_pct", ev.segments.empty() ? nlohmann::json() : nlohmann::json(ev.translation_error_pct)},
+          {"rotation_error_deg_per_m", ev.segments.empty() ? nlohmann::json() : nlohmann::json(ev.rotation_error_deg_per_m)},
+          {"segments", segments},
+          {"ate_rmse_m", ev.ate_rmse_m},
+          {"rpe_translation_rmse_m", ev.rpe_translation_rmse_m},
+          {"rpe_rotation_rmse_deg", ev.rpe_rotation_rmse_deg},
+          {"end_error_m", ev.end_error_m},
+          {"end_error_pct", ev.end_error_pct},
+          {"end_rotation_deg", ev.end_rotation_deg},
+          {"max_drift_m", ev.max_drift_m}};
+}
+
+void print_evaluation(std::ostream& out, const Evaluation& ev) {
+  char line[256];
+  std::snprintf(line, sizeof line, "poses compared        %d\npath length           %.3f m\n", ev.poses,
+                ev.path_length_m);
+  out << line;
+  if (ev.segments.empty()) {
+    out << "segment errors        path too short (under 1 m): none\n";
+  } else {
+    out << "segment lengths (m)  ";
+    for (const SegmentError& s : ev.segments) {
+      std::snprintf(line, sizeof line, " %g", s.length_m);
+      out << line;
+    }
+    out << '\n';
+    std::snprintf(line, sizeof line,
+                  "translational error   %.3f %%   (mean over %zu segment lengths)\n"
+                  "rotational error      %.4f deg/m\n",
+                  ev.translation_error_pct, ev.segments.size(), ev.rotation_error_deg_per_m);
+    out << line;
+  }
+  std::snprintf(line, sizeof line,
+                "ATE RMSE              %.4f m   (after SE(3) alignment)\n"
+                "RPE per frame         %.5f m, %.4f deg (RMSE)\n"
+                "end-point error       %.4f m = %.3f %% of the path\n"
+                "final rotation error  %.4f deg\n"
+                "largest drift         %.4f m\n",
+                ev.ate_rmse_m, ev.rpe_translation_rmse_m, ev.rpe_rotation_rmse_deg, ev.end_error_m,
+                ev.end_error_pct, ev.end_rotation_deg, ev.max_drift_m);
+  out << line;
+}
+
+}  // namespace vodom

@@ -1,0 +1,22 @@
+// Human-readable and JSON forms of evaluation results.
+#pragma once
+
+#include <ostream>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "core/metrics.h"
+
+namespace vodom {
+
+nlohmann::json to_json(const Evaluation& evaluation);
+void print_evaluation(std::ostream& out, const Evaluation& evaluation);
+
+// Top view and height profile of the estimated and true trajectories
+// (index-aligned, both relative to their first pose). Throws std::runtime_error
+// when the file cannot be written.
+void plot_trajectories(const std::string& png_path, const std::vector<Pose>& groundtruth,
+                       const std::vector<Pose>& estimate, const std::string& title);
+
+}  // namespace vodom

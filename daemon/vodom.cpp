@@ -1,0 +1,317 @@
+// vodom: the command-line tool (SPEC.md section 7). Each subcommand is a thin
+// layer over core/ and drivers/.
+#include <unistd.h>
+
+#include <boost/program_options.hpp>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <functional>
+#include <iostream>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/metrics.h"
+#include "core/odometer.h"
+#include "core/trajectory.h"
+#include "daemon/report.h"
+#include "drivers/recorded.h"
+#include "drivers/synthetic.h"
+
+namespace po = boost::program_options;
+
+namespace vodom {
+namespace {
+
+// A usage mistake: reported with the subcommand's help, exit code 2.
+struct UsageError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+cv::Size parse_size(const std::string& text) {
+  int w = 0, h = 0;
+  char x = 0;
+  if (std::sscanf(text.c_str(), "%d%c%d", &w, &x, &h) != 3 || (x != 'x' && x != 'X') || w < 16 || h < 16) {
+    throw UsageError("--size should be WIDTHxHEIGHT (at least 16x16), got '" + text + "'");
+  }
+  return {w, h};
+}
+
+po::variables_map parse(const std::vector<std::string>& args, const po::options_description& options,
+                        const std::string& usage) {
+  po::variables_map vm;
+  try {
+    po::store(po::command_line_parser(args).options(options).run(), vm);
+    if (vm.count("help")) {
+      std::cout << usage << "\n" << options << "\n";
+      std::exit(0);
+    }
+    po::notify(vm);
+  } catch (const po::error& e) {
+    throw UsageError(std::string(e.what()) + "\nusage: " + usage);
+  }
+  return vm;
+}
+
+// Opens DIR (vodom, KITTI or EuRoC layout) or synthetic:SCENARIO.
+std::unique_ptr<FrameSource> open_source(const std::string& spec, const synth::SynthOptions& synth_options) {
+  const std::string prefix = "synthetic:";
+  if (spec.rfind(prefix, 0) == 0) {
+    synth::SynthOptions o = synth_options;
+    o.scenario = spec.substr(prefix.size());
+    try {
+      return std::make_unique<synth::SyntheticSource>(o);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(e.what());
+    }
+  }
+  return open_sequence(spec);
+}
+
+void print_warnings(FrameSource& source) {
+  for (const std::string& w : source.take_warnings()) std::cerr << "warning: " << w << "\n";
+}
+
+int cmd_synth(const std::vector<std::string>& args) {
+  std::string scenario, out, size = "1280x1024";
+  int frames = 0;
+  std::uint64_t seed = 1;
+  double baseline = 0.12, noise = 1.0, hfov = 79.0;
+  bool no_distortion = false;
+  po::options_description o("vodom synth options");
+  o.add_options()("help,h", "this help")
+      ("scenario", po::value(&scenario)->required(), "line, turntable, promenade, static, stations, textureless")
+      ("out", po::value(&out)->required(), "output folder (a vodom sequence)")
+      ("size", po::value(&size), "image size WxH (default 1280x1024)")
+      ("frames", po::value(&frames), "number of frames (default: the scenario's)")
+      ("seed", po::value(&seed), "random seed for noise and exposure (default 1)")
+      ("baseline", po::value(&baseline), "stereo baseline in metres (default 0.12)")
+      ("hfov", po::value(&hfov), "horizontal field of view in degrees (default 79)")
+      ("noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1)")
+      ("no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
+  parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
+  synth::SynthOptions options;
+  options.scenario = scenario;
+  options.rig.size = parse_size(size);
+  options.rig.baseline_m = baseline;
+  options.rig.noise_sigma = noise;
+  options.rig.hfov_deg = hfov;
+  options.rig.distortion = !no_distortion;
+  options.frames = frames;
+  options.seed = seed;
+  if (frames < 0) throw UsageError("--frames must be positive");
+  if (!(baseline > 0)) throw UsageError("--baseline must be positive");
+  std::unique_ptr<synth::SyntheticSource> source;
+  try {
+    source = std::make_unique<synth::SyntheticSource>(options);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+  const bool tty = isatty(STDERR_FILENO);
+  synth::write_sequence(*source, out, [&](int done, int total) {
+    if (tty) std::fprintf(stderr, "\rrendering %s: %d/%d", scenario.c_str(), done, total);
+  });
+  if (tty) std::fprintf(stderr, "\n");
+  std::printf("wrote %s: %zu frames %dx%d, baseline %.3f m, hfov %.1f deg\n", out.c_str(), source->size(),
+              options.rig.size.width, options.rig.size.height, baseline, source->calibration().hfov_deg());
+  return 0;
+}
+
+Association associate(const Trajectory& gt, const Trajectory& est, bool by_index, double max_gap_ms) {
+  return by_index ? associate_by_index(gt, est)
+                  : associate_by_time(gt, est, static_cast<std::int64_t>(max_gap_ms * 1e6));
+}
+
+std::vector<double> parse_lengths(const std::string& text) {
+  std::vector<double> lengths;
+  std::size_t pos = 0;
+  while (pos < text.size()) {
+    const std::size_t comma = text.find(',', pos);
+    const std::string item = text.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
+    try {
+      lengths.push_back(std::stod(item));
+    } catch (const std::exception&) {
+      throw UsageError("--lengths should be numbers separated by commas, got '" + text + "'");
+    }
+    if (!(lengths.back() > 0)) throw UsageError("--lengths must be positive");
+    if (comma == std::string::npos) break;
+    pos = comma + 1;
+  }
+  return lengths;
+}
+
+int cmd_run(const std::vector<std::string>& args) {
+  std::string sequence, profile = "seed", trajectory_out, format = "tum", size = "640x512", gt_out;
+  int max_frames = 0;
+  bool quiet = false, no_eval = false;
+  po::options_description o("vodom run options");
+  o.add_options()("help,h", "this help")
+      ("sequence", po::value(&sequence)->required(), "sequence folder (vodom, KITTI, EuRoC) or synthetic:SCENARIO")
+      ("profile", po::value(&profile), "odometer profile (default seed)")
+      ("trajectory", po::value(&trajectory_out), "write the trajectory here")
+      ("format", po::value(&format), "trajectory format: tum (default) or kitti")
+      ("groundtruth-out", po::value(&gt_out), "also write the sequence's ground truth (left rectified camera)")
+      ("max-frames", po::value(&max_frames), "stop after this many frames")
+      ("size", po::value(&size), "image size for synthetic:SCENARIO (default 640x512)")
+      ("no-eval", po::bool_switch(&no_eval), "do not print the accuracy against ground truth")
+      ("quiet,q", po::bool_switch(&quiet), "no progress display");
+  parse(args, o, "vodom run --sequence DIR [--profile seed|default] [--trajectory OUT] [--format tum|kitti]");
+  TrajectoryFormat fmt;
+  Params params;
+  try {
+    fmt = parse_trajectory_format(format);
+    params = Params::from_profile(profile);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+  synth::SynthOptions synth_options;
+  synth_options.rig.size = parse_size(size);
+  std::unique_ptr<FrameSource> source = open_source(sequence, synth_options);
+  print_warnings(*source);
+
+  Odometer odometer(source->calibration(), params);
+  Trajectory trajectory;
+  std::map<TrackingState, int> states;
+  const bool tty = !quiet && isatty(STDERR_FILENO);
+  const std::size_t total = source->size();
+  double odometry_seconds = 0.0;
+  while (auto frame = source->next()) {
+    print_warnings(*source);
+    const auto start = std::chrono::steady_clock::now();
+    const OdometryResult result = odometer.process(*frame);
+    odometry_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    trajectory.push_back({result.t_ns, result.T_origin_cam});
+    ++states[result.state];
+    if (tty) {
+      std::fprintf(stderr, "\rframe %zu/%zu  %-12s features %4d  tracked %4d  inliers %4d", trajectory.size(),
+                   total, to_string(result.state), result.features, result.tracked, result.inliers);
+    }
+    if (max_frames > 0 && static_cast<int>(trajectory.size()) >= max_frames) break;
+  }
+  print_warnings(*source);
+  if (tty) std::fprintf(stderr, "\n");
+  if (trajectory.empty()) throw SourceError(sequence + ": no frame could be read");
+
+  std::printf("%s\nprofile %s: %zu frames, %d tracking, %d lost, %.1f ms per frame (odometry only)\n",
+              source->describe().c_str(), profile.c_str(), trajectory.size(), states[TrackingState::tracking],
+              states[TrackingState::lost], 1e3 * odometry_seconds / static_cast<double>(trajectory.size()));
+  if (!trajectory_out.empty()) {
+    save_trajectory(trajectory_out, trajectory, fmt);
+    std::printf("trajectory written to %s (%s)\n", trajectory_out.c_str(), format.c_str());
+  }
+  const std::optional<Trajectory> gt = source->groundtruth();
+  if (!gt_out.empty()) {
+    if (!gt) throw SourceError(sequence + ": the sequence has no ground truth to write");
+    // Ground truth at the processed frames, in the same format as the trajectory.
+    const Association a = associate_by_time(*gt, trajectory, 100'000'000);
+    Trajectory out;
+    for (std::size_t i = 0; i < a.groundtruth.size(); ++i) out.push_back({a.t_ns[i], a.groundtruth[i]});
+    save_trajectory(gt_out, out, fmt);
+    std::printf("ground truth written to %s (%s)\n", gt_out.c_str(), format.c_str());
+  }
+  if (gt && !no_eval) {
+    const Association a = associate_by_time(*gt, trajectory, 100'000'000);
+    if (a.dropped > 0) std::printf("%d frames have no ground truth within 100 ms\n", a.dropped);
+    print_evaluation(std::cout, evaluate(a.groundtruth, a.estimate));
+  }
+  return 0;
+}
+
+int cmd_eval(const std::vector<std::string>& args) {
+  std::string gt_path, sequence, trajectory_path, format = "tum", gt_format, plot, lengths_text;
+  double max_gap_ms = 20.0;
+  bool json = false;
+  po::options_description o("vodom eval options");
+  o.add_options()("help,h", "this help")
+      ("groundtruth", po::value(&gt_path), "ground truth trajectory file")
+      ("sequence", po::value(&sequence), "take the ground truth from this sequence instead")
+      ("trajectory", po::value(&trajectory_path)->required(), "estimated trajectory file")
+      ("format", po::value(&format), "format of the files: tum (default) or kitti")
+      ("groundtruth-format", po::value(&gt_format), "format of the ground truth file if it differs")
+      ("lengths", po::value(&lengths_text), "segment lengths in metres, e.g. 1,2,4 (default: by path length)")
+      ("max-gap-ms", po::value(&max_gap_ms), "largest time gap for ground truth interpolation (default 20)")
+      ("json", po::bool_switch(&json), "print one JSON object")
+      ("plot", po::value(&plot), "write a PNG of both trajectories");
+  parse(args, o, "vodom eval --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]");
+  if (gt_path.empty() == sequence.empty()) throw UsageError("give exactly one of --groundtruth and --sequence");
+  TrajectoryFormat fmt, gt_fmt;
+  try {
+    fmt = parse_trajectory_format(format);
+    gt_fmt = gt_format.empty() ? fmt : parse_trajectory_format(gt_format);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+  const Trajectory estimate = load_trajectory(trajectory_path, fmt);
+  Trajectory gt;
+  bool by_index = fmt == TrajectoryFormat::kitti || gt_fmt == TrajectoryFormat::kitti;
+  if (!sequence.empty()) {
+    auto source = open_sequence(sequence);
+    const auto t = source->groundtruth();
+    if (!t) throw SourceError(sequence + ": the sequence has no ground truth");
+    gt = *t;
+    by_index = fmt == TrajectoryFormat::kitti;
+  } else {
+    gt = load_trajectory(gt_path, gt_fmt);
+  }
+  if (estimate.empty()) throw TrajectoryError(trajectory_path + ": no poses");
+  if (gt.empty()) throw TrajectoryError("ground truth: no poses");
+  const Association a = associate(gt, estimate, by_index, max_gap_ms);
+  if (a.groundtruth.size() < 2) {
+    throw TrajectoryError("fewer than 2 poses of the trajectory have ground truth (time stamps disagree?)");
+  }
+  const Evaluation ev = evaluate(a.groundtruth, a.estimate, parse_lengths(lengths_text));
+  if (json) {
+    nlohmann::json j = to_json(ev);
+    j["unmatched"] = a.dropped;
+    std::cout << j.dump() << "\n";
+  } else {
+    if (a.dropped > 0) std::printf("%d poses without ground truth were left out\n", a.dropped);
+    print_evaluation(std::cout, ev);
+  }
+  if (!plot.empty()) {
+    plot_trajectories(plot, a.groundtruth, a.estimate, std::filesystem::path(trajectory_path).filename().string());
+    if (!json) std::printf("plot written to %s\n", plot.c_str());
+  }
+  return 0;
+}
+
+void print_help() {
+  std::cout << "vodom: stereo visual odometry for indoor laser scanners\n\n"
+               "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
+               "  vodom run   --sequence DIR [--profile seed] [--trajectory OUT] [--format tum|kitti]\n"
+               "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n\n"
+               "'vodom COMMAND --help' lists a command's options.\n";
+}
+
+}  // namespace
+}  // namespace vodom
+
+int main(int argc, char** argv) {
+  using namespace vodom;
+  if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h" ||
+      std::string(argv[1]) == "help") {
+    print_help();
+    return argc < 2 ? 2 : 0;
+  }
+  const std::string command = argv[1];
+  const std::vector<std::string> args(argv + 2, argv + argc);
+  static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
+      {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}};
+  const auto it = commands.find(command);
+  if (it == commands.end()) {
+    std::cerr << "vodom: unknown command '" << command << "'\n";
+    print_help();
+    return 2;
+  }
+  try {
+    return it->second(args);
+  } catch (const UsageError& e) {
+    std::cerr << "vodom " << command << ": " << e.what() << "\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "vodom " << command << ": error: " << e.what() << "\n";
+    return 1;
+  }
+}

@@ -1,0 +1,55 @@
+// The one interface through which frames reach the odometer: cameras,
+// recorded sequences and the synthetic renderer all implement it.
+#pragma once
+
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "core/calibration.h"
+#include "core/trajectory.h"
+#include "core/types.h"
+
+namespace vodom {
+
+// A source that cannot be opened or read; the message names the file or device.
+class SourceError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+class FrameSource {
+ public:
+  virtual ~FrameSource() = default;
+
+  // The next stereo pair, or empty at the end of a finite source.
+  virtual std::optional<StereoFrame> next() = 0;
+  // Back to the first frame (replays and renders; cameras cannot).
+  virtual bool rewind() { return false; }
+
+  virtual const StereoCalibration& calibration() const = 0;
+  virtual std::string describe() const = 0;
+  // Number of frames when known, else 0.
+  virtual std::size_t size() const { return 0; }
+  // Frames per second the source was recorded (or is rendered) at; 0 when unknown.
+  virtual double nominal_fps() const { return 0.0; }
+  // Ground truth of the left rectified camera in the world (camera-to-world), if any.
+  virtual std::optional<Trajectory> groundtruth() const { return std::nullopt; }
+
+  // What the source skipped or noticed since the last call (frames without a
+  // partner, unreadable files), one sentence each.
+  std::vector<std::string> take_warnings() {
+    std::vector<std::string> out;
+    out.swap(warnings_);
+    return out;
+  }
+
+ protected:
+  void warn(std::string message) { warnings_.push_back(std::move(message)); }
+
+ private:
+  std::vector<std::string> warnings_;
+};
+
+}  // namespace vodom

@@ -1,0 +1,598 @@
+// Ray-cast stereo renderer with band-limited procedural texture.
+//
+// Texture is filtered by the pixel footprint (a box filter over tiles, fading
+// towards the mean as a pattern falls below the pixel size), so that distant
+// surfaces do not alias into flickering false corners that no real lens
+// would produce.
+#include "drivers/synthetic.h"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <stdexcept>
+
+namespace vodom::synth {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+inline std::uint32_t hash3(std::int32_t x, std::int32_t y, std::uint32_t s) {
+  std::uint32_t h = s * 0x9E3779B9u ^ static_cast<std::uint32_t>(x) * 0x85EBCA6Bu ^
+                    static_cast<std::uint32_t>(y) * 0xC2B2AE35u;
+  h ^= h >> 16;
+  h *= 0x7FEB352Du;
+  h ^= h >> 15;
+  h *= 0x846CA68Bu;
+  h ^= h >> 16;
+  return h;
+}
+
+inline double unit(std::uint32_t h) { return static_cast<double>(h >> 8) * (1.0 / 16777216.0); }
+
+// Share of a box filter of width w (in cells) centred at fraction f of a cell
+// that falls on the previous, this and the next cell.
+inline void box_weights(double f, double w, double out[3]) {
+  const double half = 0.5 * w;
+  out[0] = std::max(0.0, half - f) / w;
+  out[2] = std::max(0.0, f + half - 1.0) / w;
+  out[1] = 1.0 - out[0] - out[2];
+}
+
+// Random-valued tiles of side `size`, each row shifted by a random offset
+// (bricks) so that edges meet in irregular T-junctions, box-filtered by the
+// footprint.
+double tiles(double u, double v, double size, std::uint32_t seed, double footprint) {
+  const double w = std::max(footprint / size, 1e-4);
+  if (w >= 1.0) return 0.5;
+  const double y = v / size;
+  const double iy = std::floor(y);
+  double wy[3];
+  box_weights(y - iy, w, wy);
+  double sum = 0.0;
+  for (int dy = -1; dy <= 1; ++dy) {
+    if (wy[dy + 1] <= 0.0) continue;
+    const auto row = static_cast<std::int32_t>(iy) + dy;
+    const double x = u / size + unit(hash3(row, 0x5bd1, seed));
+    const double ix = std::floor(x);
+    double wx[3];
+    box_weights(x - ix, w, wx);
+    for (int dx = -1; dx <= 1; ++dx) {
+      if (wx[dx + 1] <= 0.0) continue;
+      sum += wy[dy + 1] * wx[dx + 1] * unit(hash3(static_cast<std::int32_t>(ix) + dx, row, seed));
+    }
+  }
+  return sum + (0.5 - sum) * w;
+}
+
+// Smooth value noise of feature size `size`, faded by the footprint.
+double value_noise(double u, double v, double size, std::uint32_t seed, double footprint) {
+  const double w = footprint / size;
+  if (w >= 1.0) return 0.5;
+  const double x = u / size, y = v / size;
+  const double ix = std::floor(x), iy = std::floor(y);
+  double fx = x - ix, fy = y - iy;
+  fx = fx * fx * (3 - 2 * fx);
+  fy = fy * fy * (3 - 2 * fy);
+  const auto X = static_cast<std::int32_t>(ix), Y = static_cast<std::int32_t>(iy);
+  const double a = unit(hash3(X, Y, seed)), b = unit(hash3(X + 1, Y, seed));
+  const double c = unit(hash3(X, Y + 1, seed)), d = unit(hash3(X + 1, Y + 1, seed));
+  const double value = (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy;
+  return value + (0.5 - value) * w;
+}
+
+double albedo(const Material& m, double u, double v, double footprint) {
+  if (m.contrast <= 0.0f) {
+    // Bare: a faint, very smooth shading variation and nothing to track.
+    return m.base + 0.04 * (value_noise(u, v, 1.5, m.seed, footprint) - 0.5);
+  }
+  const double t = m.tile_m;
+  const double coarse = tiles(u, v, 4.0 * t, m.seed, footprint);
+  const double fine = tiles(u + 17.3, v + 5.1, t, m.seed + 1, footprint);
+  const double grain = value_noise(u, v, 0.5 * t, m.seed + 2, footprint);
+  const double a = m.base + m.contrast * (0.55 * (coarse - 0.5) + 0.4 * (fine - 0.5) +
+                                          0.3 * (grain - 0.5));
+  return std::clamp(a, 0.02, 1.0);
+}
+
+struct Hit {
+  double t = std::numeric_limits<double>::infinity();
+  int axis = 0;
+  bool positive_face = false;  // hit the +axis face
+  int material = 0;
+  Eigen::Vector3d normal_towards_viewer;
+};
+
+// Nearest hit of the ray o + t d (|d| = 1) with the scene.
+bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector3d& d, Hit& hit) {
+  // Room interior: the ray leaves through the nearest far plane.
+  {
+    double t_best = std::numeric_limits<double>::infinity();
+    int axis_best = -1;
+    bool positive = false;
+    for (int a = 0; a < 3; ++a) {
+      if (std::abs(d[a]) < 1e-12) continue;
+      const bool pos = d[a] > 0;
+      const double t = ((pos ? scene.room.max[a] : scene.room.min[a]) - o[a]) / d[a];
+      if (t > 0 && t < t_best) {
+        t_best = t;
+        axis_best = a;
+        positive = pos;
+      }
+    }
+    if (axis_best < 0) return false;
+    hit.t = t_best;
+    hit.axis = axis_best;
+    hit.positive_face = positive;
+    hit.material = scene.room.material[2 * axis_best + (positive ? 1 : 0)];
+    hit.normal_towards_viewer = Eigen::Vector3d::Zero();
+    hit.normal_towards_viewer[axis_best] = positive ? -1.0 : 1.0;
+  }
+  for (const Box& box : scene.solids) {
+    double t_near = -std::numeric_limits<double>::infinity();
+    double t_far = std::numeric_limits<double>::infinity();
+    int axis_near = 0;
+    bool inside_slabs = true;
+    for (int a = 0; a < 3 && inside_slabs; ++a) {
+      if (std::abs(d[a]) < 1e-12) {
+        if (o[a] < box.min[a] || o[a] > box.max[a]) inside_slabs = false;
+        continue;
+      }
+      double t1 = (box.min[a] - o[a]) / d[a];
+      double t2 = (box.max[a] - o[a]) / d[a];
+      if (t1 > t2) std::swap(t1, t2);
+      if (t1 > t_near) {
+        t_near = t1;
+        axis_near = a;
+      }
+      t_far = std::min(t_far, t2);
+    }
+    if (!inside_slabs || t_near > t_far || t_near <= 1e-9 || t_near >= hit.t) continue;
+    const bool positive = d[axis_near] < 0;  // coming from the + side
+    hit.t = t_near;
+    hit.axis = axis_near;
+    hit.positive_face = positive;
+    hit.material = box.material[2 * axis_near + (positive ? 1 : 0)];
+    hit.normal_towards_viewer = Eigen::Vector3d::Zero();
+    hit.normal_towards_viewer[axis_near] = positive ? 1.0 : -1.0;
+  }
+  return true;
+}
+
+// Surface coordinates of a point on a face whose normal is along `axis`.
+inline void face_uv(const Eigen::Vector3d& p, int axis, double& u, double& v) {
+  switch (axis) {
+    case 0: u = p.z(); v = p.y(); break;
+    case 1: u = p.x(); v = p.z(); break;
+    default: u = p.x(); v = p.y(); break;
+  }
+}
+
+cv::Mat ray_table(const cv::Matx33d& K, const cv::Mat& dist, cv::Size size) {
+  std::vector<cv::Point2f> pixels;
+  pixels.reserve(static_cast<std::size_t>(size.area()));
+  for (int y = 0; y < size.height; ++y)
+    for (int x = 0; x < size.width; ++x) pixels.emplace_back(static_cast<float>(x), static_cast<float>(y));
+  std::vector<cv::Point2f> normalised;
+  cv::undistortPoints(pixels, normalised, cv::Mat(K), dist, cv::noArray(), cv::noArray(),
+                      cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 60, 1e-12));
+  cv::Mat rays(size, CV_32FC3);
+  for (int y = 0; y < size.height; ++y) {
+    auto* row = rays.ptr<cv::Vec3f>(y);
+    for (int x = 0; x < size.width; ++x) {
+      const cv::Point2f& n = normalised[static_cast<std::size_t>(y) * size.width + x];
+      const cv::Vec3f r(n.x, n.y, 1.0f);
+      row[x] = r / static_cast<float>(cv::norm(r));
+    }
+  }
+  return rays;
+}
+
+Pose make_pose(const Eigen::Vector3d& position, double yaw, double pitch = 0.0, double roll = 0.0) {
+  Pose T = Pose::Identity();
+  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()) *
+                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitX()) *
+                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()))
+                   .toRotationMatrix();
+  T.translation() = position;
+  return T;
+}
+
+double smoothstep(double x) {
+  x = std::clamp(x, 0.0, 1.0);
+  return x * x * (3 - 2 * x);
+}
+
+// A walk on the floor made of straight pieces and circular arcs, evaluated by
+// distance. Heading yaw: direction (sin yaw, 0, cos yaw) in the x-z plane.
+class Path {
+ public:
+  Path(Eigen::Vector3d start, double yaw) : start_(std::move(start)), yaw0_(yaw) {}
+  Path& straight(double length) {
+    pieces_.push_back({length, 0.0});
+    return *this;
+  }
+  // Turns by `angle` (positive: yaw increases) on a circle of radius r.
+  Path& arc(double radius, double angle) {
+    pieces_.push_back({radius * std::abs(angle), angle / (radius * std::abs(angle))});
+    return *this;
+  }
+  double length() const {
+    double l = 0;
+    for (const auto& p : pieces_) l += p.length;
+    return l;
+  }
+  void at(double s, Eigen::Vector3d& position, double& yaw) const {
+    position = start_;
+    yaw = yaw0_;
+    for (const auto& piece : pieces_) {
+      const double ds = std::clamp(s, 0.0, piece.length);
+      if (piece.curvature == 0.0) {
+        position += ds * Eigen::Vector3d(std::sin(yaw), 0, std::cos(yaw));
+      } else {
+        const double k = piece.curvature;
+        position.x() += (-std::cos(yaw + k * ds) + std::cos(yaw)) / k;
+        position.z() += (std::sin(yaw + k * ds) - std::sin(yaw)) / k;
+        yaw += k * ds;
+      }
+      s -= piece.length;
+      if (s <= 0) break;
+    }
+  }
+
+ private:
+  struct Piece {
+    double length;
+    double curvature;
+  };
+  Eigen::Vector3d start_;
+  double yaw0_;
+  std::vector<Piece> pieces_;
+};
+
+// Head motion of a person carrying the rig: a step-rate bob, a slow sway.
+Pose walking(const Eigen::Vector3d& position, double yaw, double distance) {
+  const double bob = 0.012 * std::sin(2 * kPi * distance / 0.7);
+  const double sway = 0.01 * std::sin(2 * kPi * distance / 1.4);
+  const Eigen::Vector3d side(std::cos(yaw), 0, -std::sin(yaw));
+  return make_pose(position + side * sway + Eigen::Vector3d(0, bob, 0),
+                   yaw + 0.015 * std::sin(2 * kPi * distance / 2.3),
+                   -0.03 + 0.01 * std::sin(2 * kPi * distance / 1.7),
+                   0.008 * std::sin(2 * kPi * distance / 1.4));
+}
+
+Box box(Eigen::Vector3d lo, Eigen::Vector3d hi, int material) {
+  Box b{std::move(lo), std::move(hi), {}};
+  b.material.fill(material);
+  return b;
+}
+
+Material textured(std::uint32_t seed, float base, float contrast, float tile) {
+  return Material{seed, base, contrast, tile};
+}
+Material bare(float base) { return Material{7, base, 0.0f, 1.0f}; }
+
+// A long hall of paintings: pillars along the walls, paintings between them,
+// display cases on the floor, a bare ceiling.
+Scene make_hall() {
+  Scene s;
+  s.materials = {textured(11, 0.55f, 0.8f, 0.09f), textured(12, 0.5f, 0.8f, 0.1f), bare(0.75f),
+                 textured(13, 0.45f, 0.7f, 0.15f), textured(14, 0.5f, 0.85f, 0.09f),
+                 textured(15, 0.6f, 0.7f, 0.06f), textured(16, 0.45f, 0.9f, 0.05f),
+                 textured(17, 0.5f, 0.9f, 0.06f)};
+  s.room = Box{{-2.5, -2.2, -4.0}, {2.5, 1.4, 26.0}, {0, 1, 2, 3, 4, 4}};
+  for (double z = -2.0; z <= 26.0; z += 4.0) {
+    s.solids.push_back(box({-2.5, -2.2, z - 0.2}, {-2.1, 1.4, z + 0.2}, 5));
+    s.solids.push_back(box({2.1, -2.2, z - 0.2}, {2.5, 1.4, z + 0.2}, 5));
+    s.solids.push_back(box({-2.5, -1.3, z + 1.3}, {-2.44, -0.3, z + 2.7}, 6));
+    s.solids.push_back(box({2.44, -1.2, z + 1.2}, {2.5, -0.2, z + 2.8}, 7));
+  }
+  for (double z = 1.0; z <= 24.0; z += 6.0) {
+    s.solids.push_back(box({1.3, 0.4, z - 0.4}, {1.9, 1.4, z + 0.4}, 6));
+    s.solids.push_back(box({-1.9, 0.5, z + 2.6}, {-1.3, 1.4, z + 3.4}, 7));
+  }
+  return s;
+}
+
+// A furnished room; with `bare_wall`, the +x wall carries no texture at all.
+Scene make_room(bool bare_wall) {
+  Scene s;
+  s.materials = {textured(31, 0.55f, 0.8f, 0.08f), textured(32, 0.5f, 0.8f, 0.1f), bare(0.75f),
+                 textured(33, 0.45f, 0.7f, 0.14f), textured(34, 0.5f, 0.85f, 0.09f),
+                 textured(35, 0.55f, 0.8f, 0.07f), textured(36, 0.4f, 0.9f, 0.05f),
+                 bare(0.62f)};
+  s.room = Box{{-4.0, -1.8, -3.5}, {4.0, 1.3, 4.5}, {0, bare_wall ? 7 : 1, 2, 3, 4, 0}};
+  s.solids.push_back(box({-4.0, -0.7, -1.0}, {-3.4, 1.3, 1.0}, 5));   // cabinet on the -x wall
+  s.solids.push_back(box({-0.8, 0.55, 0.0}, {0.8, 1.3, 1.0}, 6));     // table
+  s.solids.push_back(box({2.8, -1.8, 3.0}, {3.3, 1.3, 3.5}, 5));      // column
+  s.solids.push_back(box({-2.0, 0.5, 3.9}, {-0.5, 1.3, 4.5}, 6));     // chest on the +z wall
+  s.solids.push_back(box({1.0, -0.5, -3.5}, {2.5, 1.3, -3.0}, 5));    // cabinet on the -z wall
+  s.solids.push_back(box({-3.99, -1.2, -2.8}, {-3.94, -0.2, -1.4}, 6));  // painting
+  return s;
+}
+
+}  // namespace
+
+const std::vector<std::string>& scenario_names() {
+  static const std::vector<std::string> names = {"line",   "turntable", "promenade",
+                                                 "static", "stations",  "textureless"};
+  return names;
+}
+
+Scenario make_scenario(const std::string& name) {
+  Scenario sc;
+  sc.name = name;
+  sc.fps = 20.0;
+  if (name == "line") {
+    sc.description = "straight walk of 20 m down a long hall";
+    sc.scene = make_hall();
+    sc.default_frames = 400;
+    sc.T_world_left = [](double s) {
+      const double d = 20.0 * s;
+      return walking(Eigen::Vector3d(0.0, 0.0, d), 0.0, d);
+    };
+  } else if (name == "turntable") {
+    sc.description = "full 360 degree turn on a 0.3 m arm in a furnished room";
+    sc.scene = make_room(false);
+    sc.default_frames = 360;
+    sc.T_world_left = [](double s) {
+      const double yaw = 2 * kPi * s;
+      const Eigen::Vector3d centre(0.0, 0.0, -1.5);
+      return make_pose(centre + 0.3 * Eigen::Vector3d(std::sin(yaw), 0, std::cos(yaw)), yaw, -0.02);
+    };
+  } else if (name == "promenade") {
+    sc.description = "closed walk around a furnished room, back to the start";
+    sc.scene = make_room(false);
+    sc.default_frames = 480;
+    auto path = std::make_shared<Path>(Eigen::Vector3d(0.0, 0.0, -1.8), kPi / 2);
+    path->straight(1.2).arc(1.0, -kPi / 2).straight(2.6).arc(1.0, -kPi / 2).straight(2.4)
+        .arc(1.0, -kPi / 2).straight(2.6).arc(1.0, -kPi / 2).straight(1.2);
+    sc.T_world_left = [path](double s) {
+      const double d = s * path->length();
+      Eigen::Vector3d p;
+      double yaw = 0;
+      path->at(d, p, yaw);
+      return walking(p, yaw, d);
+    };
+  } else if (name == "static") {
+    sc.description = "the rig standing still for 30 s";
+    sc.scene = make_room(false);
+    sc.default_frames = 600;
+    sc.T_world_left = [](double) { return make_pose({0.3, 0.0, -1.0}, 0.2, -0.03); };
+  } else if (name == "stations") {
+    sc.description = "walk through a hall of paintings, standing still at five scan stations";
+    sc.scene = make_hall();
+    sc.default_frames = 390;
+    sc.T_world_left = [](double s) {
+      // Five stations (30 units standing) joined by four moves (60 units each).
+      static const double x[] = {0.0, 0.4, -0.3, 0.5, 0.0};
+      static const double yaw[] = {0.0, 0.3, -0.25, 0.35, 0.0};
+      const double unit = s * 390.0;
+      const int k = std::min(4, static_cast<int>(unit / 90.0));
+      const double local = unit - 90.0 * k;
+      if (local <= 30.0 || k == 4) {
+        return make_pose({x[k], 0.0, 4.5 * k}, yaw[k], -0.03);
+      }
+      const double a = smoothstep((local - 30.0) / 60.0);
+      const double z = 4.5 * (k + a);
+      return walking(Eigen::Vector3d(x[k] + a * (x[k + 1] - x[k]), 0.0, z),
+                     yaw[k] + a * (yaw[k + 1] - yaw[k]), z);
+    };
+  } else if (name == "textureless") {
+    sc.description = "turn to a bare wall until it fills the view, wait, turn back";
+    sc.scene = make_room(true);
+    sc.default_frames = 300;
+    sc.T_world_left = [](double s) {
+      const Eigen::Vector3d start(0.5, 0.0, 0.5), wall(3.0, 0.0, 0.6);
+      double a = 0;
+      if (s < 0.3) {
+        a = smoothstep(s / 0.3);
+      } else if (s < 0.6) {
+        a = 1.0;
+      } else {
+        a = 1.0 - smoothstep((s - 0.6) / 0.4);
+      }
+      return make_pose(start + a * (wall - start), a * kPi / 2, -0.02);
+    };
+  } else {
+    std::string known;
+    for (const auto& n : scenario_names()) known += (known.empty() ? "" : ", ") + n;
+    throw std::invalid_argument("unknown scenario '" + name + "' (known: " + known + ")");
+  }
+  return sc;
+}
+
+Renderer::Renderer(Scene scene, RigOptions rig, std::uint64_t seed)
+    : scene_(std::move(scene)), rig_(rig), seed_(seed) {
+  const double sx = rig_.size.width / 1280.0;
+  const double sy = rig_.size.height / 1024.0;
+  const double f = 0.5 * rig_.size.width / std::tan(0.5 * rig_.hfov_deg * kPi / 180.0);
+  const cv::Matx33d K_left(f, 0, 0.5 * (rig_.size.width - 1) + 3.0 * sx, 0, f,
+                           0.5 * (rig_.size.height - 1) - 2.0 * sy, 0, 0, 1);
+  const cv::Matx33d K_right(f * 1.003, 0, 0.5 * (rig_.size.width - 1) - 4.0 * sx, 0, f * 1.002,
+                            0.5 * (rig_.size.height - 1) + 1.5 * sy, 0, 0, 1);
+  cv::Mat D_left = cv::Mat::zeros(1, 5, CV_64F), D_right = cv::Mat::zeros(1, 5, CV_64F);
+  if (rig_.distortion) {
+    D_left = (cv::Mat_<double>(1, 5) << -0.12, 0.05, 0.0004, -0.0003, 0.0);
+    D_right = (cv::Mat_<double>(1, 5) << -0.115, 0.048, -0.0002, 0.0003, 0.0);
+  }
+  // Right camera: baseline along x and a slight mounting rotation.
+  cv::Matx33d R;
+  cv::Rodrigues(cv::Vec3d(0.002, -0.004, 0.001), R);
+  const cv::Vec3d centre_right(rig_.baseline_m, 0, 0);
+  const cv::Vec3d T = -(R * centre_right);
+  calibration_ = calibration_from_raw(K_left, D_left, K_right, D_right, R, T, rig_.size);
+
+  Eigen::Matrix3d R_e;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) R_e(r, c) = R(r, c);
+  T_left_right_ = Pose::Identity();
+  T_left_right_.linear() = R_e.transpose();
+  T_left_right_.translation() = Eigen::Vector3d(rig_.baseline_m, 0, 0);
+
+  rays_left_ = ray_table(K_left, D_left, rig_.size);
+  rays_right_ = ray_table(K_right, D_right, rig_.size);
+  pixel_angle_left_ = 1.0 / K_left(0, 0);
+  pixel_angle_right_ = 1.0 / K_right(0, 0);
+}
+
+Pose Renderer::T_left_rect() const {
+  Pose T = Pose::Identity();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) T.linear()(r, c) = calibration_.R_left(c, r);  // RL^T
+  return T;
+}
+
+cv::Mat Renderer::render_camera(const Pose& T_world_cam, bool right_camera, double gain,
+                                std::uint64_t noise_seed, double noise_sigma) const {
+  const cv::Mat& rays = right_camera ? rays_right_ : rays_left_;
+  const double pixel_angle = right_camera ? pixel_angle_right_ : pixel_angle_left_;
+  const Eigen::Matrix3d R = T_world_cam.linear();
+  const Eigen::Vector3d o = T_world_cam.translation();
+  cv::Mat image(rays.size(), CV_32F);
+  cv::parallel_for_(cv::Range(0, rays.rows), [&](const cv::Range& range) {
+    for (int y = range.start; y < range.end; ++y) {
+      const auto* ray = rays.ptr<cv::Vec3f>(y);
+      auto* out = image.ptr<float>(y);
+      for (int x = 0; x < rays.cols; ++x) {
+        const Eigen::Vector3d d = R * Eigen::Vector3d(ray[x][0], ray[x][1], ray[x][2]);
+        Hit hit;
+        if (!intersect(scene_, o, d, hit)) {
+          out[x] = 0.0f;
+          continue;
+        }
+        const Eigen::Vector3d p = o + hit.t * d;
+        double u = 0, v = 0;
+        face_uv(p, hit.axis, u, v);
+        const double cos_incidence = std::max(0.25, std::abs(d.dot(hit.normal_towards_viewer)));
+        const double footprint = hit.t * pixel_angle / cos_incidence;
+        const Material& m = scene_.materials[static_cast<std::size_t>(hit.material)];
+        const double shade = 0.45 + 0.55 * std::max(0.0, hit.normal_towards_viewer.dot(scene_.light_dir));
+        out[x] = static_cast<float>(255.0 * gain * (0.06 + 0.88 * albedo(m, u, v, footprint) * shade));
+      }
+    }
+  });
+  if (noise_sigma > 0) {
+    // Shot-noise-like: the deviation grows with the square root of the signal.
+    cv::Mat noise(image.size(), CV_32F);
+    cv::RNG rng(noise_seed);
+    rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
+    cv::Mat scale;
+    cv::sqrt(cv::max(image, 1.0f) / 128.0f, scale);
+    image += noise.mul(scale) * noise_sigma;
+  }
+  cv::Mat out;
+  image.convertTo(out, CV_8U);  // rounds and saturates
+  return out;
+}
+
+void Renderer::render(const Pose& T_world_left, std::int64_t frame, cv::Mat& left,
+                      cv::Mat& right) const {
+  const double phase = static_cast<double>(seed_ % 1000);
+  const double gain =
+      1.0 + rig_.exposure_variation * std::sin(2 * kPi * static_cast<double>(frame) / 97.0 + phase);
+  const std::uint64_t base = seed_ * 0x9E3779B97F4A7C15ULL + static_cast<std::uint64_t>(frame) * 2;
+  left = render_camera(T_world_left, false, gain, base, rig_.noise_sigma);
+  right = render_camera(T_world_left * T_left_right_, true, gain * 1.01, base + 1, rig_.noise_sigma);
+}
+
+double Renderer::depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const {
+  std::vector<cv::Point2d> in{raw_pixel}, out;
+  cv::undistortPoints(in, out, cv::Mat(calibration_.K_left), calibration_.dist_left, cv::noArray(),
+                      cv::noArray(),
+                      cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 60, 1e-14));
+  const Eigen::Vector3d ray_cam = Eigen::Vector3d(out[0].x, out[0].y, 1.0).normalized();
+  Hit hit;
+  if (!intersect(scene_, T_world_left.translation(), T_world_left.linear() * ray_cam, hit)) {
+    return std::numeric_limits<double>::quiet_NaN();
+  }
+  return hit.t * ray_cam.z();
+}
+
+double Renderer::depth_rectified(const Pose& T_world_left, cv::Point2d pixel) const {
+  const cv::Matx34d& P = calibration_.P_left;
+  const Eigen::Vector3d ray_rect((pixel.x - P(0, 2)) / P(0, 0), (pixel.y - P(1, 2)) / P(1, 1), 1.0);
+  const Eigen::Vector3d ray_left = T_left_rect().linear() * ray_rect.normalized();
+  Hit hit;
+  if (!intersect(scene_, T_world_left.translation(), T_world_left.linear() * ray_left, hit)) {
+    return std::numeric_limits<double>::quiet_NaN();
+  }
+  return hit.t * ray_rect.normalized().z();
+}
+
+SyntheticSource::SyntheticSource(const SynthOptions& options)
+    : scenario_(make_scenario(options.scenario)),
+      renderer_(scenario_.scene, options.rig, options.seed),
+      frames_(options.frames > 0 ? options.frames : scenario_.default_frames) {}
+
+std::string SyntheticSource::describe() const {
+  return "synthetic:" + scenario_.name + " (" + scenario_.description + ", " +
+         std::to_string(frames_) + " frames)";
+}
+
+std::int64_t SyntheticSource::t_ns(int frame) const {
+  return std::llround(static_cast<double>(frame) * 1e9 / scenario_.fps);
+}
+
+Pose SyntheticSource::T_world_rect(int frame) const {
+  const double s = frames_ > 1 ? static_cast<double>(frame) / (frames_ - 1) : 0.0;
+  return scenario_.T_world_left(s) * renderer_.T_left_rect();
+}
+
+std::optional<StereoFrame> SyntheticSource::next() {
+  if (next_ >= frames_) return std::nullopt;
+  StereoFrame frame;
+  frame.index = next_;
+  frame.t_ns = t_ns(next_);
+  frame.t_ns_right = frame.t_ns;
+  const double s = frames_ > 1 ? static_cast<double>(next_) / (frames_ - 1) : 0.0;
+  renderer_.render(scenario_.T_world_left(s), next_, frame.left, frame.right);
+  ++next_;
+  return frame;
+}
+
+std::optional<Trajectory> SyntheticSource::groundtruth() const {
+  Trajectory gt;
+  gt.reserve(static_cast<std::size_t>(frames_));
+  for (int i = 0; i < frames_; ++i) gt.push_back({t_ns(i), T_world_rect(i)});
+  return gt;
+}
+
+void write_sequence(SyntheticSource& source, const std::string& out_dir,
+                    const std::function<void(int, int)>& progress) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::create_directories(fs::path(out_dir) / "left", ec);
+  if (!ec) fs::create_directories(fs::path(out_dir) / "right", ec);
+  if (ec) throw SourceError(out_dir + ": cannot create the sequence folders: " + ec.message());
+
+  source.rewind();
+  const int total = static_cast<int>(source.size());
+  std::ofstream times(fs::path(out_dir) / "times.txt", std::ios::trunc);
+  if (!times) throw SourceError(out_dir + "/times.txt: cannot open for writing");
+  const std::vector<int> png = {cv::IMWRITE_PNG_COMPRESSION, 1};
+  int done = 0;
+  while (auto frame = source.next()) {
+    char name[32];
+    std::snprintf(name, sizeof name, "%06lld.png", static_cast<long long>(frame->index));
+    const fs::path left = fs::path(out_dir) / "left" / name;
+    const fs::path right = fs::path(out_dir) / "right" / name;
+    if (!cv::imwrite(left.string(), frame->left, png) || !cv::imwrite(right.string(), frame->right, png)) {
+      throw SourceError(left.string() + ": cannot write the image");
+    }
+    times << format_seconds(frame->t_ns) << '\n';
+    if (progress) progress(++done, total);
+  }
+  times.flush();
+  if (!times) throw SourceError(out_dir + "/times.txt: write failed");
+  save_stereo_calibration((fs::path(out_dir) / "stereoCalibration.yml").string(),
+                          source.calibration(), LengthUnit::mm);
+  save_trajectory((fs::path(out_dir) / "groundtruth.txt").string(), *source.groundtruth(),
+                  TrajectoryFormat::tum);
+  source.rewind();
+}
+
+}  // namespace vodom::synth

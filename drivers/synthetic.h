@@ -1,0 +1,138 @@
+// The synthetic stereo renderer: textured rooms and halls made of boxes, a
+// stereo rig with lens distortion and sensor noise, and the scenarios of
+// SPEC.md section 7, with exact ground truth and the true calibration.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <opencv2/core.hpp>
+
+#include "drivers/frame_source.h"
+
+namespace vodom::synth {
+
+struct Material {
+  std::uint32_t seed = 1;
+  float base = 0.5f;      // mean albedo
+  float contrast = 0.8f;  // 0: bare surface
+  float tile_m = 0.09f;   // size of the finest pattern element
+};
+
+// An axis-aligned box. Faces in the order -x +x -y +y -z +z.
+struct Box {
+  Eigen::Vector3d min, max;
+  std::array<int, 6> material{};
+};
+
+// World frame: y points down (the floor has the largest y), like the camera frame.
+struct Scene {
+  Box room;                 // seen from inside
+  std::vector<Box> solids;  // seen from outside
+  std::vector<Material> materials;
+  // Direction towards the light (from above: negative y).
+  Eigen::Vector3d light_dir = Eigen::Vector3d(0.3, -0.9, 0.4).normalized();
+};
+
+struct RigOptions {
+  cv::Size size{1280, 1024};
+  double hfov_deg = 79.0;  // the thesis' 4.5 mm lenses on a 1/2" sensor
+  double baseline_m = 0.12;
+  bool distortion = true;
+  double noise_sigma = 1.0;  // grey levels, at mid-grey
+  double exposure_variation = 0.03;  // relative, slow
+};
+
+struct Scenario {
+  std::string name;
+  std::string description;
+  Scene scene;
+  int default_frames = 300;
+  double fps = 20.0;
+  // Pose of the raw left camera in the world at normalised time s in [0, 1].
+  std::function<Pose(double)> T_world_left;
+};
+
+const std::vector<std::string>& scenario_names();
+// Throws std::invalid_argument naming the known scenarios.
+Scenario make_scenario(const std::string& name);
+
+// A stereo rig and its images of a scene.
+class Renderer {
+ public:
+  Renderer(Scene scene, RigOptions rig, std::uint64_t seed);
+
+  const StereoCalibration& calibration() const { return calibration_; }
+  // Raw camera -> rectified camera (for ground truth of the rectified left camera).
+  Pose T_left_rect() const;
+  Pose T_left_right() const { return T_left_right_; }
+
+  // 8-bit grey raw images of the left and right cameras; `frame` seeds the noise.
+  void render(const Pose& T_world_left, std::int64_t frame, cv::Mat& left, cv::Mat& right) const;
+  // Noise-free render of one camera with its own ray table (tests, depth checks).
+  cv::Mat render_camera(const Pose& T_world_cam, bool right_camera, double gain,
+                        std::uint64_t noise_seed, double noise_sigma) const;
+  // Depth along z of the first surface seen through a raw pixel of the left camera.
+  double depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const;
+  // Depth (z of the rectified left camera) of the surface seen through a
+  // rectified left pixel; NaN where nothing is hit.
+  double depth_rectified(const Pose& T_world_left, cv::Point2d rectified_pixel) const;
+
+ private:
+  Scene scene_;
+  RigOptions rig_;
+  std::uint64_t seed_;
+  StereoCalibration calibration_;
+  Pose T_left_right_;
+  cv::Mat rays_left_, rays_right_;  // CV_32FC3 unit ray per raw pixel, camera frame
+  double pixel_angle_left_ = 0, pixel_angle_right_ = 0;
+};
+
+struct SynthOptions {
+  std::string scenario = "line";
+  RigOptions rig;
+  int frames = 0;  // 0: the scenario's default
+  std::uint64_t seed = 1;
+};
+
+// Renders frames on demand: the daemon's synthetic:SCENARIO source and the
+// generator behind `vodom synth`.
+class SyntheticSource : public FrameSource {
+ public:
+  explicit SyntheticSource(const SynthOptions& options);
+
+  std::optional<StereoFrame> next() override;
+  bool rewind() override {
+    next_ = 0;
+    return true;
+  }
+  const StereoCalibration& calibration() const override { return renderer_.calibration(); }
+  std::string describe() const override;
+  std::size_t size() const override { return static_cast<std::size_t>(frames_); }
+  double nominal_fps() const override { return scenario_.fps; }
+  std::optional<Trajectory> groundtruth() const override;
+
+  const Scenario& scenario() const { return scenario_; }
+  const Renderer& renderer() const { return renderer_; }
+  // Ground truth pose of the rectified left camera at frame i.
+  Pose T_world_rect(int frame) const;
+  std::int64_t t_ns(int frame) const;
+
+ private:
+  Scenario scenario_;
+  Renderer renderer_;
+  int frames_;
+  int next_ = 0;
+};
+
+// Writes a vodom sequence (SPEC.md section 6) to `out_dir`; `progress` is
+// called after each frame with (done, total). Throws SourceError on I/O failure.
+void write_sequence(SyntheticSource& source, const std::string& out_dir,
+                    const std::function<void(int, int)>& progress = {});
+
+}  // namespace vodom::synth

@@ -1,0 +1,40 @@
+# Shared by scripts/test, scripts/demo and friends: install what is missing
+# from Debian's packages, configure and build. Source it; do not run it.
+set -euo pipefail
+
+VODOM_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VODOM_BUILD="${VODOM_BUILD:-$VODOM_ROOT/build}"
+
+VODOM_PACKAGES=(
+  build-essential cmake pkg-config
+  libopencv-dev libeigen3-dev
+  libboost-dev libboost-program-options-dev
+  nlohmann-json3-dev
+  libgtest-dev
+)
+
+vodom_install_deps() {
+  local missing=()
+  for p in "${VODOM_PACKAGES[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  [ ${#missing[@]} -eq 0 ] && return 0
+  echo "==> installing Debian packages: ${missing[*]}"
+  local sudo=""
+  if [ "$(id -u)" -ne 0 ]; then
+    command -v sudo >/dev/null || { echo "error: need root (or sudo) to install: ${missing[*]}" >&2; exit 1; }
+    sudo=sudo
+  fi
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
+}
+
+vodom_build() {
+  local werror=OFF
+  [ "${CI:-}" = "true" ] && werror=ON
+  echo "==> configuring in $VODOM_BUILD"
+  cmake -S "$VODOM_ROOT" -B "$VODOM_BUILD" -DCMAKE_BUILD_TYPE="${CMAKE_BUILD_TYPE:-RelWithDebInfo}" \
+    -DVODOM_WERROR="${VODOM_WERROR:-$werror}" ${VODOM_CMAKE_ARGS:-} >/dev/null
+  echo "==> building (-j2)"
+  cmake --build "$VODOM_BUILD" -j2
+}

@@ -1,0 +1,31 @@
+# Tests: GoogleTest through CTest. Unit tests mirror the source folders;
+# sequence tests render their own reduced-size sequences.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+add_library(vodom_test_support STATIC support/test_support.cpp)
+target_include_directories(vodom_test_support PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(vodom_test_support PUBLIC vodom_drivers GTest::gtest PRIVATE vodom_warnings)
+target_compile_definitions(vodom_test_support PRIVATE
+  VODOM_SHARED_DATA_DEFAULT="${PROJECT_SOURCE_DIR}/../shared/data"
+  VODOM_BINARY_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}")
+
+function(vodom_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE vodom_test_support vodom_drivers GTest::gtest_main vodom_warnings)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+endfunction()
+
+vodom_test(test_core
+  core/test_calibration.cpp
+  core/test_features.cpp
+  core/test_metrics.cpp
+  core/test_motion.cpp
+  core/test_trajectory.cpp)
+vodom_test(test_drivers
+  drivers/test_recorded.cpp
+  drivers/test_synthetic.cpp)
+vodom_test(test_sequences sequences/test_seed_profile.cpp)
+vodom_test(test_cli cli/test_eval_cli.cpp)
+add_dependencies(test_cli vodom)
+target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)

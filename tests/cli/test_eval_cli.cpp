@@ -1,0 +1,90 @@
+// `vodom eval` and `vodom run` as a user calls them: the binary on real files.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "core/trajectory.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+TEST(EvalCli, GivesTheNumbersOfAnIndependentComputation) {
+  test::TempDir dir;
+  // Truth: 11 m along x at 1 m per second. Estimate: 3 % long, and a constant
+  // 5 cm offset in y from the second pose on.
+  Trajectory gt, est;
+  for (int i = 0; i <= 110; ++i) {
+    const std::int64_t t = i * 100'000'000LL;
+    gt.push_back({t, test::make_pose({0, 0, 0}, {0.1 * i, 0, 0})});
+    est.push_back({t, test::make_pose({0, 0, 0}, {0.103 * i, i > 0 ? 0.05 : 0.0, 0})});
+  }
+  save_trajectory((dir.path() / "gt.txt").string(), gt, TrajectoryFormat::tum);
+  save_trajectory((dir.path() / "est.txt").string(), est, TrajectoryFormat::tum);
+  std::string out;
+  const std::string cmd = test::binary("vodom").string() + " eval --groundtruth " + (dir.path() / "gt.txt").string() +
+                          " --trajectory " + (dir.path() / "est.txt").string() + " --json --lengths 2,5 --plot " +
+                          (dir.path() / "plot.png").string();
+  ASSERT_EQ(test::run_command(cmd, &out), 0) << out;
+  const auto j = nlohmann::json::parse(out);
+
+  // Independent figures.
+  const double end = std::hypot(0.103 * 110 - 11.0, 0.05);
+  EXPECT_NEAR(j["path_length_m"].get<double>(), 11.0, 1e-6);
+  EXPECT_NEAR(j["end_error_m"].get<double>(), end, 1e-6);
+  EXPECT_NEAR(j["end_error_pct"].get<double>(), 100 * end / 11.0, 1e-5);
+  EXPECT_NEAR(j["end_rotation_deg"].get<double>(), 0.0, 1e-9);
+  // Segment errors: over a segment of L metres not starting at pose 0 the
+  // error is 3 % exactly; segments starting at pose 0 also carry the 5 cm jump.
+  double sum = 0;
+  int count = 0;
+  for (double L : {2.0, 5.0}) {
+    const int frames = static_cast<int>(std::lround(L / 0.1));
+    for (int first = 0; first + frames <= 110; ++first) {
+      const double dy = first == 0 ? 0.05 : 0.0;
+      sum += 100.0 * std::hypot(0.003 * frames, dy) / L;
+      ++count;
+    }
+  }
+  EXPECT_NEAR(j["translation_error_pct"].get<double>(), sum / count, 1e-4);
+  EXPECT_EQ(j["segments"].size(), 2u);
+  EXPECT_EQ(j["unmatched"].get<int>(), 0);
+  EXPECT_GT(std::filesystem::file_size(dir.path() / "plot.png"), 1000u);
+}
+
+TEST(EvalCli, RejectsBadArguments) {
+  std::string out;
+  EXPECT_EQ(test::run_command(test::binary("vodom").string() + " eval --trajectory /nonexistent 2>&1", &out), 2) << out;
+  EXPECT_NE(out.find("exactly one of --groundtruth and --sequence"), std::string::npos) << out;
+  EXPECT_EQ(test::run_command(test::binary("vodom").string() +
+                                  " eval --groundtruth /nonexistent --trajectory /nonexistent 2>&1",
+                              &out),
+            1);
+  EXPECT_NE(out.find("/nonexistent: cannot open the file"), std::string::npos) << out;
+  EXPECT_EQ(test::run_command(test::binary("vodom").string() + " frobnicate 2>&1", &out), 2);
+}
+
+TEST(RunCli, SynthRunEvalChain) {
+  test::TempDir dir;
+  const std::string vodom = test::binary("vodom").string();
+  const std::string seq = (dir.path() / "seq").string();
+  std::string out;
+  ASSERT_EQ(test::run_command(vodom + " synth --scenario line --out " + seq + " --size 320x256 --frames 40 2>&1", &out), 0)
+      << out;
+  ASSERT_EQ(test::run_command(vodom + " run -q --sequence " + seq + " --trajectory " + seq + "/est.txt 2>&1", &out), 0)
+      << out;
+  EXPECT_NE(out.find("40 frames"), std::string::npos) << out;
+  EXPECT_NE(out.find("end-point error"), std::string::npos) << out;
+  ASSERT_EQ(test::run_command(vodom + " eval --sequence " + seq + " --trajectory " + seq + "/est.txt --json", &out), 0)
+      << out;
+  const auto j = nlohmann::json::parse(out);
+  EXPECT_EQ(j["poses"].get<int>(), 40);
+  EXPECT_LT(j["end_error_pct"].get<double>(), 20.0);
+  EXPECT_EQ(test::run_command(vodom + " run --sequence " + seq + " --profile turbo 2>&1", &out), 2);
+  EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
+}
+
+}  // namespace
+}  // namespace vodom

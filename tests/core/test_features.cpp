@@ -1,0 +1,131 @@
+// Detection, stereo matching and triangulation on rendered images with exact
+// depth from the renderer.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/features.h"
+#include "core/image.h"
+#include "drivers/synthetic.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+double percentile(std::vector<double> v, double q) {
+  std::sort(v.begin(), v.end());
+  return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1))];
+}
+
+struct RenderedPair {
+  std::unique_ptr<synth::SyntheticSource> source;
+  Pose T_world_left;
+  cv::Mat left, right;  // rectified
+};
+
+RenderedPair rendered_pair(const std::string& scenario, int frame, cv::Size size, double noise) {
+  synth::SynthOptions o = test::small_options(scenario, 100, size);
+  o.rig.noise_sigma = noise;
+  RenderedPair pair;
+  pair.source = std::make_unique<synth::SyntheticSource>(o);
+  const synth::Scenario& sc = pair.source->scenario();
+  pair.T_world_left = sc.T_world_left(frame / 99.0);
+  cv::Mat raw_left, raw_right;
+  pair.source->renderer().render(pair.T_world_left, frame, raw_left, raw_right);
+  const RectificationMaps maps = make_rectification_maps(pair.source->calibration(), size);
+  pair.left = rectify_left(maps, raw_left);
+  pair.right = rectify_right(maps, raw_right);
+  return pair;
+}
+
+TEST(StereoMatching, RecoversTrueDisparityToAFractionOfAPixel) {
+  const RenderedPair pair = rendered_pair("promenade", 10, {640, 512}, 0.0);
+  const StereoCalibration& c = pair.source->calibration();
+  const Params params = Params::seed();
+  const auto corners = detect(pair.left, {}, 600, 10.0, params.detect);
+  ASSERT_GT(corners.size(), 300u);
+  const FlowResult match = match_stereo(pair.left, pair.right, corners, params.stereo);
+  std::vector<double> errors, signed_errors, row_errors;
+  for (std::size_t i = 0; i < corners.size(); ++i) {
+    if (!match.ok[i]) continue;
+    const double z = pair.source->renderer().depth_rectified(pair.T_world_left, corners[i]);
+    ASSERT_TRUE(std::isfinite(z));
+    const double true_disparity = c.focal_px() * c.baseline_m() / z;
+    errors.push_back(std::abs((corners[i].x - match.points[i].x) - true_disparity));
+    signed_errors.push_back((corners[i].x - match.points[i].x) - true_disparity);
+    row_errors.push_back(std::abs(corners[i].y - match.points[i].y));
+  }
+  ASSERT_GT(errors.size(), corners.size() * 8 / 10);
+  // Most corners lie on rich texture; a few straddle depth edges.
+  std::printf("disparity error: median %.4f px, 80th %.4f px, signed median %.4f px, matched %zu of %zu\n",
+              percentile(errors, 0.5), percentile(errors, 0.8), percentile(signed_errors, 0.5), errors.size(),
+              corners.size());
+  EXPECT_LT(percentile(errors, 0.5), 0.1);
+  EXPECT_LT(percentile(errors, 0.8), 0.25);
+  EXPECT_LT(std::abs(percentile(signed_errors, 0.5)), 0.05);  // no systematic offset between the cameras
+  // Rectification makes rows agree: the renderer's rig has distortion and a
+  // rotated right camera, so this checks the maps as well.
+  EXPECT_LT(percentile(row_errors, 0.5), 0.05);
+}
+
+TEST(Triangulation, IsExactOnProjectedPoints) {
+  const StereoCalibration c = calibration_from_raw(
+      cv::Matx33d(700, 0, 320, 0, 700, 240, 0, 0, 1), cv::Mat::zeros(1, 5, CV_64F),
+      cv::Matx33d(705, 0, 318, 0, 703, 244, 0, 0, 1), cv::Mat::zeros(1, 5, CV_64F),
+      cv::Matx33d::eye(), cv::Vec3d(-0.15, 0, 0), {640, 480});
+  for (const Eigen::Vector3d& p : {Eigen::Vector3d(0.3, -0.2, 2.0), Eigen::Vector3d(-1, 0.5, 7.5),
+                                  Eigen::Vector3d(0, 0, 0.5)}) {
+    const cv::Vec3d l = c.P_left * cv::Vec4d(p.x(), p.y(), p.z(), 1.0);
+    const cv::Vec3d r = c.P_right * cv::Vec4d(p.x(), p.y(), p.z(), 1.0);
+    Eigen::Vector3d q;
+    // Pixels as floats, as the tracker gives them: a few micrometres of rounding.
+    ASSERT_TRUE(triangulate(c.Q, cv::Point2f(static_cast<float>(l[0] / l[2]), static_cast<float>(l[1] / l[2])),
+                            cv::Point2f(static_cast<float>(r[0] / r[2]), static_cast<float>(r[1] / r[2])), q));
+    EXPECT_LT((q - p).norm(), 1e-5 * p.z() * p.z());
+  }
+  Eigen::Vector3d q;
+  EXPECT_FALSE(triangulate(c.Q, {100, 100}, {100, 100}, q));  // zero disparity: at infinity
+  EXPECT_FALSE(triangulate(c.Q, {100, 100}, {110, 100}, q));  // negative disparity
+}
+
+TEST(Triangulation, AgreesWithTheRenderersTrueDepth) {
+  const RenderedPair pair = rendered_pair("promenade", 60, {640, 512}, 1.0);
+  const Params params = Params::seed();
+  const auto corners = detect(pair.left, {}, 600, 10.0, params.detect);
+  const FlowResult match = match_stereo(pair.left, pair.right, corners, params.stereo);
+  std::vector<double> relative, implied_disparity;
+  for (std::size_t i = 0; i < corners.size(); ++i) {
+    Eigen::Vector3d p;
+    if (!match.ok[i] || !triangulate(pair.source->calibration().Q, corners[i], match.points[i], p)) continue;
+    const double z = pair.source->renderer().depth_rectified(pair.T_world_left, corners[i]);
+    relative.push_back(std::abs(p.z() - z) / z);
+    const double fb = pair.source->calibration().focal_px() * pair.source->calibration().baseline_m();
+    implied_disparity.push_back(std::abs(fb / p.z() - fb / z));
+  }
+  ASSERT_GT(relative.size(), 200u);
+  // Depth error grows with z^2 (a tenth of a pixel is 2 % at 10 m in this
+  // rig), so the natural measure is the disparity the depth implies.
+  EXPECT_LT(percentile(implied_disparity, 0.5), 0.15);
+  EXPECT_LT(percentile(relative, 0.5), 0.03);
+}
+
+TEST(Detection, RespectsTheMaskAroundExistingFeatures) {
+  const RenderedPair pair = rendered_pair("static", 0, {320, 256}, 1.0);
+  const DetectParams params;
+  const auto first = detect(pair.left, {}, 200, 7.0, params);
+  ASSERT_GT(first.size(), 50u);
+  const auto more = detect(pair.left, first, 80, 15.0, params);
+  EXPECT_LE(more.size(), 80u);
+  for (const auto& p : more) {
+    for (const auto& q : first) EXPECT_GT(cv::norm(p - q), params.mask_radius_px - 1.0);
+  }
+}
+
+TEST(Detection, FindsNothingOnABlackFrame) {
+  const cv::Mat black = cv::Mat::zeros(256, 320, CV_8U);
+  EXPECT_TRUE(detect(black, {}, 100, 7.0, DetectParams{}).empty());
+}
+
+}  // namespace
+}  // namespace vodom

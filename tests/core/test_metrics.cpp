@@ -1,0 +1,102 @@
+// Evaluation metrics against values computed independently here.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+
+#include "core/metrics.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+// 101 poses along z, 0.1 m apart: a 10 m straight line.
+std::vector<Pose> straight_line() {
+  std::vector<Pose> poses;
+  for (int i = 0; i <= 100; ++i) poses.push_back(test::make_pose({0, 0, 0}, {0, 0, 0.1 * i}));
+  return poses;
+}
+
+TEST(Evaluate, ScaledLineGivesItsScaleErrorEverywhere) {
+  const std::vector<Pose> gt = straight_line();
+  std::vector<Pose> est;
+  for (const Pose& p : gt) est.push_back(test::make_pose({0, 0, 0}, 1.02 * p.translation()));
+  const Evaluation ev = evaluate(gt, est);
+  EXPECT_NEAR(ev.path_length_m, 10.0, 1e-9);
+  EXPECT_NEAR(ev.end_error_m, 0.2, 1e-9);
+  EXPECT_NEAR(ev.end_error_pct, 2.0, 1e-9);
+  EXPECT_NEAR(ev.end_rotation_deg, 0.0, 1e-9);
+  ASSERT_FALSE(ev.segments.empty());
+  for (const SegmentError& s : ev.segments) EXPECT_NEAR(s.translation_pct, 2.0, 1e-6) << s.length_m;
+  EXPECT_NEAR(ev.translation_error_pct, 2.0, 1e-6);
+  EXPECT_NEAR(ev.rotation_error_deg_per_m, 0.0, 1e-9);
+  // Best rigid fit of z' = 1.02 z to z is a shift; the rest is 0.02 (z - mean z).
+  double mean = 0, var = 0;
+  for (const Pose& p : gt) mean += p.translation().z() / gt.size();
+  for (const Pose& p : gt) var += std::pow(p.translation().z() - mean, 2) / gt.size();
+  EXPECT_NEAR(ev.ate_rmse_m, 0.02 * std::sqrt(var), 1e-9);
+  EXPECT_NEAR(ev.rpe_translation_rmse_m, 0.002, 1e-9);
+}
+
+TEST(Evaluate, YawDriftGivesItsRotationError) {
+  // The estimate turns 0.1 deg per frame about y while the truth goes straight.
+  const std::vector<Pose> gt = straight_line();
+  std::vector<Pose> est = {Pose::Identity()};
+  const Pose step_truth = test::make_pose({0, 0, 0}, {0, 0, 0.1});
+  const Pose turn = test::make_pose({0, 0.1 * M_PI / 180, 0}, {0, 0, 0});
+  for (int i = 1; i <= 100; ++i) est.push_back(est.back() * step_truth * turn);
+  const Evaluation ev = evaluate(gt, est, {5.0});
+  EXPECT_NEAR(ev.end_rotation_deg, 10.0, 1e-9);
+  EXPECT_NEAR(ev.rpe_rotation_rmse_deg, 0.1, 1e-9);
+  ASSERT_EQ(ev.segments.size(), 1u);
+  // Every 5 m segment spans 50 frames: 5 deg over 5 m.
+  EXPECT_NEAR(ev.segments[0].rotation_deg_per_m, 1.0, 1e-9);
+  // The end point of an arc: independent closed form of the composed steps.
+  Eigen::Vector3d p = Eigen::Vector3d::Zero();
+  double yaw = 0;
+  for (int i = 0; i < 100; ++i) {
+    p += Eigen::Vector3d(std::sin(yaw), 0, std::cos(yaw)) * 0.1;
+    yaw += 0.1 * M_PI / 180;
+  }
+  EXPECT_NEAR(ev.end_error_m, (p - Eigen::Vector3d(0, 0, 10)).norm(), 1e-9);
+}
+
+TEST(Evaluate, IsRelativeToTheFirstPoseOfEach) {
+  // The same motion seen from another world frame is no error at all.
+  const std::vector<Pose> gt = straight_line();
+  const Pose offset = test::make_pose({0.3, 1.0, -0.2}, {5, -2, 7});
+  std::vector<Pose> est;
+  for (const Pose& p : gt) est.push_back(offset * p);
+  const Evaluation ev = evaluate(gt, est);
+  EXPECT_LT(ev.end_error_m, 1e-9);
+  EXPECT_LT(ev.ate_rmse_m, 1e-9);
+  EXPECT_LT(ev.translation_error_pct, 1e-7);
+}
+
+TEST(SegmentLengths, FollowKittiOrAShorterLadder) {
+  EXPECT_EQ(default_segment_lengths(1000).front(), 100);
+  EXPECT_EQ(default_segment_lengths(1000).back(), 800);
+  const auto room = default_segment_lengths(20.0);
+  ASSERT_EQ(room.size(), 8u);
+  EXPECT_DOUBLE_EQ(room.front(), 2.0);
+  EXPECT_LE(room.back(), 0.8 * 20.0);
+  EXPECT_DOUBLE_EQ(default_segment_lengths(14.0).front(), 1.0);
+  EXPECT_DOUBLE_EQ(default_segment_lengths(60.0).front(), 5.0);
+  EXPECT_TRUE(default_segment_lengths(0.02).empty());
+}
+
+TEST(Associate, InterpolatesGroundTruthBetweenStamps) {
+  Trajectory gt = {{0, test::make_pose({0, 0, 0}, {0, 0, 0})},
+                   {100, test::make_pose({0, 0.2, 0}, {1, 0, 0})},
+                   {1000, test::make_pose({0, 0, 0}, {2, 0, 0})}};
+  Trajectory est = {{25, Pose::Identity()}, {100, Pose::Identity()}, {600, Pose::Identity()}, {2000, Pose::Identity()}};
+  const Association a = associate_by_time(gt, est, 200);
+  ASSERT_EQ(a.groundtruth.size(), 2u);  // 600 lies 500 from its neighbours; 2000 beyond the end
+  EXPECT_EQ(a.dropped, 2);
+  EXPECT_NEAR(a.groundtruth[0].translation().x(), 0.25, 1e-12);
+  EXPECT_NEAR(rotation_angle_deg(a.groundtruth[0].linear()), 0.05 * 180 / M_PI, 1e-9);
+  EXPECT_NEAR(a.groundtruth[1].translation().x(), 1.0, 1e-12);
+}
+
+}  // namespace
+}  // namespace vodom

@@ -1,0 +1,62 @@
+// Trajectory files and exact time stamps.
+#include <gtest/gtest.h>
+
+#include <fstream>
+
+#include "core/trajectory.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+TEST(Seconds, FormatAndParseAreExact) {
+  for (std::int64_t t : {0LL, 1LL, 999999999LL, 1000000000LL, 1403715273262142976LL, -1500000000LL}) {
+    std::int64_t back = 0;
+    ASSERT_TRUE(parse_seconds(format_seconds(t), back)) << t;
+    EXPECT_EQ(back, t);
+  }
+  std::int64_t t = 0;
+  EXPECT_TRUE(parse_seconds("1e-01", t));
+  EXPECT_EQ(t, 100000000);
+  EXPECT_TRUE(parse_seconds("12.5", t));
+  EXPECT_EQ(t, 12500000000);
+  EXPECT_FALSE(parse_seconds("abc", t));
+  EXPECT_FALSE(parse_seconds("1.2.3", t));
+  EXPECT_FALSE(parse_seconds("", t));
+}
+
+TEST(TrajectoryFile, RoundTripsInBothFormats) {
+  test::TempDir dir;
+  Trajectory t;
+  for (int i = 0; i < 20; ++i) {
+    t.push_back({1403715273262142976LL + i * 50'000'000LL,
+                 test::make_pose({0.01 * i, -0.02 * i, 0.03}, {0.1 * i, -0.05 * i, 1.0 + i})});
+  }
+  for (TrajectoryFormat f : {TrajectoryFormat::tum, TrajectoryFormat::kitti}) {
+    const std::string path = (dir.path() / "t.txt").string();
+    save_trajectory(path, t, f);
+    const Trajectory back = load_trajectory(path, f);
+    ASSERT_EQ(back.size(), t.size());
+    for (std::size_t i = 0; i < t.size(); ++i) {
+      EXPECT_LT((back[i].T.matrix() - t[i].T.matrix()).cwiseAbs().maxCoeff(), 1e-8);
+      EXPECT_EQ(back[i].t_ns, f == TrajectoryFormat::tum ? t[i].t_ns : static_cast<std::int64_t>(i));
+    }
+  }
+}
+
+TEST(TrajectoryFile, BadLinesNameFileAndLine) {
+  test::TempDir dir;
+  const std::string path = (dir.path() / "bad.txt").string();
+  std::ofstream(path) << "# comment\n0.0 0 0 0 0 0 0 1\n0.1 0 0 zero 0 0 0 1\n";
+  try {
+    load_trajectory(path, TrajectoryFormat::tum);
+    ADD_FAILURE() << "bad line accepted";
+  } catch (const TrajectoryError& e) {
+    EXPECT_NE(std::string(e.what()).find(path + ":3"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(load_trajectory((dir.path() / "none.txt").string(), TrajectoryFormat::tum), TrajectoryError);
+  EXPECT_THROW(parse_trajectory_format("csv"), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace vodom

@@ -1,0 +1,88 @@
+// The renderer: determinism, the written sequence, and geometry that agrees
+// with the calibration it writes.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "core/image.h"
+#include "drivers/recorded.h"
+#include "drivers/synthetic.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+TEST(Synthetic, EveryScenarioRendersDeterministically) {
+  for (const std::string& name : synth::scenario_names()) {
+    synth::SyntheticSource a(test::small_options(name, 5, {160, 128}));
+    synth::SyntheticSource b(test::small_options(name, 5, {160, 128}));
+    a.next();
+    b.next();
+    const auto fa = a.next(), fb = b.next();
+    ASSERT_TRUE(fa && fb) << name;
+    EXPECT_EQ(cv::norm(fa->left, fb->left, cv::NORM_INF), 0.0) << name;
+    EXPECT_EQ(fa->left.size(), cv::Size(160, 128));
+    EXPECT_EQ(fa->left.type(), CV_8UC1);
+    cv::Scalar mean, dev;
+    cv::meanStdDev(fa->left, mean, dev);
+    EXPECT_GT(mean[0], 20) << name;
+    EXPECT_LT(mean[0], 235) << name;
+  }
+  EXPECT_THROW(synth::make_scenario("nowhere"), std::invalid_argument);
+}
+
+TEST(Synthetic, NoiseDependsOnTheSeed) {
+  auto o = test::small_options("static", 3, {160, 128});
+  synth::SyntheticSource a(o);
+  o.seed = 8;
+  synth::SyntheticSource b(o);
+  const auto fa = a.next(), fb = b.next();
+  const double diff = cv::norm(fa->left, fb->left, cv::NORM_L1) / fa->left.total();
+  EXPECT_GT(diff, 0.3);  // sensor noise of about one grey level
+  EXPECT_LT(diff, 3.0);
+}
+
+TEST(Synthetic, RaysAgreeWithTheCalibrationsProjection) {
+  // A rendered world point projects, through the written K and distortion,
+  // onto the pixel whose ray hit it.
+  synth::SyntheticSource source(test::small_options("promenade", 10, {320, 256}));
+  const StereoCalibration& c = source.calibration();
+  const Pose T = source.scenario().T_world_left(0.0);
+  for (const cv::Point2d px : {cv::Point2d(5, 5), cv::Point2d(160, 128), cv::Point2d(310, 250)}) {
+    const double z = source.renderer().depth_at(T, px);
+    ASSERT_TRUE(std::isfinite(z));
+    std::vector<cv::Point2d> undist;
+    cv::undistortPoints(std::vector<cv::Point2d>{px}, undist, cv::Mat(c.K_left), c.dist_left, cv::noArray(),
+                        cv::noArray(), cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 60, 1e-14));
+    const cv::Point3d p(undist[0].x * z, undist[0].y * z, z);
+    std::vector<cv::Point2d> back;
+    cv::projectPoints(std::vector<cv::Point3d>{p}, cv::Vec3d(), cv::Vec3d(), cv::Mat(c.K_left), c.dist_left, back);
+    EXPECT_LT(cv::norm(back[0] - px), 1e-3);
+  }
+}
+
+TEST(Synthetic, WritesAReadableSequenceWithGroundTruth) {
+  test::TempDir dir;
+  synth::SyntheticSource source(test::small_options("line", 6, {160, 128}));
+  synth::write_sequence(source, dir.str());
+  auto seq = open_sequence(dir.str());
+  EXPECT_EQ(seq->size(), 6u);
+  ASSERT_TRUE(seq->groundtruth().has_value());
+  ASSERT_EQ(seq->groundtruth()->size(), 6u);
+  EXPECT_NEAR(seq->calibration().baseline_m(), 0.12, 1e-3);
+  EXPECT_EQ(seq->calibration().image_size, cv::Size(160, 128));
+  const auto frame = seq->next();
+  ASSERT_TRUE(frame.has_value());
+  source.rewind();
+  const auto original = source.next();
+  EXPECT_EQ(cv::norm(frame->left, original->left, cv::NORM_INF), 0.0);
+  // Ground truth is the rectified left camera: 20 m over the whole walk.
+  const Trajectory gt = *seq->groundtruth();
+  EXPECT_NEAR((gt.back().T.translation() - gt.front().T.translation()).norm(), 20.0, 0.1);
+  EXPECT_LT((gt.front().T.matrix() - source.T_world_rect(0).matrix()).cwiseAbs().maxCoeff(), 1e-8);
+}
+
+}  // namespace
+}  // namespace vodom

@@ -1,0 +1,73 @@
+// Implementation of the test helpers.
+#include "tests/support/test_support.h"
+
+#include <unistd.h>
+
+#include <Eigen/Geometry>
+#include <array>
+#include <cstdio>
+#include <cstdlib>
+#include <random>
+
+namespace vodom::test {
+namespace fs = std::filesystem;
+
+TempDir::TempDir() {
+  std::random_device rd;
+  for (int attempt = 0; attempt < 100; ++attempt) {
+    const fs::path p = fs::temp_directory_path() /
+                       ("vodom-test-" + std::to_string(getpid()) + "-" + std::to_string(rd()));
+    std::error_code ec;
+    if (fs::create_directory(p, ec)) {
+      path_ = p;
+      return;
+    }
+  }
+  throw std::runtime_error("cannot create a temporary folder");
+}
+
+TempDir::~TempDir() {
+  std::error_code ec;
+  fs::remove_all(path_, ec);
+}
+
+std::optional<fs::path> shared_data(const std::string& name) {
+  const char* env = std::getenv("VODOM_SHARED_DATA");
+  const fs::path root = env && *env ? fs::path(env) : fs::path(VODOM_SHARED_DATA_DEFAULT);
+  std::error_code ec;
+  if (fs::is_directory(root / name, ec)) return root / name;
+  return std::nullopt;
+}
+
+fs::path binary(const std::string& name) { return fs::path(VODOM_BINARY_DIR) / name; }
+
+int run_command(const std::string& command, std::string* output) {
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) return -1;
+  std::array<char, 4096> buffer{};
+  std::string out;
+  std::size_t n;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) out.append(buffer.data(), n);
+  const int status = pclose(pipe);
+  if (output) *output = out;
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+synth::SynthOptions small_options(const std::string& scenario, int frames, cv::Size size) {
+  synth::SynthOptions o;
+  o.scenario = scenario;
+  o.frames = frames;
+  o.rig.size = size;
+  o.seed = 7;
+  return o;
+}
+
+Pose make_pose(const Eigen::Vector3d& axis_angle, const Eigen::Vector3d& translation) {
+  Pose T = Pose::Identity();
+  const double angle = axis_angle.norm();
+  if (angle > 0) T.linear() = Eigen::AngleAxisd(angle, axis_angle / angle).toRotationMatrix();
+  T.translation() = translation;
+  return T;
+}
+
+}  // namespace vodom::test
