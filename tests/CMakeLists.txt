@@ -21,6 +21,7 @@ vodom_test(test_core
   core/test_features.cpp
   core/test_metrics.cpp
   core/test_motion.cpp
+  core/test_odometer.cpp
   core/test_trajectory.cpp)
 vodom_test(test_drivers
   drivers/test_recorded.cpp
