@@ -13,6 +13,11 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "core/calibrate.h"
+#include "core/image.h"
 #include "core/metrics.h"
 #include "core/odometer.h"
 #include "core/trajectory.h"
@@ -277,11 +282,140 @@ int cmd_eval(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Chessboard pairs of a folder: left/ and right/ with matching names, or
+// leftNN.* and rightNN.* side by side (as OpenCV's samples are).
+std::vector<std::pair<std::string, std::string>> chessboard_pairs(const std::string& dir) {
+  namespace fs = std::filesystem;
+  auto images = [](const fs::path& folder, const std::string& prefix) {
+    std::map<std::string, std::string> out;
+    std::error_code ec;
+    for (const auto& e : fs::directory_iterator(folder, ec)) {
+      if (!e.is_regular_file()) continue;
+      const std::string stem = e.path().stem().string();
+      std::string ext = e.path().extension().string();
+      for (auto& ch : ext) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+      if (ext != ".png" && ext != ".jpg" && ext != ".jpeg" && ext != ".pgm" && ext != ".bmp" && ext != ".tif" &&
+          ext != ".tiff") {
+        continue;
+      }
+      if (stem.rfind(prefix, 0) == 0) out[stem.substr(prefix.size())] = e.path().string();
+    }
+    return out;
+  };
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) throw SourceError(dir + ": folder not found");
+  const bool sub = fs::is_directory(fs::path(dir) / "left", ec) && fs::is_directory(fs::path(dir) / "right", ec);
+  const auto left = sub ? images(fs::path(dir) / "left", "") : images(dir, "left");
+  const auto right = sub ? images(fs::path(dir) / "right", "") : images(dir, "right");
+  std::vector<std::pair<std::string, std::string>> pairs;
+  for (const auto& [key, path] : left) {
+    const auto r = right.find(key);
+    if (r != right.end()) {
+      pairs.emplace_back(path, r->second);
+    } else {
+      std::cerr << "warning: " << path << " has no right image, skipped\n";
+    }
+  }
+  if (pairs.empty()) {
+    throw SourceError(dir + ": no image pairs (expected left/ and right/ with matching names, or leftNN / rightNN files)");
+  }
+  return pairs;
+}
+
+// The first used pair rectified side by side, with lines every 32 rows.
+void write_rectified_preview(const std::string& path, const StereoCalibration& c, const cv::Mat& left,
+                             const cv::Mat& right) {
+  const RectificationMaps maps = make_rectification_maps(c, left.size());
+  cv::Mat l = rectify_left(maps, to_grey8(left)), r = rectify_right(maps, to_grey8(right));
+  cv::Mat both;
+  cv::hconcat(l, r, both);
+  cv::cvtColor(both, both, cv::COLOR_GRAY2BGR);
+  for (int y = 16; y < both.rows; y += 32) cv::line(both, {0, y}, {both.cols - 1, y}, {0, 200, 0}, 1);
+  if (!cv::imwrite(path, both)) throw std::runtime_error(path + ": cannot write the preview");
+}
+
+int cmd_calibrate(const std::vector<std::string>& args) {
+  std::string images, board = "9x6", out, preview, units = "mm";
+  double square_mm = 0;
+  po::options_description o("vodom calibrate options");
+  o.add_options()("help,h", "this help")
+      ("images", po::value(&images)->required(), "folder of chessboard pairs (left/ right/, or leftNN/rightNN files)")
+      ("board", po::value(&board), "inner corners, columns x rows (default 9x6)")
+      ("square", po::value(&square_mm)->required(), "side of one square in millimetres")
+      ("out", po::value(&out)->required(), "stereoCalibration.yml to write")
+      ("units", po::value(&units), "lengths in the file: mm (default, as the thesis) or m")
+      ("preview", po::value(&preview), "write a PNG of a rectified pair with row lines");
+  parse(args, o, "vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml");
+  int cols = 0, rows = 0;
+  char x = 0;
+  if (std::sscanf(board.c_str(), "%d%c%d", &cols, &x, &rows) != 3 || x != 'x' || cols < 2 || rows < 2) {
+    throw UsageError("--board should be COLSxROWS inner corners, e.g. 9x6");
+  }
+  if (!(square_mm > 0)) throw UsageError("--square must be positive (millimetres)");
+  if (units != "mm" && units != "m") throw UsageError("--units should be mm or m");
+
+  const auto pairs = chessboard_pairs(images);
+  std::vector<ChessboardView> views;
+  cv::Size size;
+  int first_used = -1;
+  for (const auto& [lp, rp] : pairs) {
+    const cv::Mat l = cv::imread(lp, cv::IMREAD_UNCHANGED), r = cv::imread(rp, cv::IMREAD_UNCHANGED);
+    if (l.empty() || r.empty()) throw SourceError((l.empty() ? lp : rp) + ": cannot read the image");
+    if (size.area() == 0) size = l.size();
+    if (l.size() != size || r.size() != size) {
+      throw SourceError((l.size() != size ? lp : rp) + ": image size " + std::to_string(l.cols) + "x" +
+                        std::to_string(l.rows) + " differs from the first image's " + std::to_string(size.width) +
+                        "x" + std::to_string(size.height));
+    }
+    ChessboardView v;
+    v.name = std::filesystem::path(lp).filename().string();
+    if (auto c = find_chessboard(l, {cols, rows})) v.left = *c;
+    if (auto c = find_chessboard(r, {cols, rows})) v.right = *c;
+    const bool both = !v.left.empty() && !v.right.empty();
+    std::printf("%-28s board %s\n", v.name.c_str(),
+                both ? "found in both" : v.left.empty() && v.right.empty() ? "not found" :
+                v.left.empty() ? "not found in the left image" : "not found in the right image");
+    if (both && first_used < 0) first_used = static_cast<int>(views.size());
+    views.push_back(std::move(v));
+  }
+  if (first_used < 0) throw SourceError(images + ": the " + board + " board was not found in any pair");
+
+  CalibrateParams params;
+  params.inner = {cols, rows};
+  params.square_m = square_mm * 1e-3;
+  const CalibrateResult result = calibrate_stereo(views, size, params);
+  for (const std::string& m : result.messages) std::printf("%s\n", m.c_str());
+  if (!result.ok) throw SourceError(result.error);
+  std::printf("\nper-view reprojection error (px):\n");
+  for (const ViewError& v : result.views) {
+    if (v.left_px > 0 || v.right_px > 0) {
+      std::printf("  %-26s left %.3f  right %.3f%s\n", v.name.c_str(), v.left_px, v.right_px,
+                  v.excluded ? "  (excluded)" : "");
+    }
+  }
+  const StereoCalibration& c = result.calibration;
+  std::printf("\nviews used            %d of %zu\n", result.used_views, views.size());
+  std::printf("stereo RMS            %.3f px\n", result.rms_px);
+  std::printf("baseline              %.2f mm\n", 1e3 * cv::norm(*c.T));
+  std::printf("focal length          left %.1f px, right %.1f px\n", c.K_left(0, 0), c.K_right(0, 0));
+  std::printf("field of view         %.1f deg horizontal (rectified)\n", c.hfov_deg());
+  std::printf("rectified rows        mean |y_left - y_right| = %.3f px\n", result.rectified_row_error_px);
+  save_stereo_calibration(out, c, units == "mm" ? LengthUnit::mm : LengthUnit::m);
+  std::printf("written to %s (%s)\n", out.c_str(), units.c_str());
+  if (!preview.empty()) {
+    const auto& [lp, rp] = pairs[static_cast<std::size_t>(first_used)];
+    write_rectified_preview(preview, c, cv::imread(lp, cv::IMREAD_UNCHANGED), cv::imread(rp, cv::IMREAD_UNCHANGED));
+    std::printf("rectified preview written to %s\n", preview.c_str());
+  }
+  return 0;
+}
+
 void print_help() {
   std::cout << "vodom: stereo visual odometry for indoor laser scanners\n\n"
                "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
                "  vodom run   --sequence DIR [--profile seed] [--trajectory OUT] [--format tum|kitti]\n"
-               "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n\n"
+               "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
+               "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]\n\n"
                "'vodom COMMAND --help' lists a command's options.\n";
 }
 
@@ -298,7 +432,7 @@ int main(int argc, char** argv) {
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
   static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
-      {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}};
+      {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}, {"calibrate", cmd_calibrate}};
   const auto it = commands.find(command);
   if (it == commands.end()) {
     std::cerr << "vodom: unknown command '" << command << "'\n";

@@ -512,6 +512,74 @@ double Renderer::depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const
   return hit.t * ray_cam.z();
 }
 
+namespace {
+
+// Integral of the unit square wave (+1 on even cells, -1 on odd ones).
+double square_wave_integral(double u) {
+  const double f = u - 2.0 * std::floor(u / 2.0);
+  return f < 1.0 ? f : 2.0 - f;
+}
+
+// The square wave box-filtered over a width of w cells.
+double filtered_square_wave(double u, double w) {
+  w = std::max(w, 1e-4);
+  return (square_wave_integral(u + 0.5 * w) - square_wave_integral(u - 0.5 * w)) / w;
+}
+
+cv::Mat render_board_view(const cv::Mat& rays, double pixel_angle, const Pose& T_cam_board, cv::Size inner,
+                          double square, double noise_sigma, std::uint64_t noise_seed) {
+  const Eigen::Vector3d normal = T_cam_board.linear().col(2);
+  const Eigen::Vector3d origin = T_cam_board.translation();
+  const Pose T_board_cam = T_cam_board.inverse();
+  cv::Mat image(rays.size(), CV_32F);
+  cv::parallel_for_(cv::Range(0, rays.rows), [&](const cv::Range& range) {
+    for (int y = range.start; y < range.end; ++y) {
+      const auto* ray = rays.ptr<cv::Vec3f>(y);
+      auto* out = image.ptr<float>(y);
+      for (int x = 0; x < rays.cols; ++x) {
+        const Eigen::Vector3d d(ray[x][0], ray[x][1], ray[x][2]);
+        const double denom = normal.dot(d);
+        double value = 0.35 + 0.03 * std::sin(0.05 * x) * std::cos(0.04 * y);  // background
+        if (std::abs(denom) > 1e-9) {
+          const double t = normal.dot(origin) / denom;
+          if (t > 0) {
+            const Eigen::Vector3d p = T_board_cam * (t * d);
+            const double u = p.x() / square + 1.0, v = p.y() / square + 1.0;  // square indices
+            const double w = t * pixel_angle / std::max(0.2, std::abs(denom)) / square;
+            const bool on_squares = u >= 0 && v >= 0 && u <= inner.width + 1 && v <= inner.height + 1;
+            const bool on_margin = u >= -1 && v >= -1 && u <= inner.width + 2 && v <= inner.height + 2;
+            if (on_squares) {
+              value = 0.5 - 0.4 * filtered_square_wave(u, w) * filtered_square_wave(v, w);
+            } else if (on_margin) {
+              value = 0.9;
+            }
+          }
+        }
+        out[x] = static_cast<float>(255.0 * value);
+      }
+    }
+  });
+  if (noise_sigma > 0) {
+    cv::Mat noise(image.size(), CV_32F);
+    cv::RNG rng(noise_seed);
+    rng.fill(noise, cv::RNG::NORMAL, 0.0, noise_sigma);
+    image += noise;
+  }
+  cv::Mat out;
+  image.convertTo(out, CV_8U);
+  return out;
+}
+
+}  // namespace
+
+void Renderer::render_chessboard(const Pose& T_left_board, cv::Size inner, double square_m,
+                                 std::uint64_t noise_seed, cv::Mat& left, cv::Mat& right) const {
+  left = render_board_view(rays_left_, pixel_angle_left_, T_left_board, inner, square_m, rig_.noise_sigma,
+                           noise_seed);
+  right = render_board_view(rays_right_, pixel_angle_right_, T_left_right_.inverse() * T_left_board, inner,
+                            square_m, rig_.noise_sigma, noise_seed + 1);
+}
+
 double Renderer::depth_rectified(const Pose& T_world_left, cv::Point2d pixel) const {
   const cv::Matx34d& P = calibration_.P_left;
   const Eigen::Vector3d ray_rect((pixel.x - P(0, 2)) / P(0, 0), (pixel.y - P(1, 2)) / P(1, 1), 1.0);

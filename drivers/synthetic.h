@@ -77,6 +77,11 @@ class Renderer {
   // Noise-free render of one camera with its own ray table (tests, depth checks).
   cv::Mat render_camera(const Pose& T_world_cam, bool right_camera, double gain,
                         std::uint64_t noise_seed, double noise_sigma) const;
+  // A chessboard alone in front of the rig (for calibration): `inner` corners,
+  // squares of `square_m`, a white margin of one square, a grey background.
+  // Board frame: the plane z = 0, inner corner (c, r) at (c, r, 0) * square_m.
+  void render_chessboard(const Pose& T_left_board, cv::Size inner, double square_m, std::uint64_t noise_seed,
+                         cv::Mat& left, cv::Mat& right) const;
   // Depth along z of the first surface seen through a raw pixel of the left camera.
   double depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const;
   // Depth (z of the rectified left camera) of the surface seen through a

@@ -11,6 +11,7 @@ VODOM_PACKAGES=(
   libboost-dev libboost-program-options-dev
   nlohmann-json3-dev
   libgtest-dev
+  opencv-doc  # real chessboard pairs for the calibration tests
 )
 
 vodom_install_deps() {

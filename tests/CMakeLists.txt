@@ -17,6 +17,7 @@ function(vodom_test name)
 endfunction()
 
 vodom_test(test_core
+  core/test_calibrate.cpp
   core/test_calibration.cpp
   core/test_features.cpp
   core/test_metrics.cpp
@@ -27,6 +28,6 @@ vodom_test(test_drivers
   drivers/test_recorded.cpp
   drivers/test_synthetic.cpp)
 vodom_test(test_sequences sequences/test_seed_profile.cpp)
-vodom_test(test_cli cli/test_eval_cli.cpp)
+vodom_test(test_cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp)
 add_dependencies(test_cli vodom)
 target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)
