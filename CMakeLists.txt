@@ -42,6 +42,7 @@ find_package(Boost 1.74 REQUIRED COMPONENTS program_options)
 find_package(nlohmann_json 3.11 REQUIRED)
 
 add_subdirectory(core)
+add_subdirectory(proto)
 add_subdirectory(drivers)
 add_subdirectory(daemon)
 

@@ -85,6 +85,7 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
   ensure_maps(grey_left.size());
   const cv::Mat left = rectify_left(maps_, grey_left);
   const cv::Mat right = rectify_right(maps_, grey_right);
+  result.rectified_left = left;
 
   if (!started_ || prev_left_.empty() || prev_left_.size() != left.size()) {
     detect_all(left, right);

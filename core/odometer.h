@@ -45,6 +45,7 @@ struct OdometryResult {
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;
   std::vector<FeatureView> feature_views;
+  cv::Mat rectified_left;  // the image the features refer to (shared, do not modify)
 };
 
 class Odometer {

@@ -6,6 +6,19 @@ target_link_libraries(vodom_report
   PUBLIC vodom_core nlohmann_json::nlohmann_json opencv_imgcodecs
   PRIVATE vodom_warnings)
 
-add_executable(vodom vodom.cpp)
-target_link_libraries(vodom PRIVATE vodom_drivers vodom_report Boost::program_options vodom_warnings)
+add_executable(vodom vodom.cpp client.cpp)
+target_link_libraries(vodom PRIVATE vodom_drivers vodom_report Boost::program_options Boost::boost Threads::Threads vodom_warnings)
 install(TARGETS vodom RUNTIME DESTINATION bin)
+
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
+
+add_library(vodom_daemon STATIC config.cpp journal.cpp log.cpp pipeline.cpp server.cpp)
+target_link_libraries(vodom_daemon
+  PUBLIC vodom_core vodom_drivers vodom_proto Boost::boost Threads::Threads opencv_imgcodecs
+  PRIVATE vodom_warnings)
+
+add_executable(vodomd vodomd.cpp)
+target_compile_definitions(vodomd PRIVATE VODOM_VERSION="${PROJECT_VERSION}")
+target_link_libraries(vodomd PRIVATE vodom_daemon Boost::program_options PkgConfig::SYSTEMD vodom_warnings)
+install(TARGETS vodomd RUNTIME DESTINATION sbin)

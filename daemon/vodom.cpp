@@ -21,6 +21,7 @@
 #include "core/metrics.h"
 #include "core/odometer.h"
 #include "core/trajectory.h"
+#include "daemon/client.h"
 #include "daemon/report.h"
 #include "drivers/recorded.h"
 #include "drivers/synthetic.h"
@@ -415,7 +416,9 @@ void print_help() {
                "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
                "  vodom run   --sequence DIR [--profile seed] [--trajectory OUT] [--format tum|kitti]\n"
                "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
-               "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]\n\n"
+               "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]\n"
+               "  vodom pose | watch | snapshot [LABEL] | snapshots | reset | health | view --out F.jpg\n"
+               "        [--host H] [--port P] [--unix PATH] [--json]   (talk to a running vodomd)\n\n"
                "'vodom COMMAND --help' lists a command's options.\n";
 }
 
@@ -433,6 +436,7 @@ int main(int argc, char** argv) {
   const std::vector<std::string> args(argv + 2, argv + argc);
   static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
       {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}, {"calibrate", cmd_calibrate}};
+  if (is_client_command(command)) return client_command(command, args);
   const auto it = commands.find(command);
   if (it == commands.end()) {
     std::cerr << "vodom: unknown command '" << command << "'\n";

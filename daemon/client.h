@@ -1,0 +1,14 @@
+// The `vodom` client commands that talk to a running vodomd.
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace vodom {
+
+// pose | watch | snapshot | snapshots | reset | health | view, with their
+// arguments; returns the process exit code.
+int client_command(const std::string& command, const std::vector<std::string>& args);
+bool is_client_command(const std::string& command);
+
+}  // namespace vodom

@@ -1,0 +1,212 @@
+// Journal file handling with POSIX I/O (write, fsync, ftruncate): the
+// guarantees it needs are the kernel's, so no buffering layer sits between.
+#include "daemon/journal.h"
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <boost/crc.hpp>
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+
+namespace vodom {
+namespace {
+
+std::uint32_t crc32(const std::string& text) {
+  boost::crc_32_type crc;
+  crc.process_bytes(text.data(), text.size());
+  return crc.checksum();
+}
+
+nlohmann::json matrix_json(const Pose& T) {
+  nlohmann::json rows = nlohmann::json::array();
+  for (int r = 0; r < 4; ++r) {
+    nlohmann::json row = nlohmann::json::array();
+    for (int c = 0; c < 4; ++c) row.push_back(T.matrix()(r, c));
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+Pose matrix_from_json(const nlohmann::json& j) {
+  Pose T = Pose::Identity();
+  if (!j.is_array() || j.size() != 4) throw JournalError("matrix is not 4x4");
+  for (int r = 0; r < 4; ++r) {
+    if (!j[r].is_array() || j[r].size() != 4) throw JournalError("matrix is not 4x4");
+    for (int c = 0; c < 4; ++c) T.matrix()(r, c) = j[r][c].get<double>();
+  }
+  return T;
+}
+
+std::string errno_text() { return std::strerror(errno); }
+
+void sync_directory(const std::string& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) throw JournalError(dir + ": cannot open the directory to sync it: " + errno_text());
+  const int rc = ::fsync(fd);
+  ::close(fd);
+  if (rc != 0) throw JournalError(dir + ": fsync of the directory failed: " + errno_text());
+}
+
+}  // namespace
+
+nlohmann::json to_json(const Snapshot& s) {
+  return {{"seq", s.seq},         {"epoch", s.epoch},   {"scan", s.label},
+          {"wall_time", s.wall_time_s}, {"frame", s.frame}, {"state", s.state},
+          {"quality", s.quality}, {"T", matrix_json(s.T_origin_cam)}, {"T_scanner", matrix_json(s.T_scanner)}};
+}
+
+Snapshot snapshot_from_json(const nlohmann::json& j) {
+  Snapshot s;
+  try {
+    s.seq = j.at("seq").get<std::int64_t>();
+    s.epoch = j.at("epoch").get<std::int64_t>();
+    s.label = j.at("scan").get<std::string>();
+    s.wall_time_s = j.at("wall_time").get<double>();
+    s.frame = j.at("frame").get<std::int64_t>();
+    s.state = j.at("state").get<std::string>();
+    s.quality = j.at("quality").get<double>();
+    s.T_origin_cam = matrix_from_json(j.at("T"));
+    s.T_scanner = matrix_from_json(j.at("T_scanner"));
+  } catch (const nlohmann::json::exception& e) {
+    throw JournalError(std::string("malformed record: ") + e.what());
+  }
+  return s;
+}
+
+Journal::Journal(const std::string& dir) {
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) throw JournalError(dir + ": cannot create the state directory: " + ec.message());
+  path_ = (std::filesystem::path(dir) / "snapshots.journal").string();
+  const bool existed = std::filesystem::exists(path_, ec);
+  fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0640);
+  if (fd_ < 0) throw JournalError(path_ + ": cannot open: " + errno_text());
+  if (!existed) {
+    if (::fsync(fd_) != 0) throw JournalError(path_ + ": fsync failed: " + errno_text());
+    sync_directory(dir);
+  }
+
+  // Recovery: read everything, keep the good prefix, cut a torn tail.
+  std::string content;
+  char buffer[65536];
+  for (;;) {
+    const ssize_t n = ::pread(fd_, buffer, sizeof buffer, static_cast<off_t>(content.size()));
+    if (n < 0) throw JournalError(path_ + ": read failed: " + errno_text());
+    if (n == 0) break;
+    content.append(buffer, static_cast<std::size_t>(n));
+  }
+  std::size_t good_end = 0, pos = 0;
+  int line_number = 0;
+  while (pos < content.size()) {
+    const std::size_t nl = content.find('\n', pos);
+    ++line_number;
+    const std::string where = path_ + ": record " + std::to_string(line_number);
+    if (nl == std::string::npos) {
+      report_.push_back(where + " is torn (" + std::to_string(content.size() - pos) +
+                        " bytes without an end): cut off; it had not been acknowledged");
+      break;
+    }
+    const std::string line = content.substr(pos, nl - pos);
+    const std::size_t space = line.find(' ');
+    bool ok = false;
+    if (space == 8) {
+      unsigned long crc = 0;
+      char* end = nullptr;
+      crc = std::strtoul(line.substr(0, 8).c_str(), &end, 16);
+      const std::string body = line.substr(9);
+      if (end && *end == '\0' && crc == crc32(body)) {
+        try {
+          records_.push_back(snapshot_from_json(nlohmann::json::parse(body)));
+          ok = true;
+        } catch (const std::exception&) {
+          ok = false;
+        }
+      }
+    }
+    if (!ok) {
+      // A bad record in the middle cannot come from a torn write: keep what
+      // follows, but say so loudly.
+      report_.push_back(where + " fails its checksum: skipped");
+    } else if (records_.size() > 1 && records_.back().seq <= records_[records_.size() - 2].seq) {
+      report_.push_back(where + " has a sequence number that does not increase: skipped");
+      records_.pop_back();
+    }
+    pos = nl + 1;
+    good_end = pos;
+  }
+  if (good_end < content.size()) {
+    if (::ftruncate(fd_, static_cast<off_t>(good_end)) != 0 || ::fsync(fd_) != 0) {
+      throw JournalError(path_ + ": cannot cut the torn record: " + errno_text());
+    }
+  }
+  if (::lseek(fd_, 0, SEEK_END) < 0) throw JournalError(path_ + ": seek failed: " + errno_text());
+}
+
+Journal::~Journal() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+Snapshot Journal::append(Snapshot snapshot) {
+  std::lock_guard lock(mutex_);
+  snapshot.seq = records_.empty() ? 1 : records_.back().seq + 1;
+  const std::string body = to_json(snapshot).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+  char crc[16];
+  std::snprintf(crc, sizeof crc, "%08x ", crc32(body));
+  const std::string record = crc + body + "\n";
+  std::size_t written = 0;
+  while (written < record.size()) {
+    const ssize_t n = ::write(fd_, record.data() + written, record.size() - written);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      // Leave no half record behind for the next append.
+      const off_t end = ::lseek(fd_, 0, SEEK_CUR);
+      if (end >= 0) (void)::ftruncate(fd_, end - static_cast<off_t>(written));
+      throw JournalError(path_ + ": write failed: " + errno_text());
+    }
+    written += static_cast<std::size_t>(n);
+  }
+  if (::fdatasync(fd_) != 0) throw JournalError(path_ + ": fsync failed: " + errno_text());
+  records_.push_back(snapshot);
+  return snapshot;
+}
+
+std::vector<Snapshot> Journal::since(std::int64_t seq) const {
+  std::lock_guard lock(mutex_);
+  std::vector<Snapshot> out;
+  for (const Snapshot& s : records_)
+    if (s.seq > seq) out.push_back(s);
+  return out;
+}
+
+std::int64_t Journal::last_seq() const {
+  std::lock_guard lock(mutex_);
+  return records_.empty() ? 0 : records_.back().seq;
+}
+
+std::int64_t Journal::last_epoch() const {
+  std::lock_guard lock(mutex_);
+  return records_.empty() ? 0 : records_.back().epoch;
+}
+
+std::string scanner_pose_text(const std::vector<Snapshot>& snapshots, bool millimetres) {
+  std::string out;
+  char line[256];
+  for (const Snapshot& s : snapshots) {
+    std::snprintf(line, sizeof line, "Scan: %lld\n", static_cast<long long>(s.seq));
+    out += line;
+    const Eigen::Matrix4d& m = s.T_scanner.matrix();
+    const double scale = millimetres ? 1000.0 : 1.0;
+    for (int r = 0; r < 4; ++r) {
+      std::snprintf(line, sizeof line, "%.15g %.15g %.15g %.15g\n", m(r, 0), m(r, 1), m(r, 2),
+                    r < 3 ? m(r, 3) * scale : m(r, 3));
+      out += line;
+    }
+  }
+  return out;
+}
+
+}  // namespace vodom

@@ -1,0 +1,253 @@
+// Capture and odometry threads of vodomd.
+#include "daemon/pipeline.h"
+
+#include <algorithm>
+#include <chrono>
+#include <ctime>
+
+#include "daemon/log.h"
+
+namespace vodom {
+
+std::int64_t monotonic_ns() {
+  timespec ts{};
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
+}
+
+std::int64_t wall_ns() {
+  timespec ts{};
+  clock_gettime(CLOCK_REALTIME, &ts);
+  return static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
+}
+
+const char* to_string(PublicState state) {
+  switch (state) {
+    case PublicState::initializing: return "initializing";
+    case PublicState::tracking: return "tracking";
+    case PublicState::lost: return "lost";
+    case PublicState::no_camera: return "no_camera";
+  }
+  return "unknown";
+}
+
+Pipeline::Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment,
+                   PipelineOptions options, std::int64_t first_epoch)
+    : source_(std::move(source)),
+      description_(source_->describe()),
+      alignment_(alignment),
+      options_(options),
+      odometer_(source_->calibration(), std::move(params)),
+      epoch_(first_epoch) {
+  latest_.epoch = epoch_;
+  latest_.T_scanner = alignment_.T_scanner_odometer * alignment_.T_odometer_scanner;
+  latencies_ms_.reserve(256);
+}
+
+Pipeline::~Pipeline() { stop(); }
+
+void Pipeline::start() {
+  if (running_.exchange(true)) return;
+  capture_heartbeat_ns_ = worker_heartbeat_ns_ = monotonic_ns();
+  capture_thread_ = std::thread([this] { capture_loop(); });
+  worker_thread_ = std::thread([this] { worker_loop(); });
+}
+
+void Pipeline::stop() {
+  if (!running_.exchange(false)) return;
+  queue_cv_.notify_all();
+  if (worker_thread_.joinable()) worker_thread_.join();
+  // A capture blocked inside the source (a hung device) cannot be
+  // interrupted from here; after a grace period the process exits around it.
+  for (int i = 0; i < 200 && !capture_done_; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  if (capture_thread_.joinable()) {
+    if (capture_done_) {
+      capture_thread_.join();
+    } else {
+      log::warning("the capture thread is blocked in the source; leaving it behind");
+      capture_thread_.detach();
+    }
+  }
+}
+
+void Pipeline::note_error(const std::string& message) {
+  log::warning(message);
+  std::lock_guard lock(stats_mutex_);
+  errors_.push_back(message);
+  while (errors_.size() > 20) errors_.pop_front();
+}
+
+void Pipeline::capture_loop() {
+  std::int64_t pace_source0 = 0, pace_clock0 = 0;
+  bool pacing = false;
+  while (running_) {
+    capture_heartbeat_ns_ = monotonic_ns();
+    std::optional<StereoFrame> frame;
+    try {
+      frame = source_->next();
+    } catch (const std::exception& e) {
+      note_error(std::string("source: ") + e.what());
+      frame.reset();
+    }
+    for (const std::string& w : source_->take_warnings()) note_error("source: " + w);
+    if (!frame) {
+      if (options_.loop && source_->rewind()) {
+        pacing = false;
+        continue;
+      }
+      {
+        std::lock_guard lock(stats_mutex_);
+        stats_.source_ended = true;
+      }
+      // Alive, with nothing more to read.
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      continue;
+    }
+    if (options_.realtime) {
+      if (!pacing) {
+        pace_source0 = frame->t_ns;
+        pace_clock0 = monotonic_ns();
+        pacing = true;
+      }
+      const std::int64_t due = pace_clock0 + (frame->t_ns - pace_source0);
+      while (running_ && monotonic_ns() < due) {
+        capture_heartbeat_ns_ = monotonic_ns();
+        std::this_thread::sleep_for(std::chrono::nanoseconds(std::min<std::int64_t>(due - monotonic_ns(), 50'000'000)));
+      }
+    }
+    Captured c{std::move(*frame), monotonic_ns(), wall_ns()};
+    {
+      std::lock_guard lock(stats_mutex_);
+      ++stats_.frames_captured;
+      stats_.skew_ms = 1e-6 * static_cast<double>(c.frame.t_ns_right - c.frame.t_ns);
+      if (last_capture_ns_ > 0) {
+        const double dt = 1e-9 * static_cast<double>(c.t_monotonic_ns - last_capture_ns_);
+        if (dt > 0) stats_.capture_fps = stats_.capture_fps == 0 ? 1 / dt : 0.9 * stats_.capture_fps + 0.1 / dt;
+      }
+      last_capture_ns_ = c.t_monotonic_ns;
+    }
+    std::unique_lock lock(queue_mutex_);
+    if (options_.live) {
+      while (queue_.size() >= kQueueCapacity) {
+        queue_.pop_front();
+        std::lock_guard s(stats_mutex_);
+        ++stats_.frames_dropped;
+      }
+    } else {
+      while (running_ && queue_.size() >= kQueueCapacity) {
+        queue_cv_.wait_for(lock, std::chrono::milliseconds(100));
+        capture_heartbeat_ns_ = monotonic_ns();
+      }
+    }
+    queue_.push_back(std::move(c));
+    lock.unlock();
+    queue_cv_.notify_all();
+  }
+  capture_done_ = true;
+}
+
+void Pipeline::worker_loop() {
+  while (running_) {
+    worker_heartbeat_ns_ = monotonic_ns();
+    std::optional<Captured> c;
+    {
+      std::unique_lock lock(queue_mutex_);
+      queue_cv_.wait_for(lock, std::chrono::milliseconds(100), [this] { return !queue_.empty() || !running_; });
+      if (!queue_.empty()) {
+        c = std::move(queue_.front());
+        queue_.pop_front();
+      }
+    }
+    queue_cv_.notify_all();
+    if (!c) continue;
+    OdometryResult result;
+    std::int64_t epoch;
+    {
+      std::lock_guard lock(odometer_mutex_);
+      try {
+        result = odometer_.process(c->frame);
+      } catch (const std::exception& e) {
+        note_error(std::string("odometer: ") + e.what());
+        continue;
+      }
+      epoch = epoch_;
+    }
+    const std::int64_t done = monotonic_ns();
+    Latest l;
+    l.has_frame = true;
+    l.frame = result.index;
+    l.t_source_ns = result.t_ns;
+    l.t_monotonic_ns = c->t_monotonic_ns;
+    l.t_wall_ns = c->t_wall_ns;
+    l.state = result.state == TrackingState::tracking ? PublicState::tracking
+              : result.state == TrackingState::lost   ? PublicState::lost
+                                                      : PublicState::initializing;
+    l.epoch = epoch;
+    l.T_origin_cam = result.T_origin_cam;
+    l.T_scanner = alignment_.T_scanner_odometer * result.T_origin_cam * alignment_.T_odometer_scanner;
+    l.features = result.features;
+    l.tracked = result.tracked;
+    l.inliers = result.inliers;
+    l.quality = result.quality;
+    l.latency_ms = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
+    l.feature_views = std::move(result.feature_views);
+    l.image = result.rectified_left;
+    {
+      std::lock_guard lock(slot_mutex_);
+      if (l.epoch == latest_.epoch || latest_.epoch < l.epoch) latest_ = std::move(l);
+    }
+    std::lock_guard lock(stats_mutex_);
+    ++stats_.frames_processed;
+    if (last_processed_ns_ > 0) {
+      const double dt = 1e-9 * static_cast<double>(done - last_processed_ns_);
+      if (dt > 0) stats_.pipeline_fps = stats_.pipeline_fps == 0 ? 1 / dt : 0.9 * stats_.pipeline_fps + 0.1 / dt;
+    }
+    last_processed_ns_ = done;
+    const double latency = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
+    if (latencies_ms_.size() < 256) {
+      latencies_ms_.push_back(latency);
+    } else {
+      latencies_ms_[latency_next_] = latency;
+      latency_next_ = (latency_next_ + 1) % latencies_ms_.size();
+    }
+  }
+}
+
+Latest Pipeline::latest() const {
+  std::lock_guard lock(slot_mutex_);
+  return latest_;
+}
+
+PipelineStats Pipeline::stats() const {
+  std::lock_guard lock(stats_mutex_);
+  PipelineStats s = stats_;
+  if (last_capture_ns_ > 0) s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - last_capture_ns_);
+  std::vector<double> sorted = latencies_ms_;
+  std::sort(sorted.begin(), sorted.end());
+  if (!sorted.empty()) {
+    s.latency_p50_ms = sorted[sorted.size() / 2];
+    s.latency_p99_ms = sorted[std::min(sorted.size() - 1, sorted.size() * 99 / 100)];
+  }
+  return s;
+}
+
+std::int64_t Pipeline::reset() {
+  std::lock_guard lock(odometer_mutex_);
+  odometer_.reset_origin();
+  std::lock_guard slot(slot_mutex_);
+  ++epoch_;
+  latest_.epoch = epoch_;
+  latest_.T_origin_cam = Pose::Identity();
+  latest_.T_scanner = alignment_.T_scanner_odometer * alignment_.T_odometer_scanner;
+  return epoch_;
+}
+
+double Pipeline::capture_idle_s() const { return 1e-9 * static_cast<double>(monotonic_ns() - capture_heartbeat_ns_); }
+double Pipeline::worker_idle_s() const { return 1e-9 * static_cast<double>(monotonic_ns() - worker_heartbeat_ns_); }
+
+std::vector<std::string> Pipeline::recent_errors() const {
+  std::lock_guard lock(stats_mutex_);
+  return {errors_.begin(), errors_.end()};
+}
+
+}  // namespace vodom

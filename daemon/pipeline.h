@@ -1,0 +1,119 @@
+// The daemon's data path: one capture thread reading the source, one
+// odometry worker, and the small synchronised "latest pose" slot the server
+// reads. The worker never waits on a client; readers copy the slot and go.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "core/calibration.h"
+#include "core/odometer.h"
+#include "drivers/frame_source.h"
+
+namespace vodom {
+
+// The state a client sees; "no_camera" when no frame arrives at all.
+enum class PublicState { initializing, tracking, lost, no_camera };
+const char* to_string(PublicState state);
+
+struct Latest {
+  bool has_frame = false;
+  std::int64_t frame = -1;
+  std::int64_t t_source_ns = 0;     // the source's own stamp
+  std::int64_t t_monotonic_ns = 0;  // CLOCK_MONOTONIC at capture
+  std::int64_t t_wall_ns = 0;       // CLOCK_REALTIME at capture
+  PublicState state = PublicState::initializing;
+  std::int64_t epoch = 0;
+  Pose T_origin_cam = Pose::Identity();
+  Pose T_scanner = Pose::Identity();
+  int features = 0, tracked = 0, inliers = 0;
+  double quality = 0;
+  double latency_ms = 0;  // capture to result
+  std::vector<FeatureView> feature_views;
+  cv::Mat image;  // rectified left
+};
+
+struct PipelineStats {
+  double capture_fps = 0, pipeline_fps = 0;
+  std::int64_t frames_captured = 0, frames_processed = 0, frames_dropped = 0;
+  double last_frame_age_s = -1;  // -1: no frame yet
+  double skew_ms = 0;
+  double latency_p50_ms = 0, latency_p99_ms = 0;
+  bool source_ended = false;
+};
+
+struct PipelineOptions {
+  bool loop = false;
+  bool realtime = false;
+  bool live = false;  // a camera: drop the oldest frame when the worker lags
+};
+
+class Pipeline {
+ public:
+  Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment, PipelineOptions options,
+           std::int64_t first_epoch);
+  ~Pipeline();
+
+  void start();
+  void stop();
+
+  Latest latest() const;
+  PipelineStats stats() const;
+  // The current pose becomes the origin; returns the new epoch. Blocks at
+  // most one frame's processing: call it off the network thread.
+  std::int64_t reset();
+  std::string source_description() const { return description_; }
+  // Seconds since each thread last showed it is alive and moving.
+  double capture_idle_s() const;
+  double worker_idle_s() const;
+  std::vector<std::string> recent_errors() const;
+
+ private:
+  struct Captured {
+    StereoFrame frame;
+    std::int64_t t_monotonic_ns, t_wall_ns;
+  };
+  void capture_loop();
+  void worker_loop();
+  void note_error(const std::string& message);
+
+  std::unique_ptr<FrameSource> source_;
+  std::string description_;
+  StereoAlignment alignment_;
+  PipelineOptions options_;
+  Odometer odometer_;
+  std::mutex odometer_mutex_;  // process() vs reset()
+
+  mutable std::mutex slot_mutex_;
+  Latest latest_;
+  std::int64_t epoch_;
+
+  std::mutex queue_mutex_;
+  std::condition_variable queue_cv_;
+  std::deque<Captured> queue_;
+  static constexpr std::size_t kQueueCapacity = 2;
+
+  mutable std::mutex stats_mutex_;
+  PipelineStats stats_;
+  std::vector<double> latencies_ms_;  // ring of recent values
+  std::size_t latency_next_ = 0;
+  std::deque<std::string> errors_;
+  std::int64_t last_capture_ns_ = 0, last_processed_ns_ = 0;
+
+  std::atomic<std::int64_t> capture_heartbeat_ns_{0}, worker_heartbeat_ns_{0};
+  std::atomic<bool> running_{false};
+  std::atomic<bool> capture_done_{false};
+  std::thread capture_thread_, worker_thread_;
+};
+
+std::int64_t monotonic_ns();
+std::int64_t wall_ns();
+
+}  // namespace vodom

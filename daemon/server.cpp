@@ -1,0 +1,517 @@
+// Sessions and request handling. A session reads newline-terminated requests
+// (bounded), answers each with one line, and keeps a bounded output queue: a
+// client that stops reading is dropped instead of holding the daemon back.
+#include "daemon/server.h"
+
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <Eigen/Geometry>
+#include <deque>
+#include <filesystem>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "daemon/log.h"
+#include "proto/protocol.h"
+
+namespace vodom {
+namespace asio = boost::asio;
+using json = nlohmann::ordered_json;
+
+class SessionBase : public std::enable_shared_from_this<SessionBase> {
+ public:
+  SessionBase(Server& server, bool trusted)
+      : server_(server), trusted_(trusted), idle_(server.io()), watch_timer_(server.io()),
+        in_(server.config().max_line_bytes + 1) {}
+  virtual ~SessionBase() = default;
+  virtual void start() = 0;
+  virtual void close() = 0;
+
+  // Queues one reply line; drops the client when its backlog is too large.
+  void send(const std::string& line) {
+    if (closed_) return;
+    if (queued_bytes_ + line.size() > server_.config().max_output_bytes) {
+      log::warning(peer_ + ": not reading its replies; dropped");
+      close();
+      return;
+    }
+    queued_bytes_ += line.size();
+    out_.push_back(line);
+    if (out_.size() == 1) write_next();
+  }
+  void send(const json& reply) { send(proto::to_line(reply)); }
+
+  void set_watch(bool enable, double rate_hz) {
+    watching_ = enable;
+    watch_period_ = std::chrono::microseconds(static_cast<std::int64_t>(1e6 / rate_hz));
+    watch_timer_.cancel();
+    if (enable) {
+      arm_watch();
+    } else {
+      touch();
+    }
+  }
+
+  bool trusted() const { return trusted_; }
+  bool v6() const { return v6_; }
+  const unsigned char* address() const { return address_; }
+  const std::string& peer() const { return peer_; }
+
+ protected:
+  virtual void write_next() = 0;
+
+  void arm_watch() {
+    watch_timer_.expires_after(watch_period_);
+    watch_timer_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
+      if (ec || self->closed_ || !self->watching_) return;
+      self->send(proto::ok_reply("pose", nullptr, self->server_.pose_fields()));
+      self->arm_watch();
+    });
+  }
+
+  void touch() {
+    if (watching_) return;
+    idle_.expires_after(std::chrono::milliseconds(static_cast<std::int64_t>(1e3 * server_.config().idle_timeout_s)));
+    idle_.async_wait([weak = weak_from_this()](const boost::system::error_code& ec) {
+      auto self = weak.lock();
+      if (ec || !self || self->watching_) return;
+      self->send(proto::error_reply({"idle_timeout", "no request for too long; closing", nullptr}));
+      self->closing_after_write_ = true;
+      if (self->out_.empty()) self->close();
+    });
+  }
+
+  Server& server_;
+  bool trusted_;
+  bool v6_ = false;
+  unsigned char address_[16] = {};
+  std::string peer_ = "client";
+  asio::steady_timer idle_, watch_timer_;
+  std::chrono::microseconds watch_period_{100000};
+  bool watching_ = false;
+  std::deque<std::string> out_;
+  std::size_t queued_bytes_ = 0;
+  bool closed_ = false;
+  bool closing_after_write_ = false;
+  asio::streambuf in_;
+};
+
+namespace {
+
+template <typename Protocol>
+class Session : public SessionBase {
+ public:
+  Session(Server& server, typename Protocol::socket socket, bool trusted)
+      : SessionBase(server, trusted), socket_(std::move(socket)) {
+    if constexpr (std::is_same_v<Protocol, asio::ip::tcp>) {
+      boost::system::error_code ec;
+      const auto endpoint = socket_.remote_endpoint(ec);
+      if (!ec) {
+        const auto a = endpoint.address();
+        v6_ = a.is_v6();
+        if (a.is_v6() && a.to_v6().is_v4_mapped()) {
+          v6_ = false;
+          const auto b = a.to_v6().to_v4().to_bytes();
+          std::copy(b.begin(), b.end(), address_);
+        } else if (a.is_v6()) {
+          const auto b = a.to_v6().to_bytes();
+          std::copy(b.begin(), b.end(), address_);
+        } else {
+          const auto b = a.to_v4().to_bytes();
+          std::copy(b.begin(), b.end(), address_);
+        }
+        peer_ = a.to_string() + ":" + std::to_string(endpoint.port());
+      }
+      socket_.set_option(asio::ip::tcp::no_delay(true), ec);
+    } else {
+      peer_ = "unix socket client";
+    }
+  }
+
+  void start() override {
+    touch();
+    read_next();
+  }
+
+  void close() override {
+    if (closed_) return;
+    closed_ = true;
+    boost::system::error_code ec;
+    idle_.cancel();
+    watch_timer_.cancel();
+    socket_.shutdown(Protocol::socket::shutdown_both, ec);
+    socket_.close(ec);
+    server_.leave(shared_from_this());
+  }
+
+ private:
+  void read_next() {
+    asio::async_read_until(socket_, in_, '\n', [self = std::static_pointer_cast<Session>(shared_from_this())](
+                                                  const boost::system::error_code& ec, std::size_t n) {
+      if (self->closed_) return;
+      if (ec == asio::error::not_found) {
+        self->send(proto::error_reply({"line_too_long",
+                                       "request line longer than " +
+                                           std::to_string(self->server_.config().max_line_bytes) + " bytes; closing",
+                                       nullptr}));
+        self->closing_after_write_ = true;
+        return;
+      }
+      if (ec) {
+        self->close();
+        return;
+      }
+      std::string line(asio::buffers_begin(self->in_.data()), asio::buffers_begin(self->in_.data()) + static_cast<std::ptrdiff_t>(n) - 1);
+      self->in_.consume(n);
+      self->touch();
+      self->server_.handle(self, line);
+      if (!self->closing_after_write_) self->read_next();
+    });
+  }
+
+  void write_next() override {
+    asio::async_write(socket_, asio::buffer(out_.front()),
+                      [self = std::static_pointer_cast<Session>(shared_from_this())](const boost::system::error_code& ec,
+                                                                                      std::size_t) {
+                        if (self->closed_) return;
+                        if (ec) {
+                          self->close();
+                          return;
+                        }
+                        self->queued_bytes_ -= self->out_.front().size();
+                        self->out_.pop_front();
+                        if (!self->out_.empty()) {
+                          self->write_next();
+                        } else if (self->closing_after_write_) {
+                          self->close();
+                        }
+                      });
+  }
+
+  typename Protocol::socket socket_;
+};
+
+json matrix_json(const Pose& T) {
+  json rows = json::array();
+  for (int r = 0; r < 4; ++r) {
+    json row = json::array();
+    for (int c = 0; c < 4; ++c) row.push_back(T.matrix()(r, c));
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+double seconds_of(std::int64_t ns) { return 1e-9 * static_cast<double>(ns); }
+
+// Base64 of a byte buffer. Written here because Boost offers it only in
+// implementation namespaces (beast::detail) or archive iterators that need
+// padding handled by hand anyway.
+std::string base64(const std::vector<unsigned char>& data) {
+  static const char* table = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  out.reserve((data.size() + 2) / 3 * 4);
+  for (std::size_t i = 0; i < data.size(); i += 3) {
+    const std::uint32_t b = (static_cast<std::uint32_t>(data[i]) << 16) |
+                            (i + 1 < data.size() ? static_cast<std::uint32_t>(data[i + 1]) << 8 : 0u) |
+                            (i + 2 < data.size() ? static_cast<std::uint32_t>(data[i + 2]) : 0u);
+    out += table[(b >> 18) & 63];
+    out += table[(b >> 12) & 63];
+    out += i + 1 < data.size() ? table[(b >> 6) & 63] : '=';
+    out += i + 2 < data.size() ? table[b & 63] : '=';
+  }
+  return out;
+}
+
+std::pair<std::string, int> split_host_port(const std::string& text) {
+  const auto colon = text.rfind(':');
+  if (colon == std::string::npos) throw std::runtime_error("listen address '" + text + "' needs a port (HOST:PORT)");
+  std::string host = text.substr(0, colon);
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+  int port = 0;
+  try {
+    port = std::stoi(text.substr(colon + 1));
+  } catch (const std::exception&) {
+    port = -1;
+  }
+  if (port < 0 || port > 65535) throw std::runtime_error("listen address '" + text + "' has a bad port");
+  return {host, port};
+}
+
+}  // namespace
+
+Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal, std::string version)
+    : io_(io), config_(config), pipeline_(pipeline), journal_(journal), version_(std::move(version)),
+      started_ns_(monotonic_ns()) {
+  for (const std::string& a : config_.allow) allow_.push_back(parse_cidr(a));
+}
+
+Server::~Server() {
+  stop();
+  pool_.join();
+}
+
+void Server::listen() {
+  for (const std::string& address : config_.listen) {
+    const auto [host, port] = split_host_port(address);
+    boost::system::error_code ec;
+    const auto ip = asio::ip::make_address(host, ec);
+    if (ec) throw std::runtime_error("listen address '" + address + "': '" + host + "' is not an IP address");
+    auto acceptor = std::make_shared<asio::ip::tcp::acceptor>(io_);
+    const asio::ip::tcp::endpoint endpoint(ip, static_cast<unsigned short>(port));
+    acceptor->open(endpoint.protocol(), ec);
+    if (!ec) acceptor->set_option(asio::ip::tcp::acceptor::reuse_address(true), ec);
+    if (!ec) acceptor->bind(endpoint, ec);
+    if (!ec) acceptor->listen(asio::socket_base::max_listen_connections, ec);
+    if (ec) throw std::runtime_error("cannot listen on " + address + ": " + ec.message());
+    tcp_acceptors_.push_back(acceptor);
+    accept<asio::ip::tcp>(acceptor, false);
+    log::info("listening on " + address);
+  }
+  if (!config_.unix_socket.empty()) {
+    std::error_code fec;
+    std::filesystem::create_directories(std::filesystem::path(config_.unix_socket).parent_path(), fec);
+    ::unlink(config_.unix_socket.c_str());  // a stale socket from a previous run
+    boost::system::error_code ec;
+    unix_acceptor_ = std::make_shared<asio::local::stream_protocol::acceptor>(io_);
+    const asio::local::stream_protocol::endpoint endpoint(config_.unix_socket);
+    unix_acceptor_->open(endpoint.protocol(), ec);
+    if (!ec) unix_acceptor_->bind(endpoint, ec);
+    if (!ec) unix_acceptor_->listen(asio::socket_base::max_listen_connections, ec);
+    if (ec) throw std::runtime_error("cannot listen on " + config_.unix_socket + ": " + ec.message());
+    ::chmod(config_.unix_socket.c_str(), 0660);
+    accept<asio::local::stream_protocol>(unix_acceptor_, true);
+    log::info("listening on " + config_.unix_socket);
+  }
+}
+
+template <typename Protocol>
+void Server::accept(std::shared_ptr<typename Protocol::acceptor> acceptor, bool trusted) {
+  acceptor->async_accept([this, acceptor, trusted](const boost::system::error_code& ec, typename Protocol::socket socket) {
+    if (stopped_) return;
+    if (!ec) {
+      admit(std::make_shared<Session<Protocol>>(*this, std::move(socket), trusted));
+    } else if (ec != asio::error::operation_aborted) {
+      log::warning(std::string("accept failed: ") + ec.message());
+    }
+    if (acceptor->is_open()) accept<Protocol>(acceptor, trusted);
+  });
+}
+
+void Server::admit(const std::shared_ptr<SessionBase>& session) {
+  sessions_.insert(session);
+  session->start();
+  if (static_cast<int>(sessions_.size()) > config_.max_clients) {
+    session->send(proto::error_reply({"busy", "too many clients (" + std::to_string(config_.max_clients) + "); try later", nullptr}));
+    // Give the line a moment to leave, then close.
+    auto timer = std::make_shared<asio::steady_timer>(io_, std::chrono::milliseconds(50));
+    timer->async_wait([session, timer](const boost::system::error_code&) { session->close(); });
+    return;
+  }
+  session->send(proto::banner(version_));
+}
+
+void Server::leave(const std::shared_ptr<SessionBase>& session) { sessions_.erase(session); }
+
+void Server::stop() {
+  if (stopped_) return;
+  stopped_ = true;
+  boost::system::error_code ec;
+  for (auto& a : tcp_acceptors_) a->close(ec);
+  if (unix_acceptor_) {
+    unix_acceptor_->close(ec);
+    ::unlink(config_.unix_socket.c_str());
+  }
+  const auto all = sessions_;
+  for (const auto& s : all) s->close();
+}
+
+bool Server::allowed(const SessionBase& session) const {
+  if (session.trusted()) return true;
+  for (const Cidr& net : allow_)
+    if (cidr_contains(net, session.address(), session.v6())) return true;
+  return false;
+}
+
+json Server::pose_fields() const {
+  const Latest l = pipeline_.latest();
+  const PipelineStats st = pipeline_.stats();
+  const bool no_camera = !l.has_frame || (st.last_frame_age_s > config_.stall_timeout_s && !st.source_ended);
+  const Eigen::Quaterniond q(l.T_scanner.linear());
+  const Eigen::Vector3d p = l.T_scanner.translation();
+  json j = {{"frame", l.frame},
+            {"state", no_camera && !l.has_frame ? "no_camera" : to_string(l.state)},
+            {"epoch", l.epoch},
+            {"t_source", seconds_of(l.t_source_ns)},
+            {"t_monotonic", seconds_of(l.t_monotonic_ns)},
+            {"t_wall", seconds_of(l.t_wall_ns)},
+            {"age_ms", l.has_frame ? 1e-6 * static_cast<double>(monotonic_ns() - l.t_monotonic_ns) : -1.0},
+            {"T", matrix_json(l.T_origin_cam)},
+            {"T_scanner", matrix_json(l.T_scanner)},
+            {"position", {p.x(), p.y(), p.z()}},
+            {"quaternion", {{"w", q.w()}, {"x", q.x()}, {"y", q.y()}, {"z", q.z()}}},
+            {"features", l.features},
+            {"tracked", l.tracked},
+            {"inliers", l.inliers},
+            {"quality", l.quality}};
+  if (no_camera && l.has_frame) j["state"] = "no_camera";
+  return j;
+}
+
+json Server::health_fields() const {
+  const PipelineStats st = pipeline_.stats();
+  const Latest l = pipeline_.latest();
+  json camera = {{"device", pipeline_.source_description()},
+                 {"serial", nullptr},
+                 {"fps", st.capture_fps},
+                 {"dropped", st.frames_dropped},
+                 {"last_frame_age_ms", st.last_frame_age_s < 0 ? -1.0 : 1e3 * st.last_frame_age_s}};
+  json left = camera, right = camera;
+  left["name"] = "left";
+  right["name"] = "right";
+  return {{"cameras", {left, right}},
+          {"sync_skew_ms", st.skew_ms},
+          {"pipeline", {{"fps", st.pipeline_fps},
+                        {"latency_ms", {{"p50", st.latency_p50_ms}, {"p99", st.latency_p99_ms}}},
+                        {"frames_captured", st.frames_captured},
+                        {"frames_processed", st.frames_processed},
+                        {"source_ended", st.source_ended}}},
+          {"features", l.features},
+          {"state", pose_fields()["state"]},
+          {"uptime_s", 1e-9 * static_cast<double>(monotonic_ns() - started_ns_)},
+          {"version", version_},
+          {"clients", sessions_.size()},
+          {"snapshots", journal_.last_seq()},
+          {"errors", pipeline_.recent_errors()}};
+}
+
+json Server::view_fields(const json& id) const {
+  const Latest l = pipeline_.latest();
+  if (l.image.empty()) return proto::error_reply({"no_image", "no frame has been processed yet", id});
+  cv::Mat canvas;
+  cv::cvtColor(l.image, canvas, cv::COLOR_GRAY2BGR);
+  // The thesis' overlay: green near to red far, a white ring beyond range.
+  const double far_m = 9.0;
+  for (const FeatureView& f : l.feature_views) {
+    const cv::Point p(cvRound(f.pixel.x), cvRound(f.pixel.y));
+    if (f.depth_m > far_m) {
+      cv::circle(canvas, p, 4, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
+      continue;
+    }
+    const double a = std::clamp(f.depth_m / far_m, 0.0, 1.0);
+    cv::circle(canvas, p, 3, cv::Scalar(0, 255 * (1 - a), 255 * a), cv::FILLED, cv::LINE_AA);
+  }
+  std::vector<unsigned char> jpeg;
+  for (int attempt = 0; attempt < 6; ++attempt) {
+    cv::imencode(".jpg", canvas, jpeg, {cv::IMWRITE_JPEG_QUALITY, 80});
+    if (jpeg.size() * 4 / 3 + 4 <= config_.view_max_bytes) break;
+    cv::resize(canvas, canvas, cv::Size(), 0.5, 0.5, cv::INTER_AREA);
+  }
+  if (jpeg.size() * 4 / 3 + 4 > config_.view_max_bytes) {
+    return proto::error_reply({"too_large", "the image does not fit view_max_bytes", id});
+  }
+  return proto::ok_reply("view", id, {{"frame", l.frame}, {"width", canvas.cols}, {"height", canvas.rows},
+                                      {"features", l.feature_views.size()}, {"format", "jpeg"},
+                                      {"data", base64(jpeg)}});
+}
+
+void Server::handle(const std::shared_ptr<SessionBase>& session, const std::string& line) {
+  const proto::ParseResult parsed = proto::parse_request(line);
+  if (const auto* e = std::get_if<proto::Error>(&parsed)) {
+    session->send(proto::error_reply(*e));
+    return;
+  }
+  const proto::Request& r = std::get<proto::Request>(parsed);
+  if (proto::is_control(r.command)) {
+    if (!allowed(*session)) {
+      session->send(proto::error_reply({"forbidden", std::string(proto::to_string(r.command)) + " is not allowed from " +
+                                                         session->peer() + " (see 'allow' in the config)",
+                                        r.id}));
+      return;
+    }
+    if (!config_.token.empty() && r.token != config_.token) {
+      session->send(proto::error_reply({"forbidden", "this command needs the configured token", r.id}));
+      return;
+    }
+  }
+  // Work that may block (disk, encoding) runs on the pool; the reply comes back here.
+  auto later = [this, session](std::function<json()> work) {
+    asio::post(pool_, [this, session, work = std::move(work)] {
+      json reply = work();
+      asio::post(io_, [session, reply = std::move(reply)] { session->send(reply); });
+    });
+  };
+  switch (r.command) {
+    case proto::Command::pose:
+      session->send(proto::ok_reply("pose", r.id, pose_fields()));
+      break;
+    case proto::Command::health:
+      session->send(proto::ok_reply("health", r.id, health_fields()));
+      break;
+    case proto::Command::version:
+      session->send(proto::ok_reply("version", r.id, {{"release", version_},
+                                                      {"protocol", {{"major", proto::kProtocolMajor}, {"minor", proto::kProtocolMinor}}}}));
+      break;
+    case proto::Command::help: {
+      json commands = json::array();
+      for (const auto& [name, text] : proto::command_help()) commands.push_back({{"cmd", name}, {"help", text}});
+      session->send(proto::ok_reply("help", r.id, {{"commands", commands}}));
+      break;
+    }
+    case proto::Command::watch:
+      session->set_watch(r.enable, r.rate_hz);
+      session->send(proto::ok_reply("watch", r.id, {{"enable", r.enable}, {"rate", r.rate_hz}}));
+      break;
+    case proto::Command::snapshots: {
+      const auto list = journal_.since(r.since.value_or(0));
+      if (r.format == "text") {
+        session->send(proto::ok_reply("snapshots", r.id, {{"format", "text"}, {"units", config_.snapshot_units},
+                                                          {"text", scanner_pose_text(list, config_.snapshot_units == "mm")}}));
+      } else {
+        json items = json::array();
+        for (const Snapshot& s : list) items.push_back(json(to_json(s)));
+        session->send(proto::ok_reply("snapshots", r.id, {{"snapshots", items}}));
+      }
+      break;
+    }
+    case proto::Command::snapshot: {
+      const Latest l = pipeline_.latest();
+      if (l.state != PublicState::tracking) {
+        session->send(proto::error_reply({"not_tracking", std::string("the odometer is ") + to_string(l.state) +
+                                                              "; no pose to store", r.id}));
+        break;
+      }
+      Snapshot s;
+      s.epoch = l.epoch;
+      s.label = r.label.value_or("");
+      s.wall_time_s = seconds_of(l.t_wall_ns);
+      s.frame = l.frame;
+      s.state = to_string(l.state);
+      s.quality = l.quality;
+      s.T_origin_cam = l.T_origin_cam;
+      s.T_scanner = l.T_scanner;
+      later([this, s, id = r.id]() -> json {
+        try {
+          const Snapshot stored = journal_.append(s);
+          return proto::ok_reply("snapshot", id, json(to_json(stored)));
+        } catch (const std::exception& e) {
+          log::error(e.what());
+          return proto::error_reply({"journal_failed", std::string("not stored: ") + e.what(), id});
+        }
+      });
+      break;
+    }
+    case proto::Command::reset:
+      later([this, id = r.id]() -> json {
+        const std::int64_t epoch = pipeline_.reset();
+        log::info("origin reset; epoch " + std::to_string(epoch));
+        return proto::ok_reply("reset", id, {{"epoch", epoch}});
+      });
+      break;
+    case proto::Command::view:
+      later([this, id = r.id]() -> json { return view_fields(id); });
+      break;
+  }
+}
+
+}  // namespace vodom

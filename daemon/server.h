@@ -1,0 +1,64 @@
+// The network side of vodomd: Boost.Asio acceptors (TCP and a Unix socket),
+// one session per client, the request handler. Everything network runs on
+// the io_context's one thread; snapshots, resets and image encoding run on a
+// small pool and post their replies back.
+#pragma once
+
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
+#include <boost/asio.hpp>
+#include <memory>
+#include <set>
+#include <string>
+
+#include "daemon/config.h"
+#include "daemon/journal.h"
+#include "daemon/pipeline.h"
+
+namespace vodom {
+
+class SessionBase;
+
+class Server {
+ public:
+  Server(boost::asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal,
+         std::string version);
+  ~Server();
+
+  // Binds every listen address and the Unix socket; throws std::runtime_error
+  // naming the address that failed.
+  void listen();
+  // Closes the acceptors and every session.
+  void stop();
+
+  std::size_t sessions() const { return sessions_.size(); }
+
+  // Used by sessions.
+  void handle(const std::shared_ptr<SessionBase>& session, const std::string& line);
+  void leave(const std::shared_ptr<SessionBase>& session);
+  nlohmann::ordered_json pose_fields() const;
+  const Config& config() const { return config_; }
+  boost::asio::io_context& io() { return io_; }
+
+ private:
+  template <typename Protocol>
+  void accept(std::shared_ptr<typename Protocol::acceptor> acceptor, bool trusted);
+  void admit(const std::shared_ptr<SessionBase>& session);
+  bool allowed(const SessionBase& session) const;
+  nlohmann::ordered_json health_fields() const;
+  nlohmann::ordered_json view_fields(const nlohmann::ordered_json& id) const;
+
+  boost::asio::io_context& io_;
+  Config config_;
+  Pipeline& pipeline_;
+  Journal& journal_;
+  std::string version_;
+  std::vector<Cidr> allow_;
+  boost::asio::thread_pool pool_{1};
+  std::vector<std::shared_ptr<boost::asio::ip::tcp::acceptor>> tcp_acceptors_;
+  std::shared_ptr<boost::asio::local::stream_protocol::acceptor> unix_acceptor_;
+  std::set<std::shared_ptr<SessionBase>> sessions_;
+  std::int64_t started_ns_;
+  bool stopped_ = false;
+};
+
+}  // namespace vodom

@@ -1,0 +1,191 @@
+// vodomd: the odometer service (SPEC.md sections 1, 5, 7). Opens the source,
+// starts the capture and odometry threads, serves the API, tells systemd how
+// it is doing (READY, WATCHDOG while both threads make progress, STATUS,
+// STOPPING) and stops cleanly on SIGTERM.
+#include <systemd/sd-daemon.h>
+
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
+#include <boost/asio.hpp>
+#include <boost/program_options.hpp>
+#include <iostream>
+
+#include "core/calibration.h"
+#include "daemon/config.h"
+#include "daemon/journal.h"
+#include "daemon/log.h"
+#include "daemon/pipeline.h"
+#include "daemon/server.h"
+#include "drivers/recorded.h"
+#include "drivers/synthetic.h"
+
+#ifndef VODOM_VERSION
+#define VODOM_VERSION "unknown"
+#endif
+
+namespace po = boost::program_options;
+namespace asio = boost::asio;
+
+namespace vodom {
+namespace {
+
+std::unique_ptr<FrameSource> open_source(const Config& config) {
+  if (config.source == "v4l2") {
+    throw SourceError("source v4l2: camera capture is not available in this build; use a sequence folder or "
+                      "synthetic:SCENARIO");
+  }
+  const std::string prefix = "synthetic:";
+  if (config.source.rfind(prefix, 0) == 0) {
+    synth::SynthOptions o;
+    o.scenario = config.source.substr(prefix.size());
+    int w = 0, h = 0;
+    if (std::sscanf(config.synthetic_size.c_str(), "%dx%d", &w, &h) != 2 || w < 16 || h < 16) {
+      throw ConfigError("key 'synthetic_size': expected WIDTHxHEIGHT, got '" + config.synthetic_size + "'");
+    }
+    o.rig.size = {w, h};
+    try {
+      return std::make_unique<synth::SyntheticSource>(o);
+    } catch (const std::invalid_argument& e) {
+      throw ConfigError(std::string("source: ") + e.what());
+    }
+  }
+  return open_sequence(config.source);
+}
+
+void notify(const std::string& text) { sd_notify(0, text.c_str()); }
+
+int run(int argc, char** argv) {
+  std::string config_path, source, listen, state_dir, unix_socket;
+  bool loop = false, realtime = false, print_config = false;
+  std::vector<std::string> sets;
+  po::options_description o("vodomd options");
+  o.add_options()("help,h", "this help")
+      ("config", po::value(&config_path), "config file (key = value)")
+      ("source", po::value(&source), "v4l2 | sequence folder | synthetic:SCENARIO")
+      ("listen", po::value(&listen), "TCP address(es), HOST:PORT[,HOST:PORT]")
+      ("unix-socket", po::value(&unix_socket), "Unix socket path ('' for none)")
+      ("state-dir", po::value(&state_dir), "where snapshots are kept")
+      ("loop", po::bool_switch(&loop), "replays start over at their end")
+      ("realtime", po::bool_switch(&realtime), "replays are paced at their own frame rate")
+      ("set", po::value(&sets)->composing(), "KEY=VALUE: any config key")
+      ("print-config", po::bool_switch(&print_config), "print the documented config keys and exit");
+  po::variables_map vm;
+  try {
+    po::store(po::parse_command_line(argc, argv, o), vm);
+    po::notify(vm);
+  } catch (const po::error& e) {
+    std::cerr << "vodomd: " << e.what() << "\n" << o << "\n";
+    return 2;
+  }
+  if (vm.count("help")) {
+    std::cout << "vodomd --config FILE | [--source SPEC] [--listen ADDR:PORT] [--state-dir DIR]\n" << o << "\n";
+    return 0;
+  }
+  if (print_config) {
+    std::cout << config_reference();
+    return 0;
+  }
+
+  Config config;
+  try {
+    if (!config_path.empty()) config = load_config(config_path);
+    if (vm.count("source")) config.source = source;
+    if (vm.count("listen")) set_config_value(config, "listen", listen);
+    if (vm.count("unix-socket")) config.unix_socket = unix_socket;
+    if (vm.count("state-dir")) config.state_dir = state_dir;
+    if (loop) config.loop = true;
+    if (realtime) config.realtime = true;
+    for (const std::string& kv : sets) {
+      const auto eq = kv.find('=');
+      if (eq == std::string::npos) throw ConfigError("--set expects KEY=VALUE, got '" + kv + "'");
+      set_config_value(config, kv.substr(0, eq), kv.substr(eq + 1));
+    }
+  } catch (const ConfigError& e) {
+    log::error(e.what());
+    return 2;
+  }
+
+  try {
+    Journal journal(config.state_dir);
+    for (const std::string& r : journal.recovery_report()) log::warning(r);
+    log::info(journal.path() + ": " + std::to_string(journal.last_seq()) + " snapshots");
+
+    StereoAlignment alignment;
+    if (!config.alignment.empty()) alignment = load_stereo_alignment(config.alignment);
+    const Params params = Params::from_profile(config.profile);
+    std::unique_ptr<FrameSource> src = open_source(config);
+    log::info("source: " + src->describe());
+    PipelineOptions options;
+    options.loop = config.loop;
+    options.realtime = config.realtime;
+    options.live = false;
+    Pipeline pipeline(std::move(src), params, alignment, options, journal.last_epoch() + 1);
+
+    asio::io_context io;
+    Server server(io, config, pipeline, journal, VODOM_VERSION);
+    server.listen();
+    pipeline.start();
+    notify("READY=1\nSTATUS=running: " + pipeline.source_description());
+
+    asio::signal_set signals(io, SIGTERM, SIGINT);
+    signals.async_wait([&](const boost::system::error_code& ec, int signal) {
+      if (ec) return;
+      log::info(std::string("stopping on ") + (signal == SIGTERM ? "SIGTERM" : "SIGINT"));
+      notify("STOPPING=1");
+      server.stop();
+      io.stop();
+    });
+
+    // Watchdog: only while both threads make progress; otherwise say why.
+    std::uint64_t watchdog_usec = 0;
+    const bool watchdog = sd_watchdog_enabled(0, &watchdog_usec) > 0 && watchdog_usec > 0;
+    const auto period = std::chrono::microseconds(watchdog ? watchdog_usec / 2 : 1'000'000);
+    asio::steady_timer tick(io);
+    std::string last_status;
+    std::function<void()> on_tick = [&] {
+      const double capture_idle = pipeline.capture_idle_s(), worker_idle = pipeline.worker_idle_s();
+      const bool healthy = capture_idle < config.stall_timeout_s && worker_idle < config.stall_timeout_s;
+      const PipelineStats st = pipeline.stats();
+      std::string status;
+      if (!healthy) {
+        status = capture_idle >= config.stall_timeout_s ? "stalled: no progress from the source for " +
+                                                              std::to_string(static_cast<int>(capture_idle)) + " s"
+                                                        : "stalled: the odometry worker is stuck";
+      } else if (st.source_ended) {
+        status = "idle: the source has ended";
+      } else {
+        const Latest l = pipeline.latest();
+        char text[160];
+        std::snprintf(text, sizeof text, "%s, %.1f fps, %d features, %zu clients", to_string(l.state),
+                      st.pipeline_fps, l.features, server.sessions());
+        status = text;
+      }
+      std::string message;
+      if (healthy && watchdog) message = "WATCHDOG=1\n";
+      if (status != last_status) {
+        message += "STATUS=" + status;
+        if (!healthy) log::error(status);
+        last_status = status;
+      }
+      if (!message.empty()) notify(message);
+      tick.expires_after(period);
+      tick.async_wait([&](const boost::system::error_code& ec) {
+        if (!ec) on_tick();
+      });
+    };
+    on_tick();
+
+    io.run();
+    pipeline.stop();
+    log::info("stopped");
+    return 0;
+  } catch (const std::exception& e) {
+    log::error(e.what());
+    notify(std::string("STATUS=failed: ") + e.what());
+    return 1;
+  }
+}
+
+}  // namespace
+}  // namespace vodom
+
+int main(int argc, char** argv) { return vodom::run(argc, argv); }

@@ -1,0 +1,61 @@
+// The wire format of vodomd (SPEC.md section 5): one JSON object per line
+// both ways. Parsing a line gives a typed request or a typed error; replies
+// are built here. No sockets, no threads.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <variant>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+namespace vodom::proto {
+
+constexpr int kProtocolMajor = 1;
+constexpr int kProtocolMinor = 0;
+
+enum class Command { pose, snapshot, snapshots, reset, health, watch, version, help, view };
+
+const char* to_string(Command command);
+// Commands that change state: allowed only to trusted clients.
+bool is_control(Command command);
+
+struct Request {
+  Command command = Command::pose;
+  nlohmann::ordered_json id;                 // echoed in the reply; null when absent
+  std::optional<std::string> label;  // snapshot: "scan"
+  std::optional<std::int64_t> since; // snapshots: sequence numbers above this
+  std::string format = "json";       // snapshots: "json" or "text" (ScannerPose.txt)
+  bool enable = true;                // watch
+  double rate_hz = 10.0;             // watch
+  std::optional<std::string> token;  // for control commands when a token is configured
+};
+
+struct Error {
+  std::string code;     // stable, for programs: invalid_json, unknown_command, bad_argument, ...
+  std::string message;  // for people
+  nlohmann::ordered_json id;
+};
+
+using ParseResult = std::variant<Request, Error>;
+
+// Parses one line (without its newline). A bare word line ("pose",
+// "watch on", "snapshot hall-3") is the same request as its JSON form.
+ParseResult parse_request(std::string_view line);
+
+// {"class":…,"ok":true,"id":…, fields…}
+nlohmann::ordered_json ok_reply(const std::string& cls, const nlohmann::ordered_json& id, nlohmann::ordered_json fields = nlohmann::ordered_json::object());
+// {"class":"error","ok":false,"id":…,"error":{"code":…,"message":…}}
+nlohmann::ordered_json error_reply(const Error& error);
+// The banner sent on connect.
+nlohmann::ordered_json banner(const std::string& version);
+// The line as sent: compact JSON and a newline.
+std::string to_line(const nlohmann::ordered_json& reply);
+
+// The `help` reply's list.
+std::vector<std::pair<std::string, std::string>> command_help();
+
+}  // namespace vodom::proto
