@@ -135,6 +135,10 @@ int client_command(const std::string& command, const std::vector<std::string>& a
         std::printf("snapshot %lld stored (scan '%s', epoch %lld, frame %lld)\n", reply["seq"].get<long long>(),
                     reply.value("scan", "").c_str(), reply["epoch"].get<long long>(), reply["frame"].get<long long>());
       } else if (cls == "snapshots") {
+        if (reply.value("more", false)) {
+          // Print this page, then ask for the next.
+          request["since"] = reply["last_seq"];
+        }
         if (reply.contains("text")) {
           std::cout << reply["text"].get<std::string>();
         } else {
@@ -144,6 +148,10 @@ int client_command(const std::string& command, const std::vector<std::string>& a
                         s["epoch"].get<long long>(), s["scan"].get<std::string>().c_str(), T[0][3].get<double>(),
                         T[1][3].get<double>(), T[2][3].get<double>());
           }
+        }
+        if (reply.value("more", false)) {
+          c.send(request);
+          continue;
         }
       } else if (cls == "reset") {
         std::printf("origin reset; epoch %lld\n", reply["epoch"].get<long long>());

@@ -124,6 +124,9 @@ class Session : public SessionBase {
         peer_ = a.to_string() + ":" + std::to_string(endpoint.port());
       }
       socket_.set_option(asio::ip::tcp::no_delay(true), ec);
+      // A modest kernel buffer: a client that stops reading fills it soon and
+      // is then held to max_output_bytes instead of megabytes of kernel memory.
+      socket_.set_option(asio::socket_base::send_buffer_size(65536), ec);
     } else {
       peer_ = "unix socket client";
     }
@@ -463,14 +466,18 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       session->send(proto::ok_reply("watch", r.id, {{"enable", r.enable}, {"rate", r.rate_hz}}));
       break;
     case proto::Command::snapshots: {
-      const auto list = journal_.since(r.since.value_or(0));
+      auto list = journal_.since(r.since.value_or(0));
+      const bool more = static_cast<std::int64_t>(list.size()) > r.limit;
+      if (more) list.resize(static_cast<std::size_t>(r.limit));
+      const std::int64_t last = list.empty() ? r.since.value_or(0) : list.back().seq;
       if (r.format == "text") {
         session->send(proto::ok_reply("snapshots", r.id, {{"format", "text"}, {"units", config_.snapshot_units},
+                                                          {"more", more}, {"last_seq", last},
                                                           {"text", scanner_pose_text(list, config_.snapshot_units == "mm")}}));
       } else {
         json items = json::array();
         for (const Snapshot& s : list) items.push_back(json(to_json(s)));
-        session->send(proto::ok_reply("snapshots", r.id, {{"snapshots", items}}));
+        session->send(proto::ok_reply("snapshots", r.id, {{"more", more}, {"last_seq", last}, {"snapshots", items}}));
       }
       break;
     }

@@ -29,7 +29,8 @@ std::map<std::string, std::string> images_by_stem(const fs::path& dir) {
   if (!fs::is_directory(dir, ec)) throw SourceError(dir.string() + ": folder not found");
   std::map<std::string, std::string> images;
   for (const auto& entry : fs::directory_iterator(dir, ec)) {
-    if (entry.is_regular_file() && is_image(entry.path())) {
+    // Anything but a folder: whether it reads as an image is for the reader to say.
+    if (!entry.is_directory() && is_image(entry.path())) {
       images[entry.path().stem().string()] = entry.path().string();
     }
   }

@@ -139,6 +139,11 @@ ParseResult parse_request(std::string_view line) {
     } else if (key == "since" && r.command == Command::snapshots) {
       if (!v.is_number_integer()) return error("bad_argument", "\"since\" must be an integer", id);
       r.since = v.get<std::int64_t>();
+    } else if (key == "limit" && r.command == Command::snapshots) {
+      if (!v.is_number_integer() || v.get<std::int64_t>() < 1 || v.get<std::int64_t>() > 5000) {
+        return error("bad_argument", "\"limit\" must be an integer from 1 to 5000", id);
+      }
+      r.limit = v.get<std::int64_t>();
     } else if (key == "format" && r.command == Command::snapshots) {
       if (!v.is_string() || (v != "json" && v != "text")) {
         return error("bad_argument", "\"format\" must be \"json\" or \"text\"", id);
@@ -186,7 +191,7 @@ std::string to_line(const nlohmann::ordered_json& reply) {
 std::vector<std::pair<std::string, std::string>> command_help() {
   return {{"pose", "current pose: frame, time stamps, state, T, T_scanner, position, quaternion, features, quality"},
           {"snapshot", "store the current scanner pose durably; optional \"scan\" label (control)"},
-          {"snapshots", "stored snapshots; optional \"since\": N, \"format\": \"json\" | \"text\""},
+          {"snapshots", "stored snapshots; optional \"since\": N, \"limit\": N (500), \"format\": \"json\" | \"text\""},
           {"reset", "the current pose becomes the new origin (control)"},
           {"health", "cameras, sync, pipeline rate and latency, state, uptime, recent errors"},
           {"watch", "stream pose reports: \"enable\": true|false, \"rate\": Hz (default 10)"},

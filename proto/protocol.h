@@ -29,6 +29,7 @@ struct Request {
   std::optional<std::string> label;  // snapshot: "scan"
   std::optional<std::int64_t> since; // snapshots: sequence numbers above this
   std::string format = "json";       // snapshots: "json" or "text" (ScannerPose.txt)
+  std::int64_t limit = 500;          // snapshots: at most this many per reply ("more" says if there are others)
   bool enable = true;                // watch
   double rate_hz = 10.0;             // watch
   std::optional<std::string> token;  // for control commands when a token is configured

@@ -1,0 +1,237 @@
+// Implementation of the vodomd test harness with plain POSIX calls.
+#include "tests/daemon/daemon_harness.h"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstring>
+#include <fstream>
+#include <functional>
+#include <random>
+#include <stdexcept>
+#include <thread>
+
+#include "tests/support/test_support.h"
+
+namespace vodom::test {
+
+int free_port() {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a);
+  socklen_t len = sizeof a;
+  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
+  const int port = ntohs(a.sin_port);
+  ::close(fd);
+  return port;
+}
+
+LineClient::LineClient(int port, const std::string& bind_address, int receive_buffer) {
+  fd_ = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (receive_buffer > 0) ::setsockopt(fd_, SOL_SOCKET, SO_RCVBUF, &receive_buffer, sizeof receive_buffer);
+  if (!bind_address.empty()) {
+    sockaddr_in local{};
+    local.sin_family = AF_INET;
+    inet_pton(AF_INET, bind_address.c_str(), &local.sin_addr);
+    if (::bind(fd_, reinterpret_cast<sockaddr*>(&local), sizeof local) != 0) throw std::runtime_error("bind failed");
+  }
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(static_cast<std::uint16_t>(port));
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  if (::connect(fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) {
+    ::close(fd_);
+    fd_ = -1;
+    throw std::runtime_error(std::string("connect failed: ") + std::strerror(errno));
+  }
+}
+
+LineClient::LineClient(const std::string& unix_path) {
+  fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  sockaddr_un a{};
+  a.sun_family = AF_UNIX;
+  std::strncpy(a.sun_path, unix_path.c_str(), sizeof a.sun_path - 1);
+  if (::connect(fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) {
+    ::close(fd_);
+    fd_ = -1;
+    throw std::runtime_error(std::string("connect failed: ") + std::strerror(errno));
+  }
+}
+
+LineClient::~LineClient() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+bool LineClient::send_raw(const std::string& bytes) {
+  std::size_t sent = 0;
+  while (sent < bytes.size()) {
+    const ssize_t n = ::send(fd_, bytes.data() + sent, bytes.size() - sent, MSG_NOSIGNAL);
+    if (n <= 0) return false;
+    sent += static_cast<std::size_t>(n);
+  }
+  return true;
+}
+
+std::string LineClient::read_line(double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  for (;;) {
+    const auto nl = buffer_.find('\n');
+    if (nl != std::string::npos) {
+      std::string line = buffer_.substr(0, nl);
+      buffer_.erase(0, nl + 1);
+      return line;
+    }
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    if (left.count() <= 0) return "";
+    pollfd p{fd_, POLLIN, 0};
+    if (::poll(&p, 1, static_cast<int>(left.count())) <= 0) return "";
+    char chunk[65536];
+    const ssize_t n = ::recv(fd_, chunk, sizeof chunk, 0);
+    if (n <= 0) return "";
+    buffer_.append(chunk, static_cast<std::size_t>(n));
+  }
+}
+
+nlohmann::json LineClient::read_json(double timeout_s) {
+  const std::string line = read_line(timeout_s);
+  if (line.empty()) return nullptr;
+  return nlohmann::json::parse(line, nullptr, false);
+}
+
+nlohmann::json LineClient::request(const std::string& line, double timeout_s) {
+  if (!send_raw(line + "\n")) return nullptr;
+  return read_json(timeout_s);
+}
+
+bool LineClient::closed_by_peer(double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  while (std::chrono::steady_clock::now() < deadline) {
+    pollfd p{fd_, POLLIN, 0};
+    if (::poll(&p, 1, 50) > 0) {
+      char chunk[65536];
+      const ssize_t n = ::recv(fd_, chunk, sizeof chunk, 0);
+      if (n <= 0) return true;
+    }
+  }
+  return false;
+}
+
+Daemon::Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s) {
+  port_ = free_port();
+  unix_socket_ = state_dir + "/vodomd.sock";
+  notify_path_ = state_dir + "/notify.sock";
+  log_ = state_dir + "/vodomd.log";
+  ::mkdir(state_dir.c_str(), 0755);
+  notify_fd_ = ::socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  sockaddr_un a{};
+  a.sun_family = AF_UNIX;
+  std::strncpy(a.sun_path, notify_path_.c_str(), sizeof a.sun_path - 1);
+  ::unlink(notify_path_.c_str());
+  if (::bind(notify_fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) throw std::runtime_error("notify bind failed");
+
+  std::vector<std::string> argv = {binary("vodomd").string(), "--listen", "127.0.0.1:" + std::to_string(port_),
+                                   "--unix-socket", unix_socket_, "--state-dir", state_dir};
+  argv.insert(argv.end(), args.begin(), args.end());
+  pid_ = ::fork();
+  if (pid_ == 0) {
+    const int log_fd = ::open(log_.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+    ::dup2(log_fd, 2);
+    ::dup2(log_fd, 1);
+    ::setenv("NOTIFY_SOCKET", notify_path_.c_str(), 1);
+    if (watchdog_s > 0) ::setenv("WATCHDOG_USEC", std::to_string(static_cast<long long>(watchdog_s * 1e6)).c_str(), 1);
+    ::unsetenv("WATCHDOG_PID");
+    std::vector<char*> cargs;
+    for (auto& s : argv) cargs.push_back(s.data());
+    cargs.push_back(nullptr);
+    ::execv(cargs[0], cargs.data());
+    ::_exit(127);
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (!ready_ && std::chrono::steady_clock::now() < deadline && running()) {
+    for (const std::string& m : notifications(0.1)) {
+      if (m.find("READY=1") != std::string::npos) ready_ = true;
+    }
+  }
+}
+
+Daemon::~Daemon() {
+  if (pid_ > 0 && running()) stop();
+  if (notify_fd_ >= 0) ::close(notify_fd_);
+}
+
+std::vector<std::string> Daemon::notifications(double wait_s) {
+  std::vector<std::string> out;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(wait_s);
+  do {
+    pollfd p{notify_fd_, POLLIN, 0};
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    if (::poll(&p, 1, std::max<int>(0, static_cast<int>(left.count()))) > 0) {
+      char buf[4096];
+      const ssize_t n = ::recv(notify_fd_, buf, sizeof buf, 0);
+      if (n > 0) out.emplace_back(buf, static_cast<std::size_t>(n));
+    }
+  } while (std::chrono::steady_clock::now() < deadline);
+  return out;
+}
+
+std::string Daemon::log_text() const {
+  std::ifstream in(log_);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+bool Daemon::running() {
+  if (pid_ <= 0) return false;
+  int status = 0;
+  const pid_t r = ::waitpid(pid_, &status, WNOHANG);
+  if (r == pid_) {
+    pid_ = -1;
+    return false;
+  }
+  return true;
+}
+
+void Daemon::kill_hard() {
+  if (pid_ <= 0) return;
+  ::kill(pid_, SIGKILL);
+  int status = 0;
+  ::waitpid(pid_, &status, 0);
+  pid_ = -1;
+}
+
+int Daemon::stop() {
+  if (pid_ <= 0) return -1;
+  ::kill(pid_, SIGTERM);
+  int status = 0;
+  for (int i = 0; i < 1000; ++i) {
+    if (::waitpid(pid_, &status, WNOHANG) == pid_) {
+      pid_ = -1;
+      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  kill_hard();
+  return -2;
+}
+
+nlohmann::json wait_for_pose(LineClient& c, const std::function<bool(const nlohmann::json&)>& done, double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  nlohmann::json last;
+  while (std::chrono::steady_clock::now() < deadline) {
+    last = c.request("pose");
+    if (!last.is_null() && done(last)) return last;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return last;
+}
+
+}  // namespace vodom::test

@@ -1,0 +1,68 @@
+// Runs a real vodomd child process for the tests: its own state folder, a
+// free loopback port, a NOTIFY_SOCKET the test reads, SIGTERM or SIGKILL.
+#pragma once
+
+#include <sys/types.h>
+
+#include <chrono>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+namespace vodom::test {
+
+// A connected line client (blocking, with a receive timeout).
+class LineClient {
+ public:
+  // Connects to 127.0.0.1:port, optionally from a given local address.
+  LineClient(int port, const std::string& bind_address = "", int receive_buffer = 0);
+  explicit LineClient(const std::string& unix_path);
+  ~LineClient();
+  LineClient(const LineClient&) = delete;
+  LineClient& operator=(const LineClient&) = delete;
+
+  bool send_raw(const std::string& bytes);
+  // One line, or "" on timeout / EOF.
+  std::string read_line(double timeout_s = 5.0);
+  nlohmann::json request(const std::string& line, double timeout_s = 5.0);
+  nlohmann::json read_json(double timeout_s = 5.0);
+  bool closed_by_peer(double timeout_s);
+  int fd() const { return fd_; }
+
+ private:
+  int fd_ = -1;
+  std::string buffer_;
+};
+
+class Daemon {
+ public:
+  // Starts vodomd with these extra arguments; waits for READY=1.
+  Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s = 0);
+  ~Daemon();
+  Daemon(const Daemon&) = delete;
+  Daemon& operator=(const Daemon&) = delete;
+
+  int port() const { return port_; }
+  const std::string& unix_socket() const { return unix_socket_; }
+  bool ready() const { return ready_; }
+  // Messages received on the notify socket since the last call.
+  std::vector<std::string> notifications(double wait_s = 0);
+  void kill_hard();           // SIGKILL
+  int stop();                 // SIGTERM, returns the exit status
+  bool running();
+  const std::string& log_path() const { return log_; }
+  std::string log_text() const;
+
+ private:
+  pid_t pid_ = -1;
+  int port_ = 0;
+  int notify_fd_ = -1;
+  std::string notify_path_, unix_socket_, log_;
+  bool ready_ = false;
+};
+
+int free_port();
+// Polls `pose` until the condition on the reply holds or the timeout passes.
+nlohmann::json wait_for_pose(LineClient& c, const std::function<bool(const nlohmann::json&)>& done, double timeout_s);
+
+}  // namespace vodom::test

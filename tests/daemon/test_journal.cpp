@@ -1,0 +1,105 @@
+// The snapshot journal: durability format, torn-tail recovery, sequence numbers.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <cstring>
+#include <fstream>
+
+#include "daemon/journal.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+Snapshot sample(const std::string& label) {
+  Snapshot s;
+  s.label = label;
+  s.epoch = 1;
+  s.frame = 42;
+  s.state = "tracking";
+  s.T_origin_cam = test::make_pose({0.1, 0.2, -0.3}, {1.5, -0.25, 3.125});
+  s.T_scanner = s.T_origin_cam;
+  return s;
+}
+
+TEST(Journal, RecordsSurviveReopenWithIncreasingSequence) {
+  test::TempDir dir;
+  {
+    Journal j(dir.str());
+    EXPECT_EQ(j.append(sample("a")).seq, 1);
+    EXPECT_EQ(j.append(sample("b")).seq, 2);
+  }
+  Journal j(dir.str());
+  EXPECT_TRUE(j.recovery_report().empty());
+  ASSERT_EQ(j.since(0).size(), 2u);
+  EXPECT_EQ(j.since(1).size(), 1u);
+  EXPECT_EQ(j.since(0)[1].label, "b");
+  EXPECT_LT((j.since(0)[0].T_scanner.matrix() - sample("a").T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  EXPECT_EQ(j.append(sample("c")).seq, 3);
+}
+
+TEST(Journal, TornTailIsReportedAndCut) {
+  test::TempDir dir;
+  std::string path;
+  {
+    Journal j(dir.str());
+    j.append(sample("a"));
+    j.append(sample("b"));
+    path = j.path();
+  }
+  const auto size = std::filesystem::file_size(path);
+  std::ofstream(path, std::ios::app) << "1234abcd {\"seq\":3,\"epo";  // a write cut by a power loss
+  {
+    Journal j(dir.str());
+    ASSERT_EQ(j.recovery_report().size(), 1u);
+    EXPECT_NE(j.recovery_report()[0].find("torn"), std::string::npos) << j.recovery_report()[0];
+    EXPECT_EQ(j.since(0).size(), 2u);
+    EXPECT_EQ(std::filesystem::file_size(path), size);
+    EXPECT_EQ(j.append(sample("c")).seq, 3);
+  }
+  Journal j(dir.str());
+  EXPECT_TRUE(j.recovery_report().empty());
+  EXPECT_EQ(j.since(0).size(), 3u);
+}
+
+TEST(Journal, CorruptRecordIsSkippedAndReported) {
+  test::TempDir dir;
+  std::string path;
+  {
+    Journal j(dir.str());
+    j.append(sample("a"));
+    j.append(sample("b"));
+    j.append(sample("c"));
+    path = j.path();
+  }
+  std::fstream f(path, std::ios::in | std::ios::out);
+  std::string first;
+  std::getline(f, first);
+  f.seekp(static_cast<std::streamoff>(first.size() + 30));
+  f.put('#');  // a flipped byte inside record 2
+  f.close();
+  Journal j(dir.str());
+  ASSERT_EQ(j.recovery_report().size(), 1u);
+  EXPECT_NE(j.recovery_report()[0].find("record 2 fails its checksum"), std::string::npos) << j.recovery_report()[0];
+  ASSERT_EQ(j.since(0).size(), 2u);
+  EXPECT_EQ(j.append(sample("d")).seq, 4);
+}
+
+TEST(Journal, ScannerPoseTextHasFifteenDigits) {
+  Snapshot s = sample("x");
+  s.seq = 2;
+  const std::string text = scanner_pose_text({s}, true);
+  EXPECT_EQ(text.rfind("Scan: 2\n", 0), 0u);
+  EXPECT_NE(text.find(" 1500\n"), std::string::npos) << text;  // 1.5 m in mm
+  EXPECT_NE(text.find("0 0 0 1\n"), std::string::npos);
+  char expected[64];
+  std::snprintf(expected, sizeof expected, "%.15g", s.T_scanner.matrix()(0, 0));
+  EXPECT_EQ(text.substr(8, std::strlen(expected)), expected);
+}
+
+TEST(Journal, UnwritableDirectoryIsAClearError) {
+  EXPECT_THROW(Journal("/proc/vodom-cannot-be-here"), JournalError);
+}
+
+}  // namespace
+}  // namespace vodom

@@ -1,0 +1,371 @@
+// vodomd end to end, as a child process on real loopback sockets and a real
+// file system: snapshots at scan stations, SIGKILL durability, hostile
+// clients, permissions, the systemd watchdog.
+#include <gtest/gtest.h>
+
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <set>
+#include <sstream>
+#include <thread>
+
+#include "core/metrics.h"
+#include "core/odometer.h"
+#include "drivers/recorded.h"
+#include "drivers/synthetic.h"
+#include "tests/daemon/daemon_harness.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+Pose pose_of(const json& m) {
+  Pose T = Pose::Identity();
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) T.matrix()(r, c) = m[r][c].get<double>();
+  return T;
+}
+
+// Every stored snapshot, page by page.
+json all_snapshots(test::LineClient& c) {
+  json out = json::array();
+  long long since = 0;
+  for (;;) {
+    const json page = c.request(R"({"cmd":"snapshots","since":)" + std::to_string(since) + "}", 10);
+    if (page.is_null() || !page["ok"].get<bool>()) return nullptr;
+    for (const auto& s : page["snapshots"]) out.push_back(s);
+    since = page["last_seq"].get<long long>();
+    if (!page["more"].get<bool>()) return out;
+  }
+}
+
+TEST(Vodomd, SnapshotsAtStationsMatchTheOdometerAndGroundTruth) {
+  test::TempDir dir;
+  const std::string seq = (dir.path() / "stations").string();
+  synth::SyntheticSource source(test::small_options("stations", 130));
+  synth::write_sequence(source, seq);
+
+  // The same odometer offline, frame by frame, for comparison.
+  std::vector<Pose> offline;
+  {
+    auto replay = open_sequence(seq);
+    Odometer odometer(replay->calibration(), Params::seed());
+    while (auto f = replay->next()) offline.push_back(odometer.process(*f).T_origin_cam);
+  }
+  const Trajectory gt = *source.groundtruth();
+
+  test::Daemon daemon((dir.path() / "state").string(), {"--source", seq, "--realtime"});
+  ASSERT_TRUE(daemon.ready()) << "see " << daemon.log_path();
+  test::LineClient client(daemon.unix_socket());
+  ASSERT_EQ(client.read_json()["class"], "version");
+
+  // Stations: 30 of every 90 units standing (see the scenario); aim at the middle.
+  std::vector<int> station_frames;
+  for (int k = 0; k < 5; ++k) station_frames.push_back(static_cast<int>((90.0 * k + 15.0) / 390.0 * 129.0 + 0.5));
+  std::vector<std::pair<int, json>> taken;
+  for (int target : station_frames) {
+    const json pose = test::wait_for_pose(client, [&](const json& p) { return p["frame"].get<int>() >= target; }, 20);
+    ASSERT_GE(pose["frame"].get<int>(), target);
+    const json reply = client.request(R"({"cmd":"snapshot","scan":"station )" + std::to_string(target) + R"(","id":5})");
+    ASSERT_TRUE(reply["ok"].get<bool>()) << reply.dump();
+    EXPECT_EQ(reply["id"], 5);
+    taken.emplace_back(reply["frame"].get<int>(), reply);
+  }
+  ASSERT_EQ(taken.size(), 5u);
+
+  const json all = client.request(R"({"cmd":"snapshots"})");
+  ASSERT_EQ(all["snapshots"].size(), 5u);
+  for (std::size_t i = 0; i < taken.size(); ++i) {
+    const json& s = all["snapshots"][i];
+    const int frame = s["frame"].get<int>();
+    EXPECT_EQ(s["seq"].get<int>(), static_cast<int>(i) + 1);
+    // Exactly what the odometer computes for that frame...
+    const Pose T = pose_of(s["T"]);
+    EXPECT_LT((T.matrix() - offline[static_cast<std::size_t>(frame)].matrix()).cwiseAbs().maxCoeff(), 1e-9) << frame;
+    // ...and near the truth, within what the seed profile achieves.
+    const Pose truth = gt.front().T.inverse() * gt[static_cast<std::size_t>(frame)].T;
+    // (At 320x256 the thesis' method over-estimates motion by about 10 %.)
+    EXPECT_LT((T.translation() - truth.translation()).norm(), 0.15 * 4.5 * static_cast<double>(i) + 0.05) << frame;
+  }
+
+  // ScannerPose.txt parses back to the same matrices (millimetres).
+  const json text = client.request(R"({"cmd":"snapshots","format":"text"})");
+  std::istringstream in(text["text"].get<std::string>());
+  for (std::size_t i = 0; i < 5; ++i) {
+    std::string word;
+    int n = 0;
+    in >> word >> n;
+    EXPECT_EQ(word, "Scan:");
+    EXPECT_EQ(n, static_cast<int>(i) + 1);
+    const Pose T = pose_of(all["snapshots"][i]["T_scanner"]);
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) {
+        double v = 0;
+        in >> v;
+        const double expected = (c == 3 && r < 3) ? 1000.0 * T.matrix()(r, c) : T.matrix()(r, c);
+        EXPECT_NEAR(v, expected, 1e-9 * std::max(1.0, std::abs(expected)));
+      }
+  }
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
+TEST(Vodomd, SigkillNeverLosesAnAcknowledgedSnapshot) {
+  test::TempDir dir;
+  const std::string state = (dir.path() / "state").string();
+  std::mt19937 rng(17);
+  std::uniform_int_distribution<int> delay_ms(30, 400);
+  std::set<long long> acknowledged;
+  const int kills = 25;
+  int survived = 0;
+  for (int round = 0; round < kills; ++round) {
+    test::Daemon daemon(state, {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop"});
+    ASSERT_TRUE(daemon.ready()) << "round " << round;
+    // Every snapshot acknowledged before this start must be there, intact.
+    {
+      test::LineClient c(daemon.port());
+      c.read_json();
+      const json list = all_snapshots(c);
+      ASSERT_FALSE(list.is_null()) << "round " << round << "\n" << daemon.log_text();
+      std::set<long long> present;
+      long long previous = 0;
+      for (const auto& s : list) {
+        const long long seq = s["seq"].get<long long>();
+        EXPECT_GT(seq, previous) << "sequence numbers must increase";
+        previous = seq;
+        present.insert(seq);
+        EXPECT_EQ(s["T"].size(), 4u);
+      }
+      for (long long seq : acknowledged) EXPECT_TRUE(present.count(seq)) << "lost snapshot " << seq << " in round " << round;
+    }
+    test::LineClient c(daemon.unix_socket());
+    c.read_json();
+    test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 10);
+    std::atomic<bool> stop{false};
+    std::thread killer([&] {
+      std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms(rng)));
+      daemon.kill_hard();
+      stop = true;
+    });
+    while (!stop) {
+      if (!c.send_raw("{\"cmd\":\"snapshot\",\"scan\":\"r" + std::to_string(round) + "\"}\n")) break;
+      const json reply = c.read_json(2);
+      if (reply.is_null()) break;
+      if (reply["ok"].get<bool>()) acknowledged.insert(reply["seq"].get<long long>());
+    }
+    killer.join();
+    ++survived;
+  }
+  // A final start shows everything.
+  test::Daemon daemon(state, {"--source", "synthetic:static", "--set", "synthetic_size=160x128"});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient c(daemon.port());
+  c.read_json();
+  const json list = all_snapshots(c);
+  ASSERT_FALSE(list.is_null());
+  std::set<long long> present;
+  for (const auto& s : list) present.insert(s["seq"].get<long long>());
+  for (long long seq : acknowledged) EXPECT_TRUE(present.count(seq)) << "lost snapshot " << seq;
+  EXPECT_GT(acknowledged.size(), 50u);
+  std::printf("[ figures  ] %d SIGKILLs survived, %zu acknowledged snapshots all present\n", survived, acknowledged.size());
+  ::testing::Test::RecordProperty("kills_survived", survived);
+}
+
+TEST(Vodomd, HostileClientsNeitherCrashNorDisturbOthers) {
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop", "--set",
+                       "max_clients=300", "--set", "max_output_bytes=65536", "--set", "max_line_bytes=4096"});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient good(daemon.port());
+  good.read_json();
+  auto frames = [&] { return good.request("health")["pipeline"]["frames_processed"].get<long long>(); };
+
+  {
+    test::LineClient c(daemon.port());
+    c.read_json();
+    EXPECT_EQ(c.request("{\"cmd\":\"pose\"")["error"]["code"], "invalid_json");
+    EXPECT_EQ(c.request(R"({"cmd":"fly","id":3})")["error"]["code"], "unknown_command");
+    const json wrong = c.request(R"({"cmd":"watch","rate":"fast","id":"x"})");
+    EXPECT_EQ(wrong["error"]["code"], "bad_argument");
+    EXPECT_EQ(wrong["id"], "x");
+    EXPECT_EQ(c.request(R"({"cmd":5})")["error"]["code"], "bad_argument");
+    EXPECT_EQ(c.request(R"([1,2,3])")["error"]["code"], "not_an_object");
+    EXPECT_EQ(c.request("pose")["class"], "pose");  // still usable
+  }
+  {
+    // Random binary, then a normal request on the same connection.
+    test::LineClient c(daemon.port());
+    c.read_json();
+    std::mt19937 rng(3);
+    std::string garbage(2000, '\0');
+    for (char& ch : garbage) ch = static_cast<char>(rng() % 256);
+    for (char& ch : garbage)
+      if (ch == '\n') ch = 'x';
+    const json reply = c.request(garbage);
+    EXPECT_FALSE(reply["ok"].get<bool>());
+    EXPECT_EQ(c.request("version")["class"], "version");
+  }
+  {
+    // A 10 MB line without a newline: an error, then the connection closes.
+    test::LineClient c(daemon.port());
+    c.read_json();
+    c.send_raw(std::string(10 << 20, 'a'));
+    const json reply = c.read_json();
+    EXPECT_EQ(reply["error"]["code"], "line_too_long");
+    EXPECT_TRUE(c.closed_by_peer(5));
+  }
+  {
+    // A client that watches at full rate and never reads is dropped.
+    test::LineClient lazy(daemon.port(), "", 4096);
+    lazy.send_raw("{\"cmd\":\"watch\",\"enable\":true,\"rate\":100}\n");
+    const long long before = frames();
+    std::this_thread::sleep_for(std::chrono::seconds(4));
+    EXPECT_EQ(good.request("pose")["class"], "pose");
+    EXPECT_GT(frames(), before + 20) << "the odometry loop must not wait for a client";
+    EXPECT_TRUE(lazy.closed_by_peer(20)) << "a client that never reads must be dropped";
+  }
+  {
+    // 200 simultaneous connections, each served.
+    std::vector<std::unique_ptr<test::LineClient>> many;
+    for (int i = 0; i < 200; ++i) many.push_back(std::make_unique<test::LineClient>(daemon.port()));
+    int served = 0;
+    for (auto& c : many) {
+      c->read_json();
+      served += c->request("pose")["class"] == "pose";
+    }
+    EXPECT_EQ(served, 200);
+  }
+  {
+    // Leaving in the middle of a large reply.
+    for (int i = 0; i < 5; ++i) {
+      test::LineClient c(daemon.port());
+      c.send_raw("{\"cmd\":\"view\"}\n");
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  }
+  EXPECT_EQ(good.request("pose")["class"], "pose");
+  EXPECT_TRUE(daemon.running());
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
+TEST(Vodomd, ControlCommandsOnlyFromAllowedAddresses) {
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop", "--set",
+                       "allow=127.0.0.1/32"});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient local(daemon.port());
+  local.read_json();
+  test::wait_for_pose(local, [](const json& p) { return p["state"] == "tracking"; }, 10);
+
+  test::LineClient outsider(daemon.port(), "127.0.0.2");
+  outsider.read_json();
+  EXPECT_EQ(outsider.request("pose")["class"], "pose");
+  EXPECT_EQ(outsider.request("health")["class"], "health");
+  EXPECT_EQ(outsider.request("snapshot")["error"]["code"], "forbidden");
+  EXPECT_EQ(outsider.request("reset")["error"]["code"], "forbidden");
+
+  EXPECT_TRUE(local.request("snapshot allowed")["ok"].get<bool>());
+  test::LineClient unix_client(daemon.unix_socket());
+  unix_client.read_json();
+  EXPECT_TRUE(unix_client.request("snapshot")["ok"].get<bool>());
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
+TEST(Vodomd, TokenGuardsControlCommands) {
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop", "--set", "token=s3cret"});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient c(daemon.port());
+  c.read_json();
+  test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 10);
+  EXPECT_EQ(c.request(R"({"cmd":"reset"})")["error"]["code"], "forbidden");
+  EXPECT_EQ(c.request(R"({"cmd":"reset","token":"wrong"})")["error"]["code"], "forbidden");
+  const json ok = c.request(R"({"cmd":"reset","token":"s3cret"})");
+  EXPECT_TRUE(ok["ok"].get<bool>()) << ok.dump();
+}
+
+TEST(Vodomd, SnapshotIsRefusedWhenNotTracking) {
+  test::TempDir dir;
+  // Source that never delivers a frame: an empty-looking replay is an error,
+  // so use a sequence whose images cannot be read.
+  const fs::path seq = dir.path() / "broken";
+  synth::SyntheticSource source(test::small_options("static", 3, {160, 128}));
+  synth::write_sequence(source, seq.string());
+  for (const char* side : {"left", "right"})
+    for (int i = 0; i < 3; ++i) std::ofstream(seq / side / ("00000" + std::to_string(i) + ".png")) << "broken";
+  test::Daemon daemon((dir.path() / "state").string(), {"--source", seq.string()});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient c(daemon.unix_socket());
+  c.read_json();
+  EXPECT_EQ(c.request("pose")["state"], "no_camera");
+  EXPECT_EQ(c.request("snapshot")["error"]["code"], "not_tracking");
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const json h = c.request("health");
+  ASSERT_FALSE(h["errors"].empty()) << h.dump();
+  EXPECT_NE(h["errors"][0].get<std::string>().find("cannot read"), std::string::npos) << h.dump();
+}
+
+TEST(Vodomd, WatchdogWhileProgressingAndSilenceWhenTheSourceStalls) {
+  test::TempDir dir;
+  // A replay whose sixth image is a FIFO: reading it blocks forever, like a hung device.
+  const fs::path seq = dir.path() / "stall";
+  synth::SyntheticSource source(test::small_options("static", 40, {160, 128}));
+  synth::write_sequence(source, seq.string());
+  fs::remove(seq / "left" / "000005.png");
+  ASSERT_EQ(::mkfifo((seq / "left" / "000005.png").c_str(), 0644), 0);
+
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", seq.string(), "--realtime", "--set", "stall_timeout_s=0.5"}, 0.2);
+  ASSERT_TRUE(daemon.ready());
+  // Five frames at 20 Hz, then the stall.
+  bool saw_watchdog = false, saw_stall_status = false;
+  int watchdogs_after_stall = 0;
+  const auto start = std::chrono::steady_clock::now();
+  while (std::chrono::steady_clock::now() - start < std::chrono::seconds(4)) {
+    for (const std::string& m : daemon.notifications(0.1)) {
+      if (m.find("WATCHDOG=1") != std::string::npos) {
+        saw_watchdog = true;
+        if (saw_stall_status) ++watchdogs_after_stall;
+      }
+      if (m.find("STATUS=stalled") != std::string::npos) saw_stall_status = true;
+    }
+  }
+  EXPECT_TRUE(saw_watchdog);
+  EXPECT_TRUE(saw_stall_status);
+  EXPECT_EQ(watchdogs_after_stall, 0);
+  // Clients are still served while the source is stuck.
+  test::LineClient c(daemon.port());
+  c.read_json();
+  EXPECT_EQ(c.request("pose")["class"], "pose");
+  // Unblock the reader so the daemon can stop.
+  std::thread([p = (seq / "left" / "000005.png").string()] { std::ofstream(p) << "x"; }).detach();
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
+TEST(Vodomd, ConfigErrorsNameTheKey) {
+  test::TempDir dir;
+  const std::string conf = (dir.path() / "vodomd.conf").string();
+  std::ofstream(conf) << "# comment\nsource = synthetic:static\nlisten_port = 9\n";
+  std::string out;
+  EXPECT_EQ(test::run_command(test::binary("vodomd").string() + " --config " + conf + " 2>&1", &out), 2);
+  EXPECT_NE(out.find("vodomd.conf:3: unknown key 'listen_port'"), std::string::npos) << out;
+  std::ofstream(conf) << "max_clients = many\n";
+  EXPECT_EQ(test::run_command(test::binary("vodomd").string() + " --config " + conf + " 2>&1", &out), 2);
+  EXPECT_NE(out.find("key 'max_clients'"), std::string::npos) << out;
+  EXPECT_EQ(test::run_command(test::binary("vodomd").string() + " --source /nonexistent --state-dir " + dir.str() +
+                                  "/s --unix-socket '' --listen 127.0.0.1:0 2>&1",
+                              &out),
+            1);
+  EXPECT_NE(out.find("/nonexistent: folder not found"), std::string::npos) << out;
+}
+
+}  // namespace
+}  // namespace vodom

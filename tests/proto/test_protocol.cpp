@@ -1,0 +1,73 @@
+// The request parser and reply builders, without sockets.
+#include <gtest/gtest.h>
+
+#include "proto/protocol.h"
+
+namespace vodom::proto {
+namespace {
+
+Request ok(const std::string& line) {
+  const ParseResult r = parse_request(line);
+  EXPECT_TRUE(std::holds_alternative<Request>(r)) << line;
+  return std::holds_alternative<Request>(r) ? std::get<Request>(r) : Request{};
+}
+
+Error bad(const std::string& line) {
+  const ParseResult r = parse_request(line);
+  EXPECT_TRUE(std::holds_alternative<Error>(r)) << line;
+  return std::holds_alternative<Error>(r) ? std::get<Error>(r) : Error{};
+}
+
+TEST(Protocol, JsonAndBareWordsAreTheSameRequest) {
+  EXPECT_EQ(ok(R"({"cmd":"pose"})").command, Command::pose);
+  EXPECT_EQ(ok("pose").command, Command::pose);
+  EXPECT_EQ(ok("  health \r").command, Command::health);
+  EXPECT_TRUE(ok("watch on").enable);
+  EXPECT_FALSE(ok("watch off").enable);
+  EXPECT_EQ(ok("snapshot nave west").label.value(), "nave west");
+  EXPECT_EQ(ok(R"({"cmd":"snapshot","scan":"nave west"})").label.value(), "nave west");
+  EXPECT_EQ(ok("snapshots text").format, "text");
+}
+
+TEST(Protocol, IdIsEchoedEvenOnErrors) {
+  EXPECT_EQ(ok(R"({"cmd":"pose","id":17})").id, 17);
+  EXPECT_EQ(ok(R"({"cmd":"pose","id":"abc"})").id, "abc");
+  EXPECT_EQ(bad(R"({"cmd":"jump","id":4})").id, 4);
+  const auto reply = error_reply(bad(R"({"cmd":"jump","id":4})"));
+  EXPECT_EQ(reply["id"], 4);
+  EXPECT_FALSE(reply["ok"].get<bool>());
+  EXPECT_EQ(reply["class"], "error");
+}
+
+TEST(Protocol, ErrorsHaveStableCodes) {
+  EXPECT_EQ(bad("{").code, "invalid_json");
+  EXPECT_EQ(bad("[1]").code, "not_an_object");
+  EXPECT_EQ(bad("42").code, "not_an_object");
+  EXPECT_EQ(bad("fly").code, "unknown_command");
+  EXPECT_EQ(bad(R"({"id":1})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":7})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"watch","rate":"fast"})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"watch","rate":0})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"watch","enable":"yes"})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"snapshots","since":1.5})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"pose","colour":"red"})").code, "bad_argument");
+  EXPECT_EQ(bad("").code, "empty_request");
+  EXPECT_EQ(bad("\xff\xfe").code, "invalid_json");
+  EXPECT_EQ(bad("watch sideways").code, "bad_argument");
+  EXPECT_EQ(bad("pose now").code, "bad_argument");
+}
+
+TEST(Protocol, RepliesAreOneLineWithClassFirst) {
+  const std::string line = to_line(ok_reply("pose", 3, {{"frame", 9}}));
+  EXPECT_EQ(line.back(), '\n');
+  EXPECT_EQ(line.find('\n'), line.size() - 1);
+  EXPECT_EQ(line.rfind("{\"class\":\"pose\"", 0), 0u) << line;
+  const auto b = banner("1.2.3");
+  EXPECT_EQ(b["protocol"]["major"], kProtocolMajor);
+  EXPECT_TRUE(is_control(Command::snapshot));
+  EXPECT_TRUE(is_control(Command::reset));
+  EXPECT_FALSE(is_control(Command::pose));
+}
+
+}  // namespace
+}  // namespace vodom::proto
