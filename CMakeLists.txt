@@ -50,3 +50,18 @@ if(VODOM_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
 endif()
+
+add_subdirectory(systemd)
+install(FILES README.md DESTINATION share/doc/vodom)
+
+# `cpack -G DEB` in the build folder makes a package for the mini-PC.
+set(CPACK_PACKAGE_NAME vodom)
+set(CPACK_PACKAGE_VENDOR "vodom")
+set(CPACK_PACKAGE_DESCRIPTION_SUMMARY "stereo visual odometer for indoor laser scanners")
+set(CPACK_PACKAGE_CONTACT "vodom maintainers <maintainers@vodom.invalid>")
+set(CPACK_PACKAGING_INSTALL_PREFIX /usr)
+set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)
+set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS ON)
+set(CPACK_DEBIAN_PACKAGE_SECTION science)
+set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA "${PROJECT_SOURCE_DIR}/systemd/postinst;${PROJECT_SOURCE_DIR}/systemd/conffiles")
+include(CPack)

@@ -5,7 +5,11 @@
 #include <utility>  // before Asio: Boost 1.74 with C++20 needs it
 #include <boost/asio.hpp>
 #include <boost/program_options.hpp>
+#include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <cstdio>
+#include <thread>
 #include <cstring>
 #include <fstream>
 #include <iostream>
@@ -61,12 +65,100 @@ void print_pose(const json& j) {
 
 }  // namespace
 
+// `vodom load`: N clients poll `pose` as fast as replies come for a while;
+// prints round-trip latency percentiles and the daemon's frame rate then.
+int load_command(const std::vector<std::string>& args) {
+  std::string host = "127.0.0.1";
+  int port = 7460, clients = 1;
+  double seconds = 5, rate = 0;
+  po::options_description o("vodom load options");
+  o.add_options()("help,h", "this help")("host", po::value(&host), "vodomd host")("port", po::value(&port), "port")
+      ("clients", po::value(&clients), "concurrent clients (default 1)")
+      ("seconds", po::value(&seconds), "how long (default 5)")
+      ("rate", po::value(&rate), "requests per second per client (default: each as fast as replies come)");
+  po::variables_map vm;
+  try {
+    po::store(po::command_line_parser(args).options(o).run(), vm);
+    if (vm.count("help")) {
+      std::cout << o << "\n";
+      return 0;
+    }
+    po::notify(vm);
+  } catch (const po::error& e) {
+    std::cerr << "vodom load: " << e.what() << "\n";
+    return 2;
+  }
+  if (clients < 1 || clients > 1000 || !(seconds > 0 && seconds <= 600)) {
+    std::cerr << "vodom load: --clients 1..1000, --seconds up to 600\n";
+    return 2;
+  }
+  auto frames = [&]() -> std::pair<long long, double> {
+    Connection c(host, port, "");
+    c.receive();
+    c.send({{"cmd", "health"}});
+    const json h = c.receive();
+    return {h["pipeline"]["frames_processed"].get<long long>(), h["pipeline"]["fps"].get<double>()};
+  };
+  try {
+    const auto [frames_before, fps_before] = frames();
+    std::vector<std::vector<double>> latencies(static_cast<std::size_t>(clients));
+    std::vector<std::thread> threads;
+    std::atomic<int> failures{0};
+    const auto start = std::chrono::steady_clock::now();
+    const auto end = start + std::chrono::duration<double>(seconds);
+    for (int i = 0; i < clients; ++i) {
+      threads.emplace_back([&, i] {
+        try {
+          Connection c(host, port, "");
+          c.receive();
+          auto next = std::chrono::steady_clock::now();
+          while (std::chrono::steady_clock::now() < end) {
+            if (rate > 0) {
+              next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(1.0 / rate));
+              std::this_thread::sleep_until(next);
+            }
+            const auto t0 = std::chrono::steady_clock::now();
+            c.send({{"cmd", "pose"}});
+            const json r = c.receive();
+            const auto t1 = std::chrono::steady_clock::now();
+            if (!r.value("ok", false)) ++failures;
+            latencies[static_cast<std::size_t>(i)].push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+          }
+        } catch (const std::exception&) {
+          ++failures;
+        }
+      });
+    }
+    for (auto& t : threads) t.join();
+    const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    const auto [frames_after, fps_after] = frames();
+    std::vector<double> all;
+    for (const auto& v : latencies) all.insert(all.end(), v.begin(), v.end());
+    std::sort(all.begin(), all.end());
+    if (all.empty()) {
+      std::cerr << "vodom load: no reply at all\n";
+      return 1;
+    }
+    auto pct = [&](double q) { return all[std::min(all.size() - 1, static_cast<std::size_t>(q * static_cast<double>(all.size())))]; };
+    std::printf("clients %d%s, %.1f s: %zu requests (%.0f per second), %d failures\n", clients, rate > 0 ? (" at " + std::to_string(static_cast<int>(rate)) + " Hz each").c_str() : " flat out", elapsed, all.size(),
+                static_cast<double>(all.size()) / elapsed, failures.load());
+    std::printf("pose round trip: p50 %.3f ms, p99 %.3f ms, max %.3f ms\n", pct(0.5), pct(0.99), all.back());
+    std::printf("worker: %.1f frames/s during the load (reported fps %.1f before, %.1f after)\n",
+                static_cast<double>(frames_after - frames_before) / elapsed, fps_before, fps_after);
+    return failures > 0 ? 1 : 0;
+  } catch (const std::exception& e) {
+    std::cerr << "vodom load: " << e.what() << "\n";
+    return 1;
+  }
+}
+
 bool is_client_command(const std::string& c) {
-  return c == "pose" || c == "watch" || c == "snapshot" || c == "snapshots" || c == "reset" || c == "health" ||
+  return c == "load" || c == "pose" || c == "watch" || c == "snapshot" || c == "snapshots" || c == "reset" || c == "health" ||
          c == "view";
 }
 
 int client_command(const std::string& command, const std::vector<std::string>& args) {
+  if (command == "load") return load_command(args);
   std::string host = "127.0.0.1", unix_path, token, out, label;
   int port = 7460;
   bool as_json = false, text = false;

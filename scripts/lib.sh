@@ -11,6 +11,9 @@ VODOM_PACKAGES=(
   libboost-dev libboost-program-options-dev
   nlohmann-json3-dev
   libgtest-dev
+  libsystemd-dev
+  clang libclang-rt-14-dev  # the parser fuzzer
+  systemd  # systemd-analyze verify of the unit
   opencv-doc  # real chessboard pairs for the calibration tests
 )
 
