@@ -12,6 +12,7 @@
 #include <set>
 #include <sstream>
 #include <thread>
+#include <opencv2/imgcodecs.hpp>
 
 #include "core/metrics.h"
 #include "core/odometer.h"
@@ -347,6 +348,77 @@ TEST(Vodomd, WatchdogWhileProgressingAndSilenceWhenTheSourceStalls) {
   EXPECT_EQ(c.request("pose")["class"], "pose");
   // Unblock the reader so the daemon can stop.
   std::thread([p = (seq / "left" / "000005.png").string()] { std::ofstream(p) << "x"; }).detach();
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
+std::vector<unsigned char> from_base64(const std::string& text) {
+  static const std::string table = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::vector<unsigned char> out;
+  int val = 0, bits = -8;
+  for (char ch : text) {
+    if (ch == '=') break;
+    const auto p = table.find(ch);
+    if (p == std::string::npos) return {};
+    val = (val << 6) + static_cast<int>(p);
+    bits += 6;
+    if (bits >= 0) {
+      out.push_back(static_cast<unsigned char>((val >> bits) & 0xFF));
+      bits -= 8;
+    }
+  }
+  return out;
+}
+
+TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=320x256", "--loop", "--realtime", "--set",
+                       "idle_timeout_s=1", "--set", "max_clients=3"});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient c(daemon.port());
+  c.read_json();
+  test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 10);
+
+  // watch: pose reports at about the asked rate until switched off.
+  EXPECT_EQ(c.request("{\"cmd\":\"watch\",\"enable\":true,\"rate\":20}")["class"], "watch");
+  int reports = 0;
+  const auto start = std::chrono::steady_clock::now();
+  while (std::chrono::steady_clock::now() - start < std::chrono::milliseconds(1500)) {
+    const json r = c.read_json(1);
+    if (!r.is_null() && r["class"] == "pose") ++reports;
+  }
+  EXPECT_GT(reports, 20);
+  EXPECT_LT(reports, 40);
+  c.send_raw("watch off\n");
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  while (!c.read_line(0.1).empty()) {
+  }
+  EXPECT_EQ(c.read_line(0.5), "");
+
+  // view: a JPEG of the rectified left image with the features drawn.
+  const json view = c.request("view");
+  ASSERT_EQ(view["class"], "view") << view.dump().substr(0, 200);
+  const cv::Mat image = cv::imdecode(from_base64(view["data"].get<std::string>()), cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty());
+  EXPECT_EQ(image.cols, view["width"].get<int>());
+  EXPECT_GT(view["features"].get<int>(), 100);
+  std::string out;
+  const std::string jpg = (dir.path() / "view.jpg").string();
+  ASSERT_EQ(test::run_command(test::binary("vodom").string() + " view --port " + std::to_string(daemon.port()) +
+                                  " --out " + jpg + " 2>&1", &out), 0) << out;
+  EXPECT_FALSE(cv::imread(jpg).empty());
+
+  // Busy: a fourth client is told so and closed; the others stay.
+  test::LineClient c2(daemon.port()), c3(daemon.port());
+  c2.read_json();
+  c3.read_json();
+  test::LineClient c4(daemon.port());
+  EXPECT_EQ(c4.read_json()["error"]["code"], "busy");
+  EXPECT_TRUE(c4.closed_by_peer(2));
+
+  // Idle: a client that says nothing is closed after idle_timeout_s.
+  EXPECT_EQ(c2.read_json(3)["error"]["code"], "idle_timeout");
+  EXPECT_TRUE(c2.closed_by_peer(2));
   EXPECT_EQ(daemon.stop(), 0);
 }
 
