@@ -4,6 +4,7 @@ add_library(vodom_core
   calibrate.cpp
   calibration.cpp
   features.cpp
+  geometry_fit.cpp
   image.cpp
   metrics.cpp
   motion.cpp

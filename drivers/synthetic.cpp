@@ -572,6 +572,72 @@ cv::Mat render_board_view(const cv::Mat& rays, double pixel_angle, const Pose& T
 
 }  // namespace
 
+namespace {
+
+cv::Mat render_sphere_view(const cv::Mat& rays, const std::vector<Eigen::Vector3d>& centres, double radius,
+                           double noise_sigma, std::uint64_t noise_seed) {
+  auto shade = [&](const Eigen::Vector3d& d) {
+    double best = std::numeric_limits<double>::infinity(), value = 0.06;
+    for (const Eigen::Vector3d& c : centres) {
+      const double b = d.dot(c);
+      const double disc = b * b - (c.squaredNorm() - radius * radius);
+      if (disc < 0) continue;
+      const double t = b - std::sqrt(disc);
+      if (t <= 0 || t >= best) continue;
+      best = t;
+      const Eigen::Vector3d n = (t * d - c) / radius;
+      // Lit from the camera, so the shading is symmetric about the view of the centre.
+      value = 0.45 + 0.5 * std::max(0.0, -n.dot(d));
+    }
+    return value;
+  };
+  auto ray_at = [&](double x, double y) {
+    // Rays vary smoothly: bilinear between the table's pixels.
+    x = std::clamp(x, 0.0, rays.cols - 1.001);
+    y = std::clamp(y, 0.0, rays.rows - 1.001);
+    const int x0 = static_cast<int>(x), y0 = static_cast<int>(y);
+    const double fx = x - x0, fy = y - y0;
+    const cv::Vec3f r = rays.at<cv::Vec3f>(y0, x0) * static_cast<float>((1 - fx) * (1 - fy)) +
+                        rays.at<cv::Vec3f>(y0, x0 + 1) * static_cast<float>(fx * (1 - fy)) +
+                        rays.at<cv::Vec3f>(y0 + 1, x0) * static_cast<float>((1 - fx) * fy) +
+                        rays.at<cv::Vec3f>(y0 + 1, x0 + 1) * static_cast<float>(fx * fy);
+    return Eigen::Vector3d(r[0], r[1], r[2]).normalized();
+  };
+  cv::Mat image(rays.size(), CV_32F);
+  cv::parallel_for_(cv::Range(0, rays.rows), [&](const cv::Range& range) {
+    for (int y = range.start; y < range.end; ++y) {
+      auto* out = image.ptr<float>(y);
+      for (int x = 0; x < rays.cols; ++x) {
+        // 4x4 samples over the pixel's area, as a sensor integrates light.
+        double sum = 0;
+        for (int sy = 0; sy < 4; ++sy)
+          for (int sx = 0; sx < 4; ++sx) sum += shade(ray_at(x - 0.375 + 0.25 * sx, y - 0.375 + 0.25 * sy));
+        out[x] = static_cast<float>(255.0 * sum / 16.0);
+      }
+    }
+  });
+  if (noise_sigma > 0) {
+    cv::Mat noise(image.size(), CV_32F);
+    cv::RNG rng(noise_seed);
+    rng.fill(noise, cv::RNG::NORMAL, 0.0, noise_sigma);
+    image += noise;
+  }
+  cv::Mat out;
+  image.convertTo(out, CV_8U);
+  return out;
+}
+
+}  // namespace
+
+void Renderer::render_spheres(const std::vector<Eigen::Vector3d>& centres_left, double radius_m,
+                              std::uint64_t noise_seed, cv::Mat& left, cv::Mat& right) const {
+  left = render_sphere_view(rays_left_, centres_left, radius_m, rig_.noise_sigma, noise_seed);
+  std::vector<Eigen::Vector3d> centres_right;
+  const Pose T_right_left = T_left_right_.inverse();
+  for (const auto& c : centres_left) centres_right.push_back(T_right_left * c);
+  right = render_sphere_view(rays_right_, centres_right, radius_m, rig_.noise_sigma, noise_seed + 1);
+}
+
 void Renderer::render_chessboard(const Pose& T_left_board, cv::Size inner, double square_m,
                                  std::uint64_t noise_seed, cv::Mat& left, cv::Mat& right) const {
   left = render_board_view(rays_left_, pixel_angle_left_, T_left_board, inner, square_m, rig_.noise_sigma,

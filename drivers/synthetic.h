@@ -82,6 +82,10 @@ class Renderer {
   // Board frame: the plane z = 0, inner corner (c, r) at (c, r, 0) * square_m.
   void render_chessboard(const Pose& T_left_board, cv::Size inner, double square_m, std::uint64_t noise_seed,
                          cv::Mat& left, cv::Mat& right) const;
+  // White matte spheres of radius `radius_m` in a dark room, centres given in
+  // the raw left camera frame (for the odometer-to-scanner alignment).
+  void render_spheres(const std::vector<Eigen::Vector3d>& centres_left, double radius_m, std::uint64_t noise_seed,
+                      cv::Mat& left, cv::Mat& right) const;
   // Depth along z of the first surface seen through a raw pixel of the left camera.
   double depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const;
   // Depth (z of the rectified left camera) of the surface seen through a
