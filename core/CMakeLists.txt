@@ -10,6 +10,8 @@ add_library(vodom_core
   motion.cpp
   odometer.cpp
   params.cpp
+  pointcloud.cpp
+  precision.cpp
   trajectory.cpp)
 add_library(vodom::core ALIAS vodom_core)
 target_include_directories(vodom_core PUBLIC ${PROJECT_SOURCE_DIR})

@@ -17,6 +17,9 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/calibrate.h"
+#include "core/geometry_fit.h"
+#include "core/pointcloud.h"
+#include "core/precision.h"
 #include "core/image.h"
 #include "core/metrics.h"
 #include "core/odometer.h"
@@ -411,12 +414,152 @@ int cmd_calibrate(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Reads a raw stereo pair and rectifies it with `calibration`.
+std::pair<cv::Mat, cv::Mat> rectified_pair(const StereoCalibration& calibration, const std::string& left_path,
+                                           const std::string& right_path) {
+  const cv::Mat left = cv::imread(left_path, cv::IMREAD_UNCHANGED), right = cv::imread(right_path, cv::IMREAD_UNCHANGED);
+  if (left.empty()) throw SourceError(left_path + ": cannot read the image");
+  if (right.empty()) throw SourceError(right_path + ": cannot read the image");
+  if (left.size() != right.size()) throw SourceError(right_path + ": size differs from " + left_path);
+  if (calibration.image_size.area() > 0 && left.size() != calibration.image_size) {
+    throw SourceError(left_path + ": image size differs from the calibration's");
+  }
+  const RectificationMaps maps = make_rectification_maps(calibration, left.size());
+  return {rectify_left(maps, to_grey8(left)), rectify_right(maps, to_grey8(right))};
+}
+
+int cmd_align(const std::vector<std::string>& args) {
+  std::string calibration_path, left, right, points_path, cloud_path, out = "stereoAlign.yml", units = "m",
+                                                                    file_units = "mm";
+  double radius_mm = 0, min_area = 100;
+  bool ordered = false;
+  po::options_description o("vodom align options");
+  o.add_options()("help,h", "this help")
+      ("calibration", po::value(&calibration_path)->required(), "stereoCalibration.yml of the rig")
+      ("left", po::value(&left)->required(), "left image of the spheres")
+      ("right", po::value(&right)->required(), "right image of the spheres")
+      ("scanner-points", po::value(&points_path), "sphere centres in the scanner frame, one 'x y z' per line")
+      ("scanner-cloud", po::value(&cloud_path), "the scan as a PLY cloud: vodom finds the spheres itself")
+      ("scanner-units", po::value(&units), "units of the scanner files: m (default) or mm")
+      ("radius", po::value(&radius_mm), "sphere radius in millimetres (needed with --scanner-cloud)")
+      ("ordered", po::bool_switch(&ordered), "the scanner points are in the same order as the image spheres")
+      ("min-area", po::value(&min_area), "smallest sphere image in pixels (default 100)")
+      ("units", po::value(&file_units), "lengths in stereoAlign.yml: mm (default) or m")
+      ("out", po::value(&out), "stereoAlign.yml to write");
+  parse(args, o, "vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply --radius MM)");
+  if (points_path.empty() == cloud_path.empty()) throw UsageError("give exactly one of --scanner-points and --scanner-cloud");
+  if (units != "m" && units != "mm") throw UsageError("--scanner-units should be m or mm");
+  if (file_units != "m" && file_units != "mm") throw UsageError("--units should be m or mm");
+  const double scale = units == "mm" ? 1e-3 : 1.0;
+
+  const StereoCalibration calibration = load_stereo_calibration(calibration_path);
+  const auto [left_rect, right_rect] = rectified_pair(calibration, left, right);
+  const std::vector<Eigen::Vector3d> odometer = stereo_sphere_centres(left_rect, right_rect, calibration, min_area);
+  std::printf("odometer side: %zu spheres seen by both cameras\n", odometer.size());
+
+  std::vector<Eigen::Vector3d> scanner;
+  if (!points_path.empty()) {
+    for (const auto& p : load_point_list(points_path)) scanner.push_back(p * scale);
+  } else {
+    if (!(radius_mm > 0)) throw UsageError("--radius (mm) is needed to find spheres in a cloud");
+    std::vector<Eigen::Vector3d> cloud;
+    for (const auto& p : load_ply_points(cloud_path)) cloud.push_back(p * scale);
+    const double r = radius_mm * 1e-3;
+    for (const SphereFit& f : find_spheres(cloud, r, std::max(0.002, 0.05 * r), 50, 12)) {
+      std::printf("  sphere in the scan at %.4f %.4f %.4f m: %d points, fit RMS %.2f mm\n", f.centre.x(), f.centre.y(),
+                  f.centre.z(), f.inliers, 1e3 * f.rms_m);
+      scanner.push_back(f.centre);
+    }
+  }
+  std::printf("scanner side: %zu spheres\n", scanner.size());
+  if (scanner.size() < 3 || odometer.size() < 3) {
+    throw SourceError("at least 3 spheres are needed on each side (odometer " + std::to_string(odometer.size()) +
+                      ", scanner " + std::to_string(scanner.size()) +
+                      "): fewer points do not fix a rigid transform; place more spheres in view");
+  }
+  const Alignment a = align_point_sets(scanner, odometer, ordered);
+  if (!a.ok) throw SourceError(a.error);
+
+  double mean_z = 0;
+  for (const auto& p : odometer) mean_z += p.z() / static_cast<double>(odometer.size());
+  // Stereo depth precision at that distance for a tenth of a pixel of disparity.
+  const double expected = mean_z * mean_z * 0.1 / (calibration.focal_px() * calibration.baseline_m());
+  std::printf("\n  scanner sphere -> odometer sphere   residual\n");
+  for (std::size_t i = 0; i < scanner.size(); ++i) {
+    std::printf("  %2zu -> %2d                           %.2f mm\n", i + 1, a.match[i] + 1, 1e3 * a.residuals_m[i]);
+  }
+  std::printf("residual RMS %.2f mm, standard deviation %.2f mm\n", 1e3 * a.rms_m, 1e3 * a.std_m);
+  std::printf("stereo precision expected at %.2f m: %.2f mm (0.1 px of disparity): %s\n", mean_z, 1e3 * expected,
+              a.rms_m < 3 * expected ? "the fit agrees with it" : "the residual is larger: check the scan and the spheres");
+  StereoAlignment alignment;
+  alignment.T_odometer_scanner = a.T_to_from;
+  alignment.T_scanner_odometer = a.T_to_from.inverse();
+  save_stereo_alignment(out, alignment, file_units == "mm" ? LengthUnit::mm : LengthUnit::m);
+  std::printf("written to %s\n", out.c_str());
+  return 0;
+}
+
+int cmd_precision(const std::vector<std::string>& args) {
+  std::string calibration_path, region_text;
+  std::vector<std::string> images;
+  po::options_description o("vodom precision options");
+  o.add_options()("help,h", "this help")
+      ("calibration", po::value(&calibration_path)->required(), "stereoCalibration.yml of the rig")
+      ("rect", po::value(&region_text)->required(), "X,Y,W,H: the panel in the rectified left image")
+      ("images", po::value(&images)->multitoken()->required(), "LEFT RIGHT [LEFT RIGHT ...], one pair per distance");
+  po::positional_options_description positional;
+  positional.add("images", -1);
+  po::variables_map vm;
+  try {
+    po::store(po::command_line_parser(args).options(o).positional(positional).run(), vm);
+    if (vm.count("help")) {
+      std::cout << "vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n" << o << "\n";
+      return 0;
+    }
+    po::notify(vm);
+  } catch (const po::error& e) {
+    throw UsageError(e.what());
+  }
+  if (images.size() % 2 != 0) throw UsageError("images come in LEFT RIGHT pairs");
+  cv::Rect region;
+  if (std::sscanf(region_text.c_str(), "%d,%d,%d,%d", &region.x, &region.y, &region.width, &region.height) != 4 ||
+      region.width <= 0 || region.height <= 0) {
+    throw UsageError("--rect should be X,Y,W,H in pixels");
+  }
+  const StereoCalibration calibration = load_stereo_calibration(calibration_path);
+  std::vector<std::pair<double, double>> samples;
+  std::printf("%-28s %7s %9s %12s %10s\n", "pair", "points", "depth_m", "mean|d|_mm", "sigma_mm");
+  for (std::size_t i = 0; i < images.size(); i += 2) {
+    const auto [l, r] = rectified_pair(calibration, images[i], images[i + 1]);
+    const auto p = panel_precision(l, r, calibration, region);
+    if (!p) {
+      std::printf("%-28s too few points on the panel\n", std::filesystem::path(images[i]).filename().c_str());
+      continue;
+    }
+    std::printf("%-28s %7d %9.3f %12.3f %10.3f\n", std::filesystem::path(images[i]).filename().c_str(), p->points,
+                p->mean_depth_m, 1e3 * p->mean_abs_m, 1e3 * p->std_m);
+    samples.emplace_back(p->mean_depth_m, p->std_m);
+  }
+  if (samples.size() >= 2) {
+    const double a = fit_depth_squared(samples);
+    std::printf("\nsigma(z) = a z^2 with a = %.4g /m (disparity precision %.3f px for f = %.1f px, b = %.1f mm)\n", a,
+                a * calibration.focal_px() * calibration.baseline_m(), calibration.focal_px(),
+                1e3 * calibration.baseline_m());
+    std::printf("predicted:");
+    for (double z : {1.0, 2.0, 3.0, 5.0, 7.0, 9.0}) std::printf("  %g m: %.2f mm", z, 1e3 * a * z * z);
+    std::printf("\n");
+  }
+  return samples.empty() ? 1 : 0;
+}
+
 void print_help() {
   std::cout << "vodom: stereo visual odometry for indoor laser scanners\n\n"
                "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
                "  vodom run   --sequence DIR [--profile seed] [--trajectory OUT] [--format tum|kitti]\n"
                "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
                "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]\n"
+               "  vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply --radius MM)\n"
+               "  vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n"
                "  vodom pose | watch | snapshot [LABEL] | snapshots | reset | health | view --out F.jpg\n"
                "        [--host H] [--port P] [--unix PATH] [--json]   (talk to a running vodomd)\n\n"
                "'vodom COMMAND --help' lists a command's options.\n";
@@ -435,7 +578,8 @@ int main(int argc, char** argv) {
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
   static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
-      {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}, {"calibrate", cmd_calibrate}};
+      {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}, {"calibrate", cmd_calibrate},
+      {"align", cmd_align}, {"precision", cmd_precision}};
   if (is_client_command(command)) return client_command(command, args);
   const auto it = commands.find(command);
   if (it == commands.end()) {

@@ -10,40 +10,18 @@
 #include "core/geometry_fit.h"
 #include "core/image.h"
 #include "core/metrics.h"
+#include "core/precision.h"
 #include "drivers/synthetic.h"
 #include "tests/support/test_support.h"
 
 namespace vodom {
 namespace {
 
-// Sphere centres in the odometer (left rectified) frame, spread in front of the rig.
-// Eight targets spread over the field of view, as one would set them up
-// around the rig: the wider the spread, the better the rotation is fixed.
-const std::vector<Eigen::Vector3d> kCentres = {{-0.7, -0.45, 1.2}, {0.6, -0.5, 1.4}, {-0.1, 0.05, 0.9},
-                                               {0.75, 0.35, 1.25}, {-0.65, 0.45, 1.45}, {0.1, -0.3, 1.6},
-                                               {-0.3, -0.55, 1.0}, {0.3, 0.55, 1.05}};
-constexpr double kRadius = 0.075;
+const std::vector<Eigen::Vector3d>& kCentres = test::sphere_targets();
+constexpr double kRadius = test::kSphereRadius;
 
-// Points on the half of each sphere facing the scanner origin, with noise,
-// plus a floor and scattered outliers: what a laser scan of the targets gives.
-std::vector<Eigen::Vector3d> scanner_cloud(const std::vector<Eigen::Vector3d>& centres_scanner, double noise,
-                                           std::uint32_t seed) {
-  std::mt19937 rng(seed);
-  std::normal_distribution<double> g(0, 1);
-  std::uniform_real_distribution<double> u(-1, 1);
-  std::vector<Eigen::Vector3d> cloud;
-  for (const auto& c : centres_scanner) {
-    const Eigen::Vector3d towards_scanner = -c.normalized();
-    for (int i = 0; i < 1500; ++i) {
-      Eigen::Vector3d n(g(rng), g(rng), g(rng));
-      n.normalize();
-      if (n.dot(towards_scanner) < 0.1) continue;
-      cloud.push_back(c + kRadius * n + noise * Eigen::Vector3d(g(rng), g(rng), g(rng)));
-    }
-  }
-  for (int i = 0; i < 3000; ++i) cloud.emplace_back(2.0 * u(rng), 1.2 + noise * g(rng), 1.5 + u(rng));  // floor
-  for (int i = 0; i < 300; ++i) cloud.emplace_back(2 * u(rng), 2 * u(rng), 1.5 + u(rng));              // clutter
-  return cloud;
+std::vector<Eigen::Vector3d> scanner_cloud(const std::vector<Eigen::Vector3d>& centres, double noise, std::uint32_t seed) {
+  return test::scanner_cloud(centres, test::kSphereRadius, noise, seed);
 }
 
 TEST(PlaneFit, RecoversPlaneAndDistances) {
@@ -137,6 +115,46 @@ TEST(Alignment, RecoversTheScannerTransformFromRenderedSpheresAndACloud) {
   EXPECT_LT(r_err, 0.05);
   // The residual reflects the stereo noise, not a wrong fit.
   EXPECT_LT(a.rms_m, 0.003);
+}
+
+}  // namespace
+}  // namespace vodom
+
+namespace vodom {
+namespace {
+
+TEST(Precision, PanelSpreadGrowsWithDepthSquared) {
+  synth::RigOptions rig;
+  rig.size = {640, 512};
+  rig.noise_sigma = 2.0;
+  std::vector<std::pair<double, double>> samples;
+  for (double z : {1.5, 2.25, 3.0, 3.75, 4.5}) {
+    synth::Scene scene;
+    // The panel's pattern is scaled with its distance so that its image, and
+    // with it the matching precision in pixels, is the same at every
+    // distance: what is left to see is the geometry, sigma_z = z^2 sigma_d / (f b).
+    scene.materials = {synth::Material{7, 0.5f, 0.0f, 1.0f},
+                       synth::Material{41, 0.5f, 0.85f, static_cast<float>(0.02 * z)}};
+    scene.room = synth::Box{{-60, -60, -60}, {60, 60, 60}, {}};
+    synth::Box panel{{-3, -2.5, z}, {3, 2.5, z + 0.05}, {}};
+    panel.material.fill(1);
+    scene.solids.push_back(panel);
+    const synth::Renderer renderer(scene, rig, 3);
+    cv::Mat left, right;
+    renderer.render(Pose::Identity(), 0, left, right);
+    const RectificationMaps maps = make_rectification_maps(renderer.calibration(), left.size());
+    const auto p = panel_precision(rectify_left(maps, left), rectify_right(maps, right), renderer.calibration(),
+                                   cv::Rect(192, 154, 256, 204));
+    ASSERT_TRUE(p.has_value()) << z;
+    EXPECT_GT(p->points, 100);
+    EXPECT_NEAR(p->mean_depth_m, z, 0.02 * z);
+    samples.emplace_back(p->mean_depth_m, p->std_m);
+  }
+  const double a = fit_depth_squared(samples);
+  for (const auto& [z, s] : samples) {
+    std::printf("panel at %.2f m: sigma %.3f mm, model %.3f mm\n", z, 1e3 * s, 1e3 * a * z * z);
+    EXPECT_NEAR(s / (a * z * z), 1.0, 0.2) << "at " << z << " m";
+  }
 }
 
 }  // namespace

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <random>
+#include <vector>
 
 namespace vodom::test {
 namespace fs = std::filesystem;
@@ -60,6 +61,33 @@ synth::SynthOptions small_options(const std::string& scenario, int frames, cv::S
   o.rig.size = size;
   o.seed = 7;
   return o;
+}
+
+const std::vector<Eigen::Vector3d>& sphere_targets() {
+  static const std::vector<Eigen::Vector3d> centres = {{-0.7, -0.45, 1.2}, {0.6, -0.5, 1.4},  {-0.1, 0.05, 0.9},
+                                                       {0.75, 0.35, 1.25}, {-0.65, 0.45, 1.45}, {0.1, -0.3, 1.6},
+                                                       {-0.3, -0.55, 1.0}, {0.3, 0.55, 1.05}};
+  return centres;
+}
+
+std::vector<Eigen::Vector3d> scanner_cloud(const std::vector<Eigen::Vector3d>& centres_scanner, double radius,
+                                           double noise, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> g(0, 1);
+  std::uniform_real_distribution<double> u(-1, 1);
+  std::vector<Eigen::Vector3d> cloud;
+  for (const auto& c : centres_scanner) {
+    const Eigen::Vector3d towards_scanner = -c.normalized();
+    for (int i = 0; i < 1500; ++i) {
+      Eigen::Vector3d n(g(rng), g(rng), g(rng));
+      n.normalize();
+      if (n.dot(towards_scanner) < 0.1) continue;
+      cloud.push_back(c + radius * n + noise * Eigen::Vector3d(g(rng), g(rng), g(rng)));
+    }
+  }
+  for (int i = 0; i < 3000; ++i) cloud.emplace_back(2.0 * u(rng), 1.2 + noise * g(rng), 1.5 + u(rng));  // floor
+  for (int i = 0; i < 300; ++i) cloud.emplace_back(2 * u(rng), 2 * u(rng), 1.5 + u(rng));              // clutter
+  return cloud;
 }
 
 Pose make_pose(const Eigen::Vector3d& axis_angle, const Eigen::Vector3d& translation) {

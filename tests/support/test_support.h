@@ -37,6 +37,15 @@ int run_command(const std::string& command, std::string* output = nullptr);
 // A rig for tests: reduced size, otherwise the defaults.
 synth::SynthOptions small_options(const std::string& scenario, int frames, cv::Size size = {320, 256});
 
+// Eight sphere targets in the odometer frame, spread over the field of view
+// at 0.9 to 1.6 m, as one would set them up around the rig.
+const std::vector<Eigen::Vector3d>& sphere_targets();
+constexpr double kSphereRadius = 0.075;
+// Points on the half of each sphere facing the scanner origin, with noise,
+// plus a floor and scattered clutter: what a laser scan of the targets gives.
+std::vector<Eigen::Vector3d> scanner_cloud(const std::vector<Eigen::Vector3d>& centres_scanner, double radius,
+                                           double noise, std::uint32_t seed);
+
 // Pose from axis-angle and translation.
 Pose make_pose(const Eigen::Vector3d& axis_angle, const Eigen::Vector3d& translation);
 

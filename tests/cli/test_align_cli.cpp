@@ -1,0 +1,101 @@
+// `vodom align` and `vodom precision` as a user runs them, on rendered images
+// and a synthetic scan written to files.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <opencv2/imgcodecs.hpp>
+
+#include "core/calibration.h"
+#include "core/metrics.h"
+#include "core/pointcloud.h"
+#include "drivers/synthetic.h"
+#include "tests/support/test_support.h"
+
+namespace vodom {
+namespace {
+
+TEST(AlignCli, RecoversTheTransformFromImagesAndAScanFile) {
+  test::TempDir dir;
+  synth::RigOptions rig;
+  const synth::Renderer renderer(synth::make_scenario("static").scene, rig, 5);
+  const std::string calib = (dir.path() / "stereoCalibration.yml").string();
+  save_stereo_calibration(calib, renderer.calibration());
+  std::vector<Eigen::Vector3d> raw;
+  for (const auto& p : test::sphere_targets()) raw.push_back(renderer.T_left_rect() * p);
+  cv::Mat left, right;
+  renderer.render_spheres(raw, test::kSphereRadius, 9, left, right);
+  cv::imwrite((dir.path() / "left.png").string(), left);
+  cv::imwrite((dir.path() / "right.png").string(), right);
+
+  const Pose T_scanner_odometer = test::make_pose({-0.1, 1.2, 0.05}, {-0.2, 0.4, 0.15});
+  std::vector<Eigen::Vector3d> centres_scanner;
+  for (const auto& p : test::sphere_targets()) centres_scanner.push_back(T_scanner_odometer * p);
+  std::vector<Eigen::Vector3d> cloud_mm;
+  for (const auto& p : test::scanner_cloud(centres_scanner, test::kSphereRadius, 0.001, 6)) cloud_mm.push_back(1e3 * p);
+  save_ply_points((dir.path() / "scan.ply").string(), cloud_mm);
+
+  const std::string out = (dir.path() / "stereoAlign.yml").string();
+  std::string log;
+  const std::string cmd = test::binary("vodom").string() + " align --calibration " + calib + " --left " +
+                          (dir.path() / "left.png").string() + " --right " + (dir.path() / "right.png").string() +
+                          " --scanner-cloud " + (dir.path() / "scan.ply").string() +
+                          " --scanner-units mm --radius 75 --out " + out + " 2>&1";
+  ASSERT_EQ(test::run_command(cmd, &log), 0) << log;
+  EXPECT_NE(log.find("residual RMS"), std::string::npos) << log;
+  EXPECT_NE(log.find("the fit agrees with it"), std::string::npos) << log;
+  const StereoAlignment a = load_stereo_alignment(out);
+  const Pose truth = T_scanner_odometer.inverse();
+  EXPECT_LT((a.T_odometer_scanner.translation() - truth.translation()).norm(), 0.001) << log;
+  EXPECT_LT(rotation_angle_deg(a.T_odometer_scanner.linear().transpose() * truth.linear()), 0.05) << log;
+
+  // Two points are not enough, and it says why.
+  std::ofstream(dir.path() / "two.txt") << "0.1 0.2 1.0\n0.3 0.1 1.2\n";
+  EXPECT_EQ(test::run_command(test::binary("vodom").string() + " align --calibration " + calib + " --left " +
+                                  (dir.path() / "left.png").string() + " --right " +
+                                  (dir.path() / "right.png").string() + " --scanner-points " +
+                                  (dir.path() / "two.txt").string() + " 2>&1",
+                              &log),
+            1);
+  EXPECT_NE(log.find("at least 3 spheres"), std::string::npos) << log;
+  EXPECT_NE(log.find("do not fix a rigid transform"), std::string::npos) << log;
+}
+
+TEST(PrecisionCli, PrintsTheFitOverDistances) {
+  test::TempDir dir;
+  synth::RigOptions rig;
+  rig.size = {640, 512};
+  rig.noise_sigma = 2.0;
+  std::string images;
+  std::string calib;
+  for (double z : {1.5, 3.0, 4.5}) {
+    synth::Scene scene;
+    scene.materials = {synth::Material{7, 0.5f, 0.0f, 1.0f},
+                       synth::Material{41, 0.5f, 0.85f, static_cast<float>(0.02 * z)}};
+    scene.room = synth::Box{{-60, -60, -60}, {60, 60, 60}, {}};
+    synth::Box panel{{-3, -2.5, z}, {3, 2.5, z + 0.05}, {}};
+    panel.material.fill(1);
+    scene.solids.push_back(panel);
+    const synth::Renderer renderer(scene, rig, 3);
+    calib = (dir.path() / "c.yml").string();
+    save_stereo_calibration(calib, renderer.calibration());
+    cv::Mat left, right;
+    renderer.render(Pose::Identity(), 0, left, right);
+    const std::string l = (dir.path() / ("l" + std::to_string(z) + ".png")).string();
+    const std::string r = (dir.path() / ("r" + std::to_string(z) + ".png")).string();
+    cv::imwrite(l, left);
+    cv::imwrite(r, right);
+    images += " " + l + " " + r;
+  }
+  std::string log;
+  ASSERT_EQ(test::run_command(test::binary("vodom").string() + " precision --calibration " + calib +
+                                  " --rect 192,154,256,204" + images + " 2>&1",
+                              &log),
+            0)
+      << log;
+  EXPECT_NE(log.find("sigma(z) = a z^2"), std::string::npos) << log;
+  EXPECT_NE(log.find("predicted:"), std::string::npos) << log;
+}
+
+}  // namespace
+}  // namespace vodom
