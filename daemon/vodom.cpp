@@ -338,18 +338,88 @@ void write_rectified_preview(const std::string& path, const StereoCalibration& c
   if (!cv::imwrite(path, both)) throw std::runtime_error(path + ": cannot write the preview");
 }
 
+// Live capture for calibration: a pair is taken when the board has been seen
+// still by both cameras for a few frames and differs from every pair taken.
+std::vector<ChessboardView> capture_views(FrameSource& source, cv::Size inner, int wanted, const std::string& save_dir,
+                                          cv::Size& size, std::vector<std::pair<cv::Mat, cv::Mat>>& images) {
+  std::vector<ChessboardView> views;
+  std::vector<cv::Point2f> previous;
+  int still = 0;
+  const int kCells = 4;
+  std::vector<bool> covered(kCells * kCells, false);
+  while (static_cast<int>(views.size()) < wanted) {
+    std::optional<StereoFrame> frame = source.next();
+    if (!frame) break;
+    size = frame->left.size();
+    const auto l = find_chessboard(frame->left, inner);
+    const auto r = l ? find_chessboard(frame->right, inner) : std::nullopt;
+    if (!l || !r) {
+      still = 0;
+      previous.clear();
+      continue;
+    }
+    double motion = 1e9;
+    if (previous.size() == l->size()) {
+      motion = 0;
+      for (std::size_t i = 0; i < l->size(); ++i) motion += cv::norm((*l)[i] - previous[i]);
+      motion /= static_cast<double>(l->size());
+    }
+    previous = *l;
+    still = motion < 0.5 ? still + 1 : 0;
+    if (still < 4) continue;
+    const double diag = std::hypot(size.width, size.height);
+    bool novel = true;
+    for (const ChessboardView& v : views) {
+      double d = 0;
+      for (std::size_t i = 0; i < l->size(); ++i) d += cv::norm((*l)[i] - v.left[i]);
+      if (d / static_cast<double>(l->size()) < 0.05 * diag) novel = false;
+    }
+    if (!novel) continue;
+    ChessboardView v;
+    v.name = "live" + std::to_string(views.size() + 1);
+    v.left = *l;
+    v.right = *r;
+    for (const cv::Point2f& p : v.left) {
+      const int cx = std::clamp(static_cast<int>(p.x * kCells / size.width), 0, kCells - 1);
+      const int cy = std::clamp(static_cast<int>(p.y * kCells / size.height), 0, kCells - 1);
+      covered[static_cast<std::size_t>(cy * kCells + cx)] = true;
+    }
+    views.push_back(v);
+    images.emplace_back(frame->left, frame->right);
+    if (!save_dir.empty()) {
+      std::filesystem::create_directories(save_dir);
+      char name[64];
+      std::snprintf(name, sizeof name, "/left%02zu.png", views.size());
+      cv::imwrite(save_dir + name, frame->left);
+      std::snprintf(name, sizeof name, "/right%02zu.png", views.size());
+      cv::imwrite(save_dir + name, frame->right);
+    }
+    std::printf("view %2zu taken at frame %lld: coverage %d of %d image cells%s\n", views.size(),
+                static_cast<long long>(frame->index), static_cast<int>(std::count(covered.begin(), covered.end(), true)),
+                kCells * kCells, views.size() < 8 ? " (keep moving the board: tilt it, reach the corners)" : "");
+    std::fflush(stdout);
+    still = 0;
+  }
+  return views;
+}
+
 int cmd_calibrate(const std::vector<std::string>& args) {
-  std::string images, board = "9x6", out, preview, units = "mm";
+  std::string images, source_spec, board = "9x6", out, preview, units = "mm", save_dir, size_text = "640x512";
   double square_mm = 0;
+  int wanted = 15;
   po::options_description o("vodom calibrate options");
   o.add_options()("help,h", "this help")
-      ("images", po::value(&images)->required(), "folder of chessboard pairs (left/ right/, or leftNN/rightNN files)")
+      ("images", po::value(&images), "folder of chessboard pairs (left/ right/, or leftNN/rightNN files)")
+      ("source", po::value(&source_spec), "capture live from a source (v4l2, a sequence, synthetic:chessboard)")
+      ("views", po::value(&wanted), "live: pairs to take (default 15)")
+      ("save", po::value(&save_dir), "live: also save the pairs taken into this folder")
+      ("size", po::value(&size_text), "image size for synthetic:SCENARIO (default 640x512)")
       ("board", po::value(&board), "inner corners, columns x rows (default 9x6)")
       ("square", po::value(&square_mm)->required(), "side of one square in millimetres")
       ("out", po::value(&out)->required(), "stereoCalibration.yml to write")
       ("units", po::value(&units), "lengths in the file: mm (default, as the thesis) or m")
       ("preview", po::value(&preview), "write a PNG of a rectified pair with row lines");
-  parse(args, o, "vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml");
+  parse(args, o, "vodom calibrate (--images DIR | --source SPEC) --board 9x6 --square MM --out stereoCalibration.yml");
   int cols = 0, rows = 0;
   char x = 0;
   if (std::sscanf(board.c_str(), "%d%c%d", &cols, &x, &rows) != 3 || x != 'x' || cols < 2 || rows < 2) {
@@ -357,32 +427,44 @@ int cmd_calibrate(const std::vector<std::string>& args) {
   }
   if (!(square_mm > 0)) throw UsageError("--square must be positive (millimetres)");
   if (units != "mm" && units != "m") throw UsageError("--units should be mm or m");
+  if (images.empty() == source_spec.empty()) throw UsageError("give exactly one of --images and --source");
+  if (wanted < 3) throw UsageError("--views must be at least 3");
 
-  const auto pairs = chessboard_pairs(images);
   std::vector<ChessboardView> views;
+  std::vector<std::pair<cv::Mat, cv::Mat>> preview_pairs;  // the first usable pair, for the preview
   cv::Size size;
-  int first_used = -1;
-  for (const auto& [lp, rp] : pairs) {
-    const cv::Mat l = cv::imread(lp, cv::IMREAD_UNCHANGED), r = cv::imread(rp, cv::IMREAD_UNCHANGED);
-    if (l.empty() || r.empty()) throw SourceError((l.empty() ? lp : rp) + ": cannot read the image");
-    if (size.area() == 0) size = l.size();
-    if (l.size() != size || r.size() != size) {
-      throw SourceError((l.size() != size ? lp : rp) + ": image size " + std::to_string(l.cols) + "x" +
-                        std::to_string(l.rows) + " differs from the first image's " + std::to_string(size.width) +
-                        "x" + std::to_string(size.height));
+  if (!source_spec.empty()) {
+    synth::SynthOptions synth_options;
+    synth_options.rig.size = parse_size(size_text);
+    if (source_spec == "v4l2") throw SourceError("source v4l2: camera capture is not available in this build");
+    std::unique_ptr<FrameSource> source = open_source(source_spec, synth_options);
+    std::printf("capturing from %s: hold the board still in varied poses\n", source->describe().c_str());
+    views = capture_views(*source, {cols, rows}, wanted, save_dir, size, preview_pairs);
+    if (views.empty()) throw SourceError(source_spec + ": the " + board + " board was never seen still by both cameras");
+  } else {
+    const auto pairs = chessboard_pairs(images);
+    for (const auto& [lp, rp] : pairs) {
+      const cv::Mat l = cv::imread(lp, cv::IMREAD_UNCHANGED), r = cv::imread(rp, cv::IMREAD_UNCHANGED);
+      if (l.empty() || r.empty()) throw SourceError((l.empty() ? lp : rp) + ": cannot read the image");
+      if (size.area() == 0) size = l.size();
+      if (l.size() != size || r.size() != size) {
+        throw SourceError((l.size() != size ? lp : rp) + ": image size " + std::to_string(l.cols) + "x" +
+                          std::to_string(l.rows) + " differs from the first image's " + std::to_string(size.width) +
+                          "x" + std::to_string(size.height));
+      }
+      ChessboardView v;
+      v.name = std::filesystem::path(lp).filename().string();
+      if (auto c = find_chessboard(l, {cols, rows})) v.left = *c;
+      if (auto c = find_chessboard(r, {cols, rows})) v.right = *c;
+      const bool both = !v.left.empty() && !v.right.empty();
+      std::printf("%-28s board %s\n", v.name.c_str(),
+                  both ? "found in both" : v.left.empty() && v.right.empty() ? "not found" :
+                  v.left.empty() ? "not found in the left image" : "not found in the right image");
+      if (both && preview_pairs.empty()) preview_pairs.emplace_back(l, r);
+      views.push_back(std::move(v));
     }
-    ChessboardView v;
-    v.name = std::filesystem::path(lp).filename().string();
-    if (auto c = find_chessboard(l, {cols, rows})) v.left = *c;
-    if (auto c = find_chessboard(r, {cols, rows})) v.right = *c;
-    const bool both = !v.left.empty() && !v.right.empty();
-    std::printf("%-28s board %s\n", v.name.c_str(),
-                both ? "found in both" : v.left.empty() && v.right.empty() ? "not found" :
-                v.left.empty() ? "not found in the left image" : "not found in the right image");
-    if (both && first_used < 0) first_used = static_cast<int>(views.size());
-    views.push_back(std::move(v));
+    if (preview_pairs.empty()) throw SourceError(images + ": the " + board + " board was not found in any pair");
   }
-  if (first_used < 0) throw SourceError(images + ": the " + board + " board was not found in any pair");
 
   CalibrateParams params;
   params.inner = {cols, rows};
@@ -407,8 +489,7 @@ int cmd_calibrate(const std::vector<std::string>& args) {
   save_stereo_calibration(out, c, units == "mm" ? LengthUnit::mm : LengthUnit::m);
   std::printf("written to %s (%s)\n", out.c_str(), units.c_str());
   if (!preview.empty()) {
-    const auto& [lp, rp] = pairs[static_cast<std::size_t>(first_used)];
-    write_rectified_preview(preview, c, cv::imread(lp, cv::IMREAD_UNCHANGED), cv::imread(rp, cv::IMREAD_UNCHANGED));
+    write_rectified_preview(preview, c, preview_pairs.front().first, preview_pairs.front().second);
     std::printf("rectified preview written to %s\n", preview.c_str());
   }
   return 0;

@@ -317,8 +317,8 @@ Scene make_room(bool bare_wall) {
 }  // namespace
 
 const std::vector<std::string>& scenario_names() {
-  static const std::vector<std::string> names = {"line",   "turntable", "promenade",
-                                                 "static", "stations",  "textureless"};
+  static const std::vector<std::string> names = {"line",     "turntable",   "promenade", "static",
+                                                 "stations", "textureless", "chessboard"};
   return names;
 }
 
@@ -396,6 +396,40 @@ Scenario make_scenario(const std::string& name) {
         a = 1.0 - smoothstep((s - 0.6) / 0.4);
       }
       return make_pose(start + a * (wall - start), a * kPi / 2, -0.02);
+    };
+  } else if (name == "chessboard") {
+    sc.description = "a 9x6 chessboard of 40 mm squares held still in twelve poses in front of the rig";
+    sc.scene = make_room(false);
+    sc.default_frames = 300;
+    sc.T_world_left = [](double) { return Pose::Identity(); };
+    sc.T_left_board = [inner = sc.board_inner, square = sc.board_square_m](double s) {
+      // Board centres across the view at 0.7 to 1.3 m, tilted up to ~30 deg.
+      static const double poses[12][6] = {
+          {0.0, 0.0, 0.9, 0.0, 0.0, 0.0},     {-0.25, -0.15, 0.8, 0.3, 0.2, 0.1},  {0.25, -0.15, 0.85, -0.3, 0.25, -0.1},
+          {-0.25, 0.15, 0.9, 0.25, -0.3, 0.05}, {0.25, 0.15, 0.8, -0.2, -0.25, 0.15}, {0.0, -0.2, 1.1, 0.0, 0.45, 0.0},
+          {0.0, 0.2, 1.1, 0.0, -0.45, 0.2},   {-0.35, 0.0, 1.2, 0.5, 0.0, -0.1},   {0.35, 0.0, 1.2, -0.5, 0.0, 0.1},
+          {0.0, 0.0, 1.3, 0.2, 0.2, 0.3},     {-0.15, 0.1, 0.7, -0.15, 0.3, -0.2}, {0.15, -0.1, 0.75, 0.35, -0.2, 0.25}};
+      auto pose_of = [&](int k) {
+        const double* p = poses[k];
+        Pose T = Pose::Identity();
+        T.linear() = (Eigen::AngleAxisd(p[3], Eigen::Vector3d::UnitY()) * Eigen::AngleAxisd(p[4], Eigen::Vector3d::UnitX()) *
+                      Eigen::AngleAxisd(p[5], Eigen::Vector3d::UnitZ()))
+                         .toRotationMatrix();
+        const Eigen::Vector3d half(0.5 * (inner.width - 1) * square, 0.5 * (inner.height - 1) * square, 0.0);
+        T.translation() = Eigen::Vector3d(p[0], p[1], p[2]) - T.linear() * half;
+        return T;
+      };
+      // Each pose: 15 units held still, then 10 units moving to the next.
+      const double unit = std::clamp(s, 0.0, 1.0) * 12 * 25 - 1e-9;
+      const int k = std::clamp(static_cast<int>(unit / 25), 0, 11);
+      const double local = unit - 25.0 * k;
+      if (local < 15.0 || k == 11) return pose_of(k);
+      const double a = smoothstep((local - 15.0) / 10.0);
+      const Pose A = pose_of(k), B = pose_of(k + 1);
+      Pose T = Pose::Identity();
+      T.linear() = Eigen::Quaterniond(A.linear()).slerp(a, Eigen::Quaterniond(B.linear())).toRotationMatrix();
+      T.translation() = (1 - a) * A.translation() + a * B.translation();
+      return T;
     };
   } else {
     std::string known;
@@ -683,7 +717,12 @@ std::optional<StereoFrame> SyntheticSource::next() {
   frame.t_ns = t_ns(next_);
   frame.t_ns_right = frame.t_ns;
   const double s = frames_ > 1 ? static_cast<double>(next_) / (frames_ - 1) : 0.0;
-  renderer_.render(scenario_.T_world_left(s), next_, frame.left, frame.right);
+  if (scenario_.T_left_board) {
+    renderer_.render_chessboard(scenario_.T_left_board(s), scenario_.board_inner, scenario_.board_square_m,
+                                static_cast<std::uint64_t>(next_) * 2 + 1, frame.left, frame.right);
+  } else {
+    renderer_.render(scenario_.T_world_left(s), next_, frame.left, frame.right);
+  }
   ++next_;
   return frame;
 }

@@ -56,6 +56,11 @@ struct Scenario {
   double fps = 20.0;
   // Pose of the raw left camera in the world at normalised time s in [0, 1].
   std::function<Pose(double)> T_world_left;
+  // Set for calibration scenarios: a chessboard in front of the rig instead
+  // of the scene, its pose in the raw left camera frame at time s.
+  std::function<Pose(double)> T_left_board;
+  cv::Size board_inner{9, 6};
+  double board_square_m = 0.04;
 };
 
 const std::vector<std::string>& scenario_names();

@@ -8,6 +8,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "core/calibration.h"
+#include "drivers/synthetic.h"
 #include "tests/support/test_support.h"
 
 namespace vodom {
@@ -65,6 +66,33 @@ TEST(CalibrateCli, ClearErrors) {
   cv::imwrite((dir.path() / "right01.png").string(), f->right);
   EXPECT_EQ(test::run_command(vodom + " calibrate --images " + dir.str() + " --square 25 --out x.yml 2>&1", &log), 1);
   EXPECT_NE(log.find("was not found in any pair"), std::string::npos) << log;
+}
+
+}  // namespace
+}  // namespace vodom
+
+namespace vodom {
+namespace {
+
+TEST(CalibrateCli, LiveCaptureFromASource) {
+  test::TempDir dir;
+  const std::string out = (dir.path() / "live.yml").string();
+  std::string log;
+  const std::string cmd = test::binary("vodom").string() +
+                          " calibrate --source synthetic:chessboard --size 480x384 --square 40 --views 10 --save " +
+                          dir.str() + "/taken --out " + out + " 2>&1";
+  ASSERT_EQ(test::run_command(cmd, &log), 0) << log;
+  EXPECT_NE(log.find("view  1 taken"), std::string::npos) << log;
+  EXPECT_NE(log.find("image cells"), std::string::npos) << log;
+  EXPECT_TRUE(std::filesystem::exists(dir.path() / "taken" / "left01.png"));
+  const StereoCalibration c = load_stereo_calibration(out);
+  synth::SynthOptions o;
+  o.scenario = "chessboard";
+  o.rig.size = {480, 384};
+  const synth::SyntheticSource truth(o);
+  EXPECT_NEAR(c.K_left(0, 0), truth.calibration().K_left(0, 0), 0.005 * truth.calibration().K_left(0, 0)) << log;
+  EXPECT_NEAR(cv::norm(*c.T), 0.12, 0.005 * 0.12) << log;
+  EXPECT_LT(*c.rms_px, 0.3) << log;
 }
 
 }  // namespace
