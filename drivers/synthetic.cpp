@@ -548,6 +548,19 @@ double Renderer::depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const
 
 namespace {
 
+// Constant Gaussian read noise, then 8-bit quantisation.
+cv::Mat with_sensor_noise(cv::Mat image, double noise_sigma, std::uint64_t noise_seed) {
+  if (noise_sigma > 0) {
+    cv::Mat noise(image.size(), CV_32F);
+    cv::RNG rng(noise_seed);
+    rng.fill(noise, cv::RNG::NORMAL, 0.0, noise_sigma);
+    image += noise;
+  }
+  cv::Mat out;
+  image.convertTo(out, CV_8U);
+  return out;
+}
+
 // Integral of the unit square wave (+1 on even cells, -1 on odd ones).
 double square_wave_integral(double u) {
   const double f = u - 2.0 * std::floor(u / 2.0);
@@ -593,15 +606,7 @@ cv::Mat render_board_view(const cv::Mat& rays, double pixel_angle, const Pose& T
       }
     }
   });
-  if (noise_sigma > 0) {
-    cv::Mat noise(image.size(), CV_32F);
-    cv::RNG rng(noise_seed);
-    rng.fill(noise, cv::RNG::NORMAL, 0.0, noise_sigma);
-    image += noise;
-  }
-  cv::Mat out;
-  image.convertTo(out, CV_8U);
-  return out;
+  return with_sensor_noise(image, noise_sigma, noise_seed);
 }
 
 }  // namespace
@@ -650,15 +655,7 @@ cv::Mat render_sphere_view(const cv::Mat& rays, const std::vector<Eigen::Vector3
       }
     }
   });
-  if (noise_sigma > 0) {
-    cv::Mat noise(image.size(), CV_32F);
-    cv::RNG rng(noise_seed);
-    rng.fill(noise, cv::RNG::NORMAL, 0.0, noise_sigma);
-    image += noise;
-  }
-  cv::Mat out;
-  image.convertTo(out, CV_8U);
-  return out;
+  return with_sensor_noise(image, noise_sigma, noise_seed);
 }
 
 }  // namespace

@@ -69,14 +69,8 @@ TEST(PrecisionCli, PrintsTheFitOverDistances) {
   std::string images;
   std::string calib;
   for (double z : {1.5, 3.0, 4.5}) {
-    synth::Scene scene;
-    scene.materials = {synth::Material{7, 0.5f, 0.0f, 1.0f},
-                       synth::Material{41, 0.5f, 0.85f, static_cast<float>(0.02 * z)}};
-    scene.room = synth::Box{{-60, -60, -60}, {60, 60, 60}, {}};
-    synth::Box panel{{-3, -2.5, z}, {3, 2.5, z + 0.05}, {}};
-    panel.material.fill(1);
-    scene.solids.push_back(panel);
-    const synth::Renderer renderer(scene, rig, 3);
+    // Same image at every distance: what changes is the geometry, sigma_z = z^2 sigma_d / (f b).
+    const synth::Renderer renderer(test::panel_scene(z), rig, 3);
     calib = (dir.path() / "c.yml").string();
     save_stereo_calibration(calib, renderer.calibration());
     cv::Mat left, right;

@@ -129,17 +129,8 @@ TEST(Precision, PanelSpreadGrowsWithDepthSquared) {
   rig.noise_sigma = 2.0;
   std::vector<std::pair<double, double>> samples;
   for (double z : {1.5, 2.25, 3.0, 3.75, 4.5}) {
-    synth::Scene scene;
-    // The panel's pattern is scaled with its distance so that its image, and
-    // with it the matching precision in pixels, is the same at every
-    // distance: what is left to see is the geometry, sigma_z = z^2 sigma_d / (f b).
-    scene.materials = {synth::Material{7, 0.5f, 0.0f, 1.0f},
-                       synth::Material{41, 0.5f, 0.85f, static_cast<float>(0.02 * z)}};
-    scene.room = synth::Box{{-60, -60, -60}, {60, 60, 60}, {}};
-    synth::Box panel{{-3, -2.5, z}, {3, 2.5, z + 0.05}, {}};
-    panel.material.fill(1);
-    scene.solids.push_back(panel);
-    const synth::Renderer renderer(scene, rig, 3);
+    // Same image at every distance: what changes is the geometry, sigma_z = z^2 sigma_d / (f b).
+    const synth::Renderer renderer(test::panel_scene(z), rig, 3);
     cv::Mat left, right;
     renderer.render(Pose::Identity(), 0, left, right);
     const RectificationMaps maps = make_rectification_maps(renderer.calibration(), left.size());

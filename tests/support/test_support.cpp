@@ -90,6 +90,17 @@ std::vector<Eigen::Vector3d> scanner_cloud(const std::vector<Eigen::Vector3d>& c
   return cloud;
 }
 
+synth::Scene panel_scene(double z) {
+  synth::Scene scene;
+  scene.materials = {synth::Material{7, 0.5f, 0.0f, 1.0f},
+                     synth::Material{41, 0.5f, 0.85f, static_cast<float>(0.02 * z)}};
+  scene.room = synth::Box{{-60, -60, -60}, {60, 60, 60}, {}};
+  synth::Box panel{{-3, -2.5, z}, {3, 2.5, z + 0.05}, {}};
+  panel.material.fill(1);
+  scene.solids.push_back(panel);
+  return scene;
+}
+
 Pose make_pose(const Eigen::Vector3d& axis_angle, const Eigen::Vector3d& translation) {
   Pose T = Pose::Identity();
   const double angle = axis_angle.norm();

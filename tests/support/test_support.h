@@ -46,6 +46,11 @@ constexpr double kSphereRadius = 0.075;
 std::vector<Eigen::Vector3d> scanner_cloud(const std::vector<Eigen::Vector3d>& centres_scanner, double radius,
                                            double noise, std::uint32_t seed);
 
+// A large textured panel facing the rig at distance z, alone in a bare room.
+// Its pattern scales with z so that its image, and with it the matching
+// precision in pixels, is the same at every distance.
+synth::Scene panel_scene(double z);
+
 // Pose from axis-angle and translation.
 Pose make_pose(const Eigen::Vector3d& axis_angle, const Eigen::Vector3d& translation);
 
