@@ -27,6 +27,7 @@
 #include "daemon/client.h"
 #include "daemon/report.h"
 #include "drivers/recorded.h"
+#include "drivers/source_spec.h"
 #include "drivers/synthetic.h"
 
 namespace po = boost::program_options;
@@ -40,12 +41,9 @@ struct UsageError : std::runtime_error {
 };
 
 cv::Size parse_size(const std::string& text) {
-  int w = 0, h = 0;
-  char x = 0;
-  if (std::sscanf(text.c_str(), "%d%c%d", &w, &x, &h) != 3 || (x != 'x' && x != 'X') || w < 16 || h < 16) {
-    throw UsageError("--size should be WIDTHxHEIGHT (at least 16x16), got '" + text + "'");
-  }
-  return {w, h};
+  const auto size = parse_image_size(text);
+  if (!size) throw UsageError("--size should be WIDTHxHEIGHT (at least 16x16), got '" + text + "'");
+  return *size;
 }
 
 po::variables_map parse(const std::vector<std::string>& args, const po::options_description& options,
@@ -62,21 +60,6 @@ po::variables_map parse(const std::vector<std::string>& args, const po::options_
     throw UsageError(std::string(e.what()) + "\nusage: " + usage);
   }
   return vm;
-}
-
-// Opens DIR (vodom, KITTI or EuRoC layout) or synthetic:SCENARIO.
-std::unique_ptr<FrameSource> open_source(const std::string& spec, const synth::SynthOptions& synth_options) {
-  const std::string prefix = "synthetic:";
-  if (spec.rfind(prefix, 0) == 0) {
-    synth::SynthOptions o = synth_options;
-    o.scenario = spec.substr(prefix.size());
-    try {
-      return std::make_unique<synth::SyntheticSource>(o);
-    } catch (const std::invalid_argument& e) {
-      throw UsageError(e.what());
-    }
-  }
-  return open_sequence(spec);
 }
 
 void print_warnings(FrameSource& source) {
@@ -175,9 +158,7 @@ int cmd_run(const std::vector<std::string>& args) {
   } catch (const std::invalid_argument& e) {
     throw UsageError(e.what());
   }
-  synth::SynthOptions synth_options;
-  synth_options.rig.size = parse_size(size);
-  std::unique_ptr<FrameSource> source = open_source(sequence, synth_options);
+  std::unique_ptr<FrameSource> source = open_source_spec(sequence, parse_size(size));
   print_warnings(*source);
 
   Odometer odometer(source->calibration(), params);
@@ -434,10 +415,7 @@ int cmd_calibrate(const std::vector<std::string>& args) {
   std::vector<std::pair<cv::Mat, cv::Mat>> preview_pairs;  // the first usable pair, for the preview
   cv::Size size;
   if (!source_spec.empty()) {
-    synth::SynthOptions synth_options;
-    synth_options.rig.size = parse_size(size_text);
-    if (source_spec == "v4l2") throw SourceError("source v4l2: camera capture is not available in this build");
-    std::unique_ptr<FrameSource> source = open_source(source_spec, synth_options);
+    std::unique_ptr<FrameSource> source = open_source_spec(source_spec, parse_size(size_text));
     std::printf("capturing from %s: hold the board still in varied poses\n", source->describe().c_str());
     views = capture_views(*source, {cols, rows}, wanted, save_dir, size, preview_pairs);
     if (views.empty()) throw SourceError(source_spec + ": the " + board + " board was never seen still by both cameras");

@@ -15,8 +15,7 @@
 #include "daemon/log.h"
 #include "daemon/pipeline.h"
 #include "daemon/server.h"
-#include "drivers/recorded.h"
-#include "drivers/synthetic.h"
+#include "drivers/source_spec.h"
 
 #ifndef VODOM_VERSION
 #define VODOM_VERSION "unknown"
@@ -29,26 +28,9 @@ namespace vodom {
 namespace {
 
 std::unique_ptr<FrameSource> open_source(const Config& config) {
-  if (config.source == "v4l2") {
-    throw SourceError("source v4l2: camera capture is not available in this build; use a sequence folder or "
-                      "synthetic:SCENARIO");
-  }
-  const std::string prefix = "synthetic:";
-  if (config.source.rfind(prefix, 0) == 0) {
-    synth::SynthOptions o;
-    o.scenario = config.source.substr(prefix.size());
-    int w = 0, h = 0;
-    if (std::sscanf(config.synthetic_size.c_str(), "%dx%d", &w, &h) != 2 || w < 16 || h < 16) {
-      throw ConfigError("key 'synthetic_size': expected WIDTHxHEIGHT, got '" + config.synthetic_size + "'");
-    }
-    o.rig.size = {w, h};
-    try {
-      return std::make_unique<synth::SyntheticSource>(o);
-    } catch (const std::invalid_argument& e) {
-      throw ConfigError(std::string("source: ") + e.what());
-    }
-  }
-  return open_sequence(config.source);
+  const auto size = parse_image_size(config.synthetic_size);
+  if (!size) throw ConfigError("key 'synthetic_size': expected WIDTHxHEIGHT, got '" + config.synthetic_size + "'");
+  return open_source_spec(config.source, *size);
 }
 
 void notify(const std::string& text) { sd_notify(0, text.c_str()); }

@@ -2,6 +2,7 @@
 # sequences, the synthetic renderer; cameras come here too).
 add_library(vodom_drivers
   recorded.cpp
+  source_spec.cpp
   synthetic.cpp)
 add_library(vodom::drivers ALIAS vodom_drivers)
 target_link_libraries(vodom_drivers
