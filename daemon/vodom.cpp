@@ -488,8 +488,8 @@ std::pair<cv::Mat, cv::Mat> rectified_pair(const StereoCalibration& calibration,
 }
 
 int cmd_align(const std::vector<std::string>& args) {
-  std::string calibration_path, left, right, points_path, cloud_path, out = "stereoAlign.yml", units = "m",
-                                                                    file_units = "mm";
+  std::string calibration_path, left, right, points_path, cloud_path, seeds_path, out = "stereoAlign.yml",
+      units = "m", file_units = "mm";
   double radius_mm = 0, min_area = 100;
   bool ordered = false;
   po::options_description o("vodom align options");
@@ -501,6 +501,7 @@ int cmd_align(const std::vector<std::string>& args) {
       ("scanner-cloud", po::value(&cloud_path), "the scan as a PLY cloud: vodom finds the spheres itself")
       ("scanner-units", po::value(&units), "units of the scanner files: m (default) or mm")
       ("radius", po::value(&radius_mm), "sphere radius in millimetres (needed with --scanner-cloud)")
+      ("seeds", po::value(&seeds_path), "rough sphere centres in the scan ('x y z' per line) instead of a search")
       ("ordered", po::bool_switch(&ordered), "the scanner points are in the same order as the image spheres")
       ("min-area", po::value(&min_area), "smallest sphere image in pixels (default 100)")
       ("units", po::value(&file_units), "lengths in stereoAlign.yml: mm (default) or m")
@@ -523,8 +524,19 @@ int cmd_align(const std::vector<std::string>& args) {
     if (!(radius_mm > 0)) throw UsageError("--radius (mm) is needed to find spheres in a cloud");
     std::vector<Eigen::Vector3d> cloud;
     for (const auto& p : load_ply_points(cloud_path)) cloud.push_back(p * scale);
-    const double r = radius_mm * 1e-3;
-    for (const SphereFit& f : find_spheres(cloud, r, std::max(0.002, 0.05 * r), 50, 12)) {
+    const double r = radius_mm * 1e-3, tolerance = std::max(0.002, 0.05 * r);
+    std::vector<SphereFit> fits;
+    if (!seeds_path.empty()) {
+      for (const auto& seed : load_point_list(seeds_path)) {
+        const auto f = fit_sphere_near(cloud, seed * scale, r, tolerance);
+        if (!f) throw SourceError(seeds_path + ": no sphere of radius " + std::to_string(radius_mm) + " mm near seed " +
+                                  std::to_string(seed.x()) + " " + std::to_string(seed.y()) + " " + std::to_string(seed.z()));
+        fits.push_back(*f);
+      }
+    } else {
+      fits = find_spheres(cloud, r, tolerance, 50, 12);
+    }
+    for (const SphereFit& f : fits) {
       std::printf("  sphere in the scan at %.4f %.4f %.4f m: %d points, fit RMS %.2f mm\n", f.centre.x(), f.centre.y(),
                   f.centre.z(), f.inliers, 1e3 * f.rms_m);
       scanner.push_back(f.centre);

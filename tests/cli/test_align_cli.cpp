@@ -49,6 +49,21 @@ TEST(AlignCli, RecoversTheTransformFromImagesAndAScanFile) {
   EXPECT_LT((a.T_odometer_scanner.translation() - truth.translation()).norm(), 0.001) << log;
   EXPECT_LT(rotation_angle_deg(a.T_odometer_scanner.linear().transpose() * truth.linear()), 0.05) << log;
 
+  // Rough seeds (5 cm off) instead of the search give the same answer.
+  std::ofstream seeds(dir.path() / "seeds.txt");
+  for (const auto& c : centres_scanner) seeds << 1e3 * (c.x() + 0.03) << ' ' << 1e3 * (c.y() - 0.02) << ' ' << 1e3 * (c.z() + 0.03) << '\n';
+  seeds.close();
+  ASSERT_EQ(test::run_command(test::binary("vodom").string() + " align --calibration " + calib + " --left " +
+                                  (dir.path() / "left.png").string() + " --right " + (dir.path() / "right.png").string() +
+                                  " --scanner-cloud " + (dir.path() / "scan.ply").string() + " --seeds " +
+                                  (dir.path() / "seeds.txt").string() + " --scanner-units mm --radius 75 --out " + out +
+                                  " 2>&1",
+                              &log),
+            0)
+      << log;
+  const StereoAlignment b = load_stereo_alignment(out);
+  EXPECT_LT((b.T_odometer_scanner.translation() - truth.translation()).norm(), 0.001) << log;
+
   // Two points are not enough, and it says why.
   std::ofstream(dir.path() / "two.txt") << "0.1 0.2 1.0\n0.3 0.1 1.2\n";
   EXPECT_EQ(test::run_command(test::binary("vodom").string() + " align --calibration " + calib + " --left " +

@@ -6,6 +6,7 @@
 #include <fstream>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "core/calibration.h"
 #include "drivers/synthetic.h"
@@ -66,6 +67,13 @@ TEST(CalibrateCli, ClearErrors) {
   cv::imwrite((dir.path() / "right01.png").string(), f->right);
   EXPECT_EQ(test::run_command(vodom + " calibrate --images " + dir.str() + " --square 25 --out x.yml 2>&1", &log), 1);
   EXPECT_NE(log.find("was not found in any pair"), std::string::npos) << log;
+  // Images of different sizes.
+  cv::Mat small;
+  cv::resize(f->left, small, cv::Size(80, 64));
+  cv::imwrite((dir.path() / "left02.png").string(), small);
+  cv::imwrite((dir.path() / "right02.png").string(), small);
+  EXPECT_EQ(test::run_command(vodom + " calibrate --images " + dir.str() + " --square 25 --out x.yml 2>&1", &log), 1);
+  EXPECT_NE(log.find("differs from the first image's 160x128"), std::string::npos) << log;
 }
 
 }  // namespace
