@@ -114,9 +114,9 @@ Journal::Journal(const std::string& dir) {
     const std::size_t space = line.find(' ');
     bool ok = false;
     if (space == 8) {
-      unsigned long crc = 0;
+      const std::string hex = line.substr(0, 8);
       char* end = nullptr;
-      crc = std::strtoul(line.substr(0, 8).c_str(), &end, 16);
+      const unsigned long crc = std::strtoul(hex.c_str(), &end, 16);
       const std::string body = line.substr(9);
       if (end && *end == '\0' && crc == crc32(body)) {
         try {
