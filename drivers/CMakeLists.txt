@@ -3,6 +3,7 @@
 add_library(vodom_drivers
   recorded.cpp
   source_spec.cpp
+  stereo_pairing.cpp
   synthetic.cpp)
 add_library(vodom::drivers ALIAS vodom_drivers)
 target_link_libraries(vodom_drivers

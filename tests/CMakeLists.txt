@@ -27,6 +27,7 @@ vodom_test(test_core
   core/test_trajectory.cpp)
 vodom_test(test_drivers
   drivers/test_recorded.cpp
+  drivers/test_stereo_pairing.cpp
   drivers/test_synthetic.cpp)
 vodom_test(test_sequences sequences/test_seed_profile.cpp)
 vodom_test(test_cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp cli/test_align_cli.cpp)
