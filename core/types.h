@@ -21,6 +21,7 @@ struct StereoFrame {
   cv::Mat right;
 };
 
-inline double seconds(std::int64_t t_ns) { return static_cast<double>(t_ns) * 1e-9; }
+// Division rather than a product with 1e-9, so that 3750000000 ns reads 3.75.
+inline double seconds(std::int64_t t_ns) { return static_cast<double>(t_ns) / 1e9; }
 
 }  // namespace vodom

@@ -205,8 +205,6 @@ json matrix_json(const Pose& T) {
   return rows;
 }
 
-double seconds_of(std::int64_t ns) { return 1e-9 * static_cast<double>(ns); }
-
 // Base64 of a byte buffer. Written here because Boost offers it only in
 // implementation namespaces (beast::detail) or archive iterators that need
 // padding handled by hand anyway.
@@ -345,9 +343,9 @@ json Server::pose_fields() const {
   json j = {{"frame", l.frame},
             {"state", no_camera && !l.has_frame ? "no_camera" : to_string(l.state)},
             {"epoch", l.epoch},
-            {"t_source", seconds_of(l.t_source_ns)},
-            {"t_monotonic", seconds_of(l.t_monotonic_ns)},
-            {"t_wall", seconds_of(l.t_wall_ns)},
+            {"t_source", seconds(l.t_source_ns)},
+            {"t_monotonic", seconds(l.t_monotonic_ns)},
+            {"t_wall", seconds(l.t_wall_ns)},
             {"age_ms", l.has_frame ? 1e-6 * static_cast<double>(monotonic_ns() - l.t_monotonic_ns) : -1.0},
             {"T", matrix_json(l.T_origin_cam)},
             {"T_scanner", matrix_json(l.T_scanner)},
@@ -491,7 +489,7 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       Snapshot s;
       s.epoch = l.epoch;
       s.label = r.label.value_or("");
-      s.wall_time_s = seconds_of(l.t_wall_ns);
+      s.wall_time_s = seconds(l.t_wall_ns);
       s.frame = l.frame;
       s.state = to_string(l.state);
       s.quality = l.quality;
