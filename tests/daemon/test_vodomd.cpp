@@ -14,6 +14,7 @@
 #include <thread>
 #include <opencv2/imgcodecs.hpp>
 
+#include "core/calibration.h"
 #include "core/metrics.h"
 #include "core/odometer.h"
 #include "drivers/recorded.h"
@@ -420,6 +421,45 @@ TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
   EXPECT_EQ(c2.read_json(3)["error"]["code"], "idle_timeout");
   EXPECT_TRUE(c2.closed_by_peer(2));
   EXPECT_EQ(daemon.stop(), 0);
+}
+
+TEST(Vodomd, ScannerPoseGoesThroughTheAlignment) {
+  test::TempDir dir;
+  StereoAlignment alignment;
+  alignment.T_odometer_scanner = test::make_pose({0.1, -0.3, 0.2}, {0.05, -0.25, 0.1});
+  alignment.T_scanner_odometer = alignment.T_odometer_scanner.inverse();
+  const std::string align_file = (dir.path() / "stereoAlign.yml").string();
+  save_stereo_alignment(align_file, alignment, LengthUnit::mm);
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:line", "--set", "synthetic_size=160x128", "--set",
+                       "alignment=" + align_file, "--set", "snapshot_units=m"});
+  ASSERT_TRUE(daemon.ready()) << daemon.log_text();
+  test::LineClient c(daemon.unix_socket());
+  c.read_json();
+  const json pose = test::wait_for_pose(c, [](const json& p) { return p["frame"].get<int>() > 10; }, 20);
+  const Pose T = pose_of(pose["T"]), T_scanner = pose_of(pose["T_scanner"]);
+  const Pose expected = alignment.T_scanner_odometer * T * alignment.T_odometer_scanner;
+  EXPECT_LT((T_scanner.matrix() - expected.matrix()).cwiseAbs().maxCoeff(), 1e-9);
+  EXPECT_GT(T.translation().norm(), 0.1);
+  const Eigen::Vector3d position(pose["position"][0].get<double>(), pose["position"][1].get<double>(),
+                                 pose["position"][2].get<double>());
+  EXPECT_LT((position - T_scanner.translation()).norm(), 1e-9);
+  // Snapshots export the scanner pose, here in metres.
+  const json snap = c.request("snapshot");
+  ASSERT_TRUE(snap["ok"].get<bool>()) << snap.dump();
+  const json text = c.request(R"({"cmd":"snapshots","format":"text"})");
+  EXPECT_EQ(text["units"], "m");
+  std::istringstream in(text["text"].get<std::string>());
+  std::string word;
+  int n = 0;
+  in >> word >> n;
+  const Pose stored = pose_of(snap["T_scanner"]);
+  for (int r = 0; r < 4; ++r)
+    for (int col = 0; col < 4; ++col) {
+      double v = 0;
+      in >> v;
+      EXPECT_NEAR(v, stored.matrix()(r, col), 1e-12 * std::max(1.0, std::abs(v)));
+    }
 }
 
 TEST(Vodomd, ConfigErrorsNameTheKey) {
