@@ -171,6 +171,23 @@ inline void face_uv(const Eigen::Vector3d& p, int axis, double& u, double& v) {
   }
 }
 
+// Runs `shade(ray)` for the unit ray of every pixel of a ray table, in
+// parallel, and returns the image of its values (float, grey levels).
+template <typename Shade>
+cv::Mat shade_rays(const cv::Mat& rays, const Shade& shade) {
+  cv::Mat image(rays.size(), CV_32F);
+  cv::parallel_for_(cv::Range(0, rays.rows), [&](const cv::Range& range) {
+    for (int y = range.start; y < range.end; ++y) {
+      const auto* ray = rays.ptr<cv::Vec3f>(y);
+      auto* out = image.ptr<float>(y);
+      for (int x = 0; x < rays.cols; ++x) {
+        out[x] = static_cast<float>(shade(Eigen::Vector3d(ray[x][0], ray[x][1], ray[x][2])));
+      }
+    }
+  });
+  return image;
+}
+
 cv::Mat ray_table(const cv::Matx33d& K, const cv::Mat& dist, cv::Size size) {
   std::vector<cv::Point2f> pixels;
   pixels.reserve(static_cast<std::size_t>(size.area()));
@@ -486,28 +503,18 @@ cv::Mat Renderer::render_camera(const Pose& T_world_cam, bool right_camera, doub
   const double pixel_angle = right_camera ? pixel_angle_right_ : pixel_angle_left_;
   const Eigen::Matrix3d R = T_world_cam.linear();
   const Eigen::Vector3d o = T_world_cam.translation();
-  cv::Mat image(rays.size(), CV_32F);
-  cv::parallel_for_(cv::Range(0, rays.rows), [&](const cv::Range& range) {
-    for (int y = range.start; y < range.end; ++y) {
-      const auto* ray = rays.ptr<cv::Vec3f>(y);
-      auto* out = image.ptr<float>(y);
-      for (int x = 0; x < rays.cols; ++x) {
-        const Eigen::Vector3d d = R * Eigen::Vector3d(ray[x][0], ray[x][1], ray[x][2]);
-        Hit hit;
-        if (!intersect(scene_, o, d, hit)) {
-          out[x] = 0.0f;
-          continue;
-        }
-        const Eigen::Vector3d p = o + hit.t * d;
-        double u = 0, v = 0;
-        face_uv(p, hit.axis, u, v);
-        const double cos_incidence = std::max(0.25, std::abs(d.dot(hit.normal_towards_viewer)));
-        const double footprint = hit.t * pixel_angle / cos_incidence;
-        const Material& m = scene_.materials[static_cast<std::size_t>(hit.material)];
-        const double shade = 0.45 + 0.55 * std::max(0.0, hit.normal_towards_viewer.dot(scene_.light_dir));
-        out[x] = static_cast<float>(255.0 * gain * (0.06 + 0.88 * albedo(m, u, v, footprint) * shade));
-      }
-    }
+  cv::Mat image = shade_rays(rays, [&](const Eigen::Vector3d& ray_cam) {
+    const Eigen::Vector3d d = R * ray_cam;
+    Hit hit;
+    if (!intersect(scene_, o, d, hit)) return 0.0;
+    const Eigen::Vector3d p = o + hit.t * d;
+    double u = 0, v = 0;
+    face_uv(p, hit.axis, u, v);
+    const double cos_incidence = std::max(0.25, std::abs(d.dot(hit.normal_towards_viewer)));
+    const double footprint = hit.t * pixel_angle / cos_incidence;
+    const Material& m = scene_.materials[static_cast<std::size_t>(hit.material)];
+    const double shade = 0.45 + 0.55 * std::max(0.0, hit.normal_towards_viewer.dot(scene_.light_dir));
+    return 255.0 * gain * (0.06 + 0.88 * albedo(m, u, v, footprint) * shade);
   });
   if (noise_sigma > 0) {
     // Shot-noise-like: the deviation grows with the square root of the signal.
@@ -578,33 +585,26 @@ cv::Mat render_board_view(const cv::Mat& rays, double pixel_angle, const Pose& T
   const Eigen::Vector3d normal = T_cam_board.linear().col(2);
   const Eigen::Vector3d origin = T_cam_board.translation();
   const Pose T_board_cam = T_cam_board.inverse();
-  cv::Mat image(rays.size(), CV_32F);
-  cv::parallel_for_(cv::Range(0, rays.rows), [&](const cv::Range& range) {
-    for (int y = range.start; y < range.end; ++y) {
-      const auto* ray = rays.ptr<cv::Vec3f>(y);
-      auto* out = image.ptr<float>(y);
-      for (int x = 0; x < rays.cols; ++x) {
-        const Eigen::Vector3d d(ray[x][0], ray[x][1], ray[x][2]);
-        const double denom = normal.dot(d);
-        double value = 0.35 + 0.03 * std::sin(0.05 * x) * std::cos(0.04 * y);  // background
-        if (std::abs(denom) > 1e-9) {
-          const double t = normal.dot(origin) / denom;
-          if (t > 0) {
-            const Eigen::Vector3d p = T_board_cam * (t * d);
-            const double u = p.x() / square + 1.0, v = p.y() / square + 1.0;  // square indices
-            const double w = t * pixel_angle / std::max(0.2, std::abs(denom)) / square;
-            const bool on_squares = u >= 0 && v >= 0 && u <= inner.width + 1 && v <= inner.height + 1;
-            const bool on_margin = u >= -1 && v >= -1 && u <= inner.width + 2 && v <= inner.height + 2;
-            if (on_squares) {
-              value = 0.5 - 0.4 * filtered_square_wave(u, w) * filtered_square_wave(v, w);
-            } else if (on_margin) {
-              value = 0.9;
-            }
-          }
+  // The board's background: mid-grey with a faint smooth pattern.
+  const cv::Mat image = shade_rays(rays, [&](const Eigen::Vector3d& d) {
+    const double denom = normal.dot(d);
+    double value = 0.35 + 0.03 * std::sin(7.0 * d.x()) * std::cos(6.0 * d.y());
+    if (std::abs(denom) > 1e-9) {
+      const double t = normal.dot(origin) / denom;
+      if (t > 0) {
+        const Eigen::Vector3d p = T_board_cam * (t * d);
+        const double u = p.x() / square + 1.0, v = p.y() / square + 1.0;  // square indices
+        const double w = t * pixel_angle / std::max(0.2, std::abs(denom)) / square;
+        const bool on_squares = u >= 0 && v >= 0 && u <= inner.width + 1 && v <= inner.height + 1;
+        const bool on_margin = u >= -1 && v >= -1 && u <= inner.width + 2 && v <= inner.height + 2;
+        if (on_squares) {
+          value = 0.5 - 0.4 * filtered_square_wave(u, w) * filtered_square_wave(v, w);
+        } else if (on_margin) {
+          value = 0.9;
         }
-        out[x] = static_cast<float>(255.0 * value);
       }
     }
+    return 255.0 * value;
   });
   return with_sensor_noise(image, noise_sigma, noise_seed);
 }
