@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <iomanip>
+#include <sstream>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -112,10 +114,10 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
       if (worst[k] > limit) {
         ViewError& v = result.views[static_cast<std::size_t>(used[k])];
         v.excluded = true;
-        char text[256];
-        std::snprintf(text, sizeof text, "view %s excluded: reprojection error %.2f px (limit %.2f px)", v.name.c_str(),
-                      worst[k], limit);
-        result.messages.push_back(text);
+        std::ostringstream text;
+        text << std::fixed << std::setprecision(2) << "view " << v.name << " excluded: reprojection error "
+             << worst[k] << " px (limit " << limit << " px)";
+        result.messages.push_back(text.str());
       } else {
         kept.push_back(used[k]);
       }

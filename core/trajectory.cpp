@@ -2,7 +2,7 @@
 #include "core/trajectory.h"
 
 #include <cmath>
-#include <cstdio>
+#include <iomanip>
 #include <fstream>
 #include <sstream>
 
@@ -18,11 +18,9 @@ std::string format_seconds(std::int64_t t_ns) {
   const bool negative = t_ns < 0;
   const std::uint64_t magnitude = negative ? static_cast<std::uint64_t>(-(t_ns + 1)) + 1
                                            : static_cast<std::uint64_t>(t_ns);
-  char buffer[48];
-  std::snprintf(buffer, sizeof buffer, "%s%llu.%09llu", negative ? "-" : "",
-                static_cast<unsigned long long>(magnitude / 1000000000ULL),
-                static_cast<unsigned long long>(magnitude % 1000000000ULL));
-  return buffer;
+  std::string fraction = std::to_string(magnitude % 1000000000ULL);
+  fraction.insert(0, 9 - fraction.size(), '0');
+  return (negative ? "-" : "") + std::to_string(magnitude / 1000000000ULL) + "." + fraction;
 }
 
 bool parse_seconds(const std::string& text, std::int64_t& t_ns) {
@@ -65,19 +63,18 @@ bool parse_seconds(const std::string& text, std::int64_t& t_ns) {
 }
 
 std::string format_pose_line(const StampedPose& pose, TrajectoryFormat format) {
-  char buffer[512];
+  std::ostringstream out;
   const Eigen::Matrix4d& m = pose.T.matrix();
   if (format == TrajectoryFormat::kitti) {
-    std::snprintf(buffer, sizeof buffer, "%.9e %.9e %.9e %.9e %.9e %.9e %.9e %.9e %.9e %.9e %.9e %.9e",
-                  m(0, 0), m(0, 1), m(0, 2), m(0, 3), m(1, 0), m(1, 1), m(1, 2), m(1, 3), m(2, 0),
-                  m(2, 1), m(2, 2), m(2, 3));
-    return buffer;
+    out << std::scientific << std::setprecision(9);
+    for (int i = 0; i < 12; ++i) out << (i ? " " : "") << m(i / 4, i % 4);
+    return out.str();
   }
   const Eigen::Quaterniond q(pose.T.linear());
   const Eigen::Vector3d t = pose.T.translation();
-  std::snprintf(buffer, sizeof buffer, "%s %.9f %.9f %.9f %.12f %.12f %.12f %.12f",
-                format_seconds(pose.t_ns).c_str(), t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w());
-  return buffer;
+  out << format_seconds(pose.t_ns) << std::fixed << std::setprecision(9) << ' ' << t.x() << ' ' << t.y() << ' '
+      << t.z() << std::setprecision(12) << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w();
+  return out.str();
 }
 
 Trajectory load_trajectory(const std::string& path, TrajectoryFormat format) {
