@@ -89,14 +89,21 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
   };
   if (static_cast<int>(used.size()) < params.min_views) return too_few("with the board seen by both cameras");
 
-  Mono left, right;
-  for (int round = 0; round < 2; ++round) {
-    std::vector<std::vector<cv::Point3f>> object(used.size(), board);
-    std::vector<std::vector<cv::Point2f>> img_l, img_r;
+  // Object points and the corners of both cameras for the views in `used`.
+  std::vector<std::vector<cv::Point3f>> object;
+  std::vector<std::vector<cv::Point2f>> img_l, img_r;
+  auto select_used = [&] {
+    object.assign(used.size(), board);
+    img_l.clear();
+    img_r.clear();
     for (int i : used) {
       img_l.push_back(views[static_cast<std::size_t>(i)].left);
       img_r.push_back(views[static_cast<std::size_t>(i)].right);
     }
+  };
+  Mono left, right;
+  for (int round = 0; round < 2; ++round) {
+    select_used();
     left = calibrate_one(object, img_l, image_size);
     right = calibrate_one(object, img_r, image_size);
     for (std::size_t k = 0; k < used.size(); ++k) {
@@ -127,12 +134,7 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
     if (static_cast<int>(used.size()) < params.min_views) return too_few("after excluding bad views");
   }
 
-  std::vector<std::vector<cv::Point3f>> object(used.size(), board);
-  std::vector<std::vector<cv::Point2f>> img_l, img_r;
-  for (int i : used) {
-    img_l.push_back(views[static_cast<std::size_t>(i)].left);
-    img_r.push_back(views[static_cast<std::size_t>(i)].right);
-  }
+  select_used();
   cv::Mat R, T, E, F;
   result.rms_px = cv::stereoCalibrate(
       object, img_l, img_r, left.K, left.D, right.K, right.D, image_size, R, T, E, F, cv::CALIB_USE_INTRINSIC_GUESS,

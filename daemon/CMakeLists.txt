@@ -7,7 +7,7 @@ target_link_libraries(vodom_report
   PRIVATE vodom_warnings)
 
 add_executable(vodom vodom.cpp client.cpp)
-target_link_libraries(vodom PRIVATE vodom_drivers vodom_report Boost::program_options Boost::boost Threads::Threads vodom_warnings)
+target_link_libraries(vodom PRIVATE vodom_drivers vodom_proto vodom_report Boost::program_options Boost::boost Threads::Threads vodom_warnings)
 install(TARGETS vodom RUNTIME DESTINATION bin)
 
 find_package(PkgConfig REQUIRED)

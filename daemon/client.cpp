@@ -10,10 +10,11 @@
 #include <chrono>
 #include <cstdio>
 #include <thread>
-#include <cstring>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
+
+#include "proto/base64.h"
 
 namespace vodom {
 namespace asio = boost::asio;
@@ -248,23 +249,10 @@ int client_command(const std::string& command, const std::vector<std::string>& a
       } else if (cls == "reset") {
         std::printf("origin reset; epoch %lld\n", reply["epoch"].get<long long>());
       } else if (cls == "view") {
-        // Decode base64 and write the JPEG.
-        const std::string data = reply["data"].get<std::string>();
-        std::string bytes;
-        int val = 0, bits = -8;
-        for (unsigned char ch : data) {
-          const char* table = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-          const char* p = std::strchr(table, ch);
-          if (ch == '=' || !p || !ch) break;
-          val = (val << 6) + static_cast<int>(p - table);
-          bits += 6;
-          if (bits >= 0) {
-            bytes.push_back(static_cast<char>((val >> bits) & 0xFF));
-            bits -= 8;
-          }
-        }
+        const auto bytes = proto::base64_decode(reply["data"].get<std::string>());
+        if (!bytes) throw std::runtime_error("the reply's image is not valid base64");
         std::ofstream f(out, std::ios::binary);
-        f << bytes;
+        f.write(reinterpret_cast<const char*>(bytes->data()), static_cast<std::streamsize>(bytes->size()));
         if (!f) throw std::runtime_error(out + ": cannot write");
         std::printf("frame %lld, %dx%d, %zu features: written to %s\n", reply["frame"].get<long long>(),
                     reply["width"].get<int>(), reply["height"].get<int>(), reply["features"].get<std::size_t>(),

@@ -194,7 +194,8 @@ void Pipeline::worker_loop() {
     l.image = result.rectified_left;
     {
       std::lock_guard lock(slot_mutex_);
-      if (l.epoch == latest_.epoch || latest_.epoch < l.epoch) latest_ = std::move(l);
+      // A result computed before a reset must not overwrite the reset pose.
+      if (l.epoch >= latest_.epoch) latest_ = std::move(l);
     }
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_processed;

@@ -70,6 +70,8 @@ class Pipeline {
   // most one frame's processing: call it off the network thread.
   std::int64_t reset();
   std::string source_description() const { return description_; }
+  // Beyond this depth a feature is drawn as out of range.
+  double max_range_m() const { return odometer_.params().max_range_m; }
   // Seconds since each thread last showed it is alive and moving.
   double capture_idle_s() const;
   double worker_idle_s() const;

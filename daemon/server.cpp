@@ -13,6 +13,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "daemon/log.h"
+#include "proto/base64.h"
 #include "proto/protocol.h"
 
 namespace vodom {
@@ -205,25 +206,6 @@ json matrix_json(const Pose& T) {
   return rows;
 }
 
-// Base64 of a byte buffer. Written here because Boost offers it only in
-// implementation namespaces (beast::detail) or archive iterators that need
-// padding handled by hand anyway.
-std::string base64(const std::vector<unsigned char>& data) {
-  static const char* table = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::string out;
-  out.reserve((data.size() + 2) / 3 * 4);
-  for (std::size_t i = 0; i < data.size(); i += 3) {
-    const std::uint32_t b = (static_cast<std::uint32_t>(data[i]) << 16) |
-                            (i + 1 < data.size() ? static_cast<std::uint32_t>(data[i + 1]) << 8 : 0u) |
-                            (i + 2 < data.size() ? static_cast<std::uint32_t>(data[i + 2]) : 0u);
-    out += table[(b >> 18) & 63];
-    out += table[(b >> 12) & 63];
-    out += i + 1 < data.size() ? table[(b >> 6) & 63] : '=';
-    out += i + 2 < data.size() ? table[b & 63] : '=';
-  }
-  return out;
-}
-
 std::pair<std::string, int> split_host_port(const std::string& text) {
   const auto colon = text.rfind(':');
   if (colon == std::string::npos) throw std::runtime_error("listen address '" + text + "' needs a port (HOST:PORT)");
@@ -392,7 +374,7 @@ json Server::view_fields(const json& id) const {
   cv::Mat canvas;
   cv::cvtColor(l.image, canvas, cv::COLOR_GRAY2BGR);
   // The thesis' overlay: green near to red far, a white ring beyond range.
-  const double far_m = 9.0;
+  const double far_m = pipeline_.max_range_m();
   for (const FeatureView& f : l.feature_views) {
     const cv::Point p(cvRound(f.pixel.x), cvRound(f.pixel.y));
     if (f.depth_m > far_m) {
@@ -413,7 +395,7 @@ json Server::view_fields(const json& id) const {
   }
   return proto::ok_reply("view", id, {{"frame", l.frame}, {"width", canvas.cols}, {"height", canvas.rows},
                                       {"features", l.feature_views.size()}, {"format", "jpeg"},
-                                      {"data", base64(jpeg)}});
+                                      {"data", proto::base64_encode(jpeg)}});
 }
 
 void Server::handle(const std::shared_ptr<SessionBase>& session, const std::string& line) {

@@ -1,5 +1,5 @@
 # proto: the wire format only (request parsing, reply building). No sockets.
-add_library(vodom_proto protocol.cpp)
+add_library(vodom_proto base64.cpp protocol.cpp)
 add_library(vodom::proto ALIAS vodom_proto)
 target_include_directories(vodom_proto PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vodom_proto PUBLIC nlohmann_json::nlohmann_json PRIVATE vodom_warnings)

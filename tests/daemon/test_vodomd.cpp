@@ -19,6 +19,7 @@
 #include "core/odometer.h"
 #include "drivers/recorded.h"
 #include "drivers/synthetic.h"
+#include "proto/base64.h"
 #include "tests/daemon/daemon_harness.h"
 #include "tests/support/test_support.h"
 
@@ -352,24 +353,6 @@ TEST(Vodomd, WatchdogWhileProgressingAndSilenceWhenTheSourceStalls) {
   EXPECT_EQ(daemon.stop(), 0);
 }
 
-std::vector<unsigned char> from_base64(const std::string& text) {
-  static const std::string table = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::vector<unsigned char> out;
-  int val = 0, bits = -8;
-  for (char ch : text) {
-    if (ch == '=') break;
-    const auto p = table.find(ch);
-    if (p == std::string::npos) return {};
-    val = (val << 6) + static_cast<int>(p);
-    bits += 6;
-    if (bits >= 0) {
-      out.push_back(static_cast<unsigned char>((val >> bits) & 0xFF));
-      bits -= 8;
-    }
-  }
-  return out;
-}
-
 TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
   test::TempDir dir;
   test::Daemon daemon((dir.path() / "state").string(),
@@ -399,7 +382,7 @@ TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
   // view: a JPEG of the rectified left image with the features drawn.
   const json view = c.request("view");
   ASSERT_EQ(view["class"], "view") << view.dump().substr(0, 200);
-  const cv::Mat image = cv::imdecode(from_base64(view["data"].get<std::string>()), cv::IMREAD_COLOR);
+  const cv::Mat image = cv::imdecode(proto::base64_decode(view["data"].get<std::string>()).value(), cv::IMREAD_COLOR);
   ASSERT_FALSE(image.empty());
   EXPECT_EQ(image.cols, view["width"].get<int>());
   EXPECT_GT(view["features"].get<int>(), 100);

@@ -1,6 +1,7 @@
 // The request parser and reply builders, without sockets.
 #include <gtest/gtest.h>
 
+#include "proto/base64.h"
 #include "proto/protocol.h"
 
 namespace vodom::proto {
@@ -67,6 +68,18 @@ TEST(Protocol, RepliesAreOneLineWithClassFirst) {
   EXPECT_TRUE(is_control(Command::snapshot));
   EXPECT_TRUE(is_control(Command::reset));
   EXPECT_FALSE(is_control(Command::pose));
+}
+
+TEST(Base64, RoundTripsEveryLengthAndRejectsForeignCharacters) {
+  EXPECT_EQ(base64_encode({'M', 'a', 'n'}), "TWFu");
+  EXPECT_EQ(base64_encode({'M', 'a'}), "TWE=");
+  EXPECT_EQ(base64_encode({'M'}), "TQ==");
+  for (std::size_t n = 0; n < 40; ++n) {
+    std::vector<unsigned char> data(n);
+    for (std::size_t i = 0; i < n; ++i) data[i] = static_cast<unsigned char>(i * 37 + 11);
+    EXPECT_EQ(base64_decode(base64_encode(data)).value(), data) << n;
+  }
+  EXPECT_FALSE(base64_decode("TW*u").has_value());
 }
 
 }  // namespace
