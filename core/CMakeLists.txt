@@ -12,9 +12,10 @@ add_library(vodom_core
   params.cpp
   pointcloud.cpp
   precision.cpp
+  stereo_motion.cpp
   trajectory.cpp)
 add_library(vodom::core ALIAS vodom_core)
 target_include_directories(vodom_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vodom_core
-  PUBLIC opencv_core opencv_imgproc opencv_video opencv_calib3d Eigen3::Eigen
+  PUBLIC opencv_core opencv_imgproc opencv_video opencv_calib3d opencv_features2d Eigen3::Eigen
   PRIVATE vodom_warnings)

@@ -1,7 +1,9 @@
 // Shi-Tomasi and Lucas-Kanade through OpenCV, with the thesis' rejection rules.
 #include "core/features.h"
 
+#include <algorithm>
 #include <cmath>
+#include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
 
@@ -70,6 +72,214 @@ bool triangulate(const cv::Matx44d& Q, const cv::Point2f& left, const cv::Point2
   if (!(std::abs(h[3]) > 1e-12)) return false;
   point = Eigen::Vector3d(h[0], h[1], h[2]) / h[3];
   return point.allFinite() && point.z() > 0.0;
+}
+
+}  // namespace vodom
+
+// --- Keyframe method ---
+
+namespace vodom {
+namespace {
+
+bool valid_at(const cv::Mat& valid, const cv::Point2f& p) {
+  if (!inside(p, valid.size())) return false;
+  return valid.at<unsigned char>(cvRound(p.y), cvRound(p.x)) != 0;
+}
+
+FlowResult lucas_kanade_guided(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
+                               const std::vector<cv::Point2f>& guesses, const LkParams& params, int max_level) {
+  FlowResult result;
+  if (points.empty()) return result;
+  result.points = guesses;
+  std::vector<unsigned char> status;
+  std::vector<float> error;
+  const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, params.max_iterations,
+                                  params.epsilon);
+  cv::calcOpticalFlowPyrLK(from.levels, to.levels, points, result.points, status, error,
+                           cv::Size(params.window_px, params.window_px), std::min(max_level, from.max_level),
+                           criteria, cv::OPTFLOW_USE_INITIAL_FLOW, params.min_eigen);
+  result.ok.resize(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    result.ok[i] = status[i] != 0 && error[i] <= params.max_error && inside(result.points[i], to.size);
+  }
+  return result;
+}
+
+}  // namespace
+
+Pyramid build_pyramid(const cv::Mat& grey, const LkParams& params) {
+  Pyramid p;
+  p.size = grey.size();
+  p.max_level = cv::buildOpticalFlowPyramid(grey, p.levels, cv::Size(params.window_px, params.window_px),
+                                            params.max_level, true);
+  return p;
+}
+
+FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
+                         const std::vector<cv::Point2f>& guesses, const LkParams& params, double round_trip_px,
+                         const cv::Mat& valid_to) {
+  FlowResult forward = lucas_kanade_guided(from, to, points, guesses, params, params.max_level);
+  if (forward.points.empty()) return forward;
+  // Back from where the forward pass ended, starting at the original point:
+  // a track that slid along an edge or onto a different surface does not return.
+  std::vector<cv::Point2f> sources, starts;
+  std::vector<std::size_t> index;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    if (!forward.ok[i] || !valid_at(valid_to, forward.points[i])) {
+      forward.ok[i] = 0;
+      continue;
+    }
+    sources.push_back(forward.points[i]);
+    starts.push_back(points[i]);
+    index.push_back(i);
+  }
+  // Close to its origin already: no need for the coarse levels.
+  const FlowResult backward = lucas_kanade_guided(to, from, sources, starts, params, 1);
+  const double limit2 = round_trip_px * round_trip_px;
+  for (std::size_t k = 0; k < index.size(); ++k) {
+    const cv::Point2f d = backward.points[k] - points[index[k]];
+    if (!backward.ok[k] || d.dot(d) > limit2) forward.ok[index[k]] = 0;
+  }
+  return forward;
+}
+
+std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
+                                     const std::vector<cv::Point2f>& existing, const GridParams& params) {
+  std::vector<cv::Point2f> out;
+  if (grey.empty() || params.cells_x <= 0 || params.cells_y <= 0) return out;
+  const double cell_w = static_cast<double>(grey.cols) / params.cells_x;
+  const double cell_h = static_cast<double>(grey.rows) / params.cells_y;
+  auto cell_of = [&](const cv::Point2f& p) {
+    const int cx = std::clamp(static_cast<int>(p.x / cell_w), 0, params.cells_x - 1);
+    const int cy = std::clamp(static_cast<int>(p.y / cell_h), 0, params.cells_y - 1);
+    return cy * params.cells_x + cx;
+  };
+  std::vector<unsigned char> occupied(static_cast<std::size_t>(params.cells_x * params.cells_y), 0);
+  for (const cv::Point2f& p : existing) occupied[static_cast<std::size_t>(cell_of(p))] = 1;
+
+  std::vector<cv::KeyPoint> corners;
+  cv::FAST(grey, corners, params.fast_threshold, true);
+  std::vector<int> best(occupied.size(), -1);
+  for (int i = 0; i < static_cast<int>(corners.size()); ++i) {
+    const cv::Point2f& p = corners[static_cast<std::size_t>(i)].pt;
+    const auto cell = static_cast<std::size_t>(cell_of(p));
+    if (occupied[cell] || !valid_at(valid, p)) continue;
+    if (best[cell] < 0 || corners[static_cast<std::size_t>(i)].response >
+                              corners[static_cast<std::size_t>(best[cell])].response) {
+      best[cell] = i;
+    }
+  }
+  // Shi-Tomasi score of the chosen corners only: rejects corners on a
+  // straight edge or in noise, at the cost of one small window each.
+  const int half = 3;
+  for (const int i : best) {
+    if (i < 0) continue;
+    const cv::Point2f p = corners[static_cast<std::size_t>(i)].pt;
+    const int x0 = cvRound(p.x), y0 = cvRound(p.y);
+    if (x0 - half - 1 < 0 || y0 - half - 1 < 0 || x0 + half + 1 >= grey.cols || y0 + half + 1 >= grey.rows) continue;
+    double gxx = 0, gxy = 0, gyy = 0;
+    for (int y = y0 - half; y <= y0 + half; ++y) {
+      const unsigned char* row = grey.ptr<unsigned char>(y);
+      const unsigned char* up = grey.ptr<unsigned char>(y - 1);
+      const unsigned char* down = grey.ptr<unsigned char>(y + 1);
+      for (int x = x0 - half; x <= x0 + half; ++x) {
+        const double gx = 0.5 * (row[x + 1] - row[x - 1]) / 255.0;
+        const double gy = 0.5 * (down[x] - up[x]) / 255.0;
+        gxx += gx * gx;
+        gxy += gx * gy;
+        gyy += gy * gy;
+      }
+    }
+    const double n = (2 * half + 1) * (2 * half + 1);
+    gxx /= n, gxy /= n, gyy /= n;
+    const double min_eigen = 0.5 * (gxx + gyy - std::sqrt((gxx - gyy) * (gxx - gyy) + 4 * gxy * gxy));
+    if (min_eigen >= params.min_eigen) out.push_back(p);
+  }
+  return out;
+}
+
+namespace {
+
+// Integer disparity of the best zero-mean NCC along the row, at pyramid level `level`;
+// -1 when no position is similar enough or the best is not distinct.
+int search_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p, int d_min, int d_max, int half,
+                     double min_ncc) {
+  const int x = cvRound(p.x), y = cvRound(p.y);
+  if (x - half < 0 || y - half < 0 || x + half >= left.cols || y + half >= left.rows) return -1;
+  const int x_lo = std::max(half, x - d_max), x_hi = std::min(right.cols - 1 - half, x - d_min);
+  if (x_hi < x_lo) return -1;
+  const cv::Mat templ = left(cv::Rect(x - half, y - half, 2 * half + 1, 2 * half + 1));
+  const cv::Mat strip = right(cv::Rect(x_lo - half, y - half, x_hi - x_lo + 2 * half + 1, 2 * half + 1));
+  cv::Mat score;
+  cv::matchTemplate(strip, templ, score, cv::TM_CCOEFF_NORMED);
+  const float* s = score.ptr<float>(0);
+  int best = -1;
+  for (int i = 0; i < score.cols; ++i) {
+    if (std::isfinite(s[i]) && (best < 0 || s[i] > s[best])) best = i;
+  }
+  if (best < 0 || s[best] < min_ncc) return -1;
+  // A second, separate peak nearly as good: repeated texture, no decision.
+  for (int i = 0; i < score.cols; ++i) {
+    if (std::abs(i - best) > 2 && std::isfinite(s[i]) && s[i] > s[best] - 0.02f) {
+      bool local_peak = (i == 0 || s[i] >= s[i - 1]) && (i + 1 == score.cols || s[i] >= s[i + 1]);
+      if (local_peak) return -1;
+    }
+  }
+  return x - (x_lo + best);
+}
+
+}  // namespace
+
+FlowResult match_stereo_rectified(const Pyramid& left, const Pyramid& right, const std::vector<cv::Point2f>& points,
+                                  double min_disparity, double max_disparity, const CheckParams& checks,
+                                  const LkParams& params, const cv::Mat& valid_right) {
+  FlowResult result;
+  result.points = points;
+  result.ok.assign(points.size(), 0);
+  if (points.empty() || left.empty() || right.empty()) return result;
+  // The coarsest level at which the search range stays short and the patch still
+  // covers texture; a disparity error of one coarse pixel is left to Lucas-Kanade.
+  int level = 0;
+  while (level < left.max_level && (max_disparity - min_disparity) / (1 << level) > 64.0) ++level;
+  const double scale = 1 << level;
+  const int half = checks.search_patch_px / 2;
+  std::vector<cv::Point2f> sources, guesses;
+  std::vector<std::size_t> index;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const int d = search_disparity(left.image(level), right.image(level), points[i] * (1.0 / scale),
+                                   static_cast<int>(std::floor(min_disparity / scale)),
+                                   static_cast<int>(std::ceil(max_disparity / scale)), half, checks.min_ncc);
+    if (d < 0) continue;
+    sources.push_back(points[i]);
+    guesses.emplace_back(points[i].x - static_cast<float>(d * scale), points[i].y);
+    index.push_back(i);
+  }
+  const int refine_levels = std::max(params.max_level, level);
+  FlowResult forward = lucas_kanade_guided(left, right, sources, guesses, params, refine_levels);
+  std::vector<cv::Point2f> back_sources, back_starts;
+  std::vector<std::size_t> back_index;
+  for (std::size_t k = 0; k < sources.size(); ++k) {
+    const cv::Point2f& l = sources[k];
+    const cv::Point2f& r = forward.points[k];
+    const double disparity = l.x - r.x;
+    if (!forward.ok[k] || std::abs(l.y - r.y) > checks.row_px || disparity < min_disparity ||
+        disparity > max_disparity || !valid_at(valid_right, r)) {
+      continue;
+    }
+    back_sources.push_back(r);
+    back_starts.push_back(l);
+    back_index.push_back(k);
+  }
+  const FlowResult backward = lucas_kanade_guided(right, left, back_sources, back_starts, params, 1);
+  const double limit2 = checks.left_right_px * checks.left_right_px;
+  for (std::size_t j = 0; j < back_index.size(); ++j) {
+    const std::size_t k = back_index[j];
+    const cv::Point2f d = backward.points[j] - sources[k];
+    if (!backward.ok[j] || d.dot(d) > limit2) continue;
+    result.points[index[k]] = forward.points[k];
+    result.ok[index[k]] = 1;
+  }
+  return result;
 }
 
 }  // namespace vodom

@@ -38,4 +38,40 @@ FlowResult match_stereo(const cv::Mat& left, const cv::Mat& right,
 bool triangulate(const cv::Matx44d& Q, const cv::Point2f& left, const cv::Point2f& right,
                  Eigen::Vector3d& point);
 
+// --- Steps of the keyframe method, on shared image pyramids ---
+
+// One Lucas-Kanade pyramid of an image, with its derivatives, built once per
+// image and used by every tracking and matching step of that image.
+struct Pyramid {
+  std::vector<cv::Mat> levels;  // OpenCV's layout: image, derivatives, image, ...
+  int max_level = 0;
+  cv::Size size;
+  const cv::Mat& image(int level) const { return levels[static_cast<std::size_t>(level) * 2]; }
+  bool empty() const { return levels.empty(); }
+};
+
+Pyramid build_pyramid(const cv::Mat& grey, const LkParams& params);
+
+// Tracks `points` of `from` into `to`, starting at `guesses`, then back again;
+// a point is ok when both directions converge, stay inside `valid_to` (the
+// valid pixels of the target) and the round trip lands within `round_trip_px`.
+FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
+                         const std::vector<cv::Point2f>& guesses, const LkParams& params,
+                         double round_trip_px, const cv::Mat& valid_to);
+
+// New corners in the grid cells that hold none of `existing`: the strongest
+// FAST corner of each such cell inside `valid` (255 = usable), if it is not flat.
+// The cost is one FAST pass over the image, whatever the scene.
+std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
+                                     const std::vector<cv::Point2f>& existing, const GridParams& params);
+
+// Stereo matches of left points in a rectified pair: zero-mean NCC search
+// along the same row over [min_disparity, max_disparity] at a coarse level,
+// Lucas-Kanade refinement at full resolution, then the rectified epipolar
+// checks (row agreement, disparity range) and a left-right round trip.
+FlowResult match_stereo_rectified(const Pyramid& left, const Pyramid& right,
+                                  const std::vector<cv::Point2f>& points, double min_disparity,
+                                  double max_disparity, const CheckParams& checks, const LkParams& params,
+                                  const cv::Mat& valid_right);
+
 }  // namespace vodom

@@ -4,7 +4,7 @@
 #include <algorithm>
 #include <cmath>
 
-#include "core/features.h"
+#include <opencv2/imgproc.hpp>
 
 namespace vodom {
 
@@ -18,13 +18,30 @@ const char* to_string(TrackingState state) {
 }
 
 Odometer::Odometer(StereoCalibration calibration, Params params)
-    : calibration_(std::move(calibration)), params_(std::move(params)) {}
+    : calibration_(std::move(calibration)), params_(std::move(params)), rig_(RectifiedRig::from(calibration_)) {}
 
-void Odometer::reset_origin() { T_origin_cam_ = Pose::Identity(); }
+void Odometer::reset_origin() {
+  // The keyframe keeps its place relative to the camera, so tracking goes on
+  // unchanged in the new frame.
+  keyframe_.T_origin_kf = T_origin_cam_.inverse(Eigen::Isometry) * keyframe_.T_origin_kf;
+  T_origin_cam_ = Pose::Identity();
+}
 
 void Odometer::ensure_maps(cv::Size size) {
   if (maps_.size == size) return;
   maps_ = make_rectification_maps(calibration_, size);
+  // Pixels of the rectified images that see the scene, less a border where
+  // tracking windows would reach outside.
+  const cv::Mat all(size, CV_8U, cv::Scalar(255));
+  const int border = params_.grid.border_px;
+  const cv::Mat kernel = cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * border + 1, 2 * border + 1));
+  auto valid = [&](const cv::Mat& rectified) {
+    cv::Mat out;
+    cv::erode(rectified, out, kernel, cv::Point(-1, -1), 1, cv::BORDER_CONSTANT, cv::Scalar(0));
+    return out;
+  };
+  valid_left_ = valid(rectify_left(maps_, all));
+  valid_right_ = valid(rectify_right(maps_, all));
 }
 
 void Odometer::add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left,
@@ -83,10 +100,20 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
     return result;
   }
   ensure_maps(grey_left.size());
-  const cv::Mat left = rectify_left(maps_, grey_left);
-  const cv::Mat right = rectify_right(maps_, grey_right);
-  result.rectified_left = left;
+  // The two images are independent until they are matched: rectify them side by side.
+  cv::Mat rectified[2];
+  cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
+    for (int i = range.start; i < range.end; ++i) {
+      rectified[i] = i == 0 ? rectify_left(maps_, grey_left) : rectify_right(maps_, grey_right);
+    }
+  });
+  result.rectified_left = rectified[0];
+  ++frames_;
+  if (params_.reference == Reference::keyframe) return process_keyframe(std::move(result), rectified[0], rectified[1]);
+  return process_previous_frame(std::move(result), rectified[0], rectified[1]);
+}
 
+OdometryResult Odometer::process_previous_frame(OdometryResult result, const cv::Mat& left, const cv::Mat& right) {
   if (!started_ || prev_left_.empty() || prev_left_.size() != left.size()) {
     detect_all(left, right);
     started_ = true;
@@ -149,6 +176,199 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
   result.feature_views.reserve(features_.size());
   for (const Feature& f : features_) result.feature_views.push_back({f.pixel, f.point.z()});
   return result;
+}
+
+}  // namespace vodom
+
+namespace vodom {
+
+void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
+                             const std::vector<StereoObservation>& carried) {
+  Keyframe& kf = keyframe_;
+  kf.tracks.clear();
+  std::vector<cv::Point2f> existing;
+  existing.reserve(carried.size());
+  for (const StereoObservation& o : carried) {
+    Eigen::Vector3d point;
+    if (!rig_.triangulate(o, point)) continue;
+    kf.tracks.push_back({o, point, o});
+    existing.emplace_back(static_cast<float>(o.x()), static_cast<float>(o.y()));
+  }
+  const std::vector<cv::Point2f> candidates = detect_grid(left.image(0), valid_left_, existing, params_.grid);
+  const double offset = rig_.cx - rig_.cx_right;  // pixel disparity of a point at infinity
+  const double min_disparity = rig_.disparity_at_depth(params_.checks.max_depth_m) + offset;
+  const double max_disparity =
+      std::min(rig_.disparity_at_depth(params_.checks.min_depth_m) + offset, 0.5 * left.size.width);
+  const FlowResult match = match_stereo_rectified(left, right, candidates, min_disparity, max_disparity,
+                                                  params_.checks, params_.stereo, valid_right_);
+  for (std::size_t i = 0; i < candidates.size(); ++i) {
+    if (!match.ok[i]) continue;
+    const StereoObservation o(candidates[i].x, 0.5 * (candidates[i].y + match.points[i].y), match.points[i].x);
+    Eigen::Vector3d point;
+    if (rig_.triangulate(o, point)) kf.tracks.push_back({o, point, o});
+  }
+  kf.brightness[0] = brightness[0];
+  kf.brightness[1] = brightness[1];
+  kf.left = std::move(left);
+  kf.right = std::move(right);
+  kf.T_origin_kf = T_origin_cam_;
+  kf.initial_tracks = kf.tracks.size();
+  T_kf_last_ = Pose::Identity();
+  have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
+}
+
+namespace {
+
+double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
+  if (e.inliers <= 0 || tracked <= 0) return 0.0;
+  const double support = std::min(1.0, e.inliers / 150.0);
+  const double agreement = static_cast<double>(e.inliers) / tracked;
+  const double precision = 1.0 / (1.0 + e.translation_sigma_m / 0.005);
+  return support * agreement * precision;
+}
+
+}  // namespace
+
+OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& left, const cv::Mat& right) {
+  // Brightness matched to the keyframe's before the pyramids: Lucas-Kanade
+  // assumes constant brightness, and an exposure change of a few per cent
+  // otherwise shifts every track by a fraction of a pixel.
+  Pyramid pyramids[2];
+  double brightness[2] = {0, 0};
+  const cv::Mat images[2] = {left, right};
+  const cv::Mat* masks[2] = {&valid_left_, &valid_right_};
+  cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
+    for (int i = range.start; i < range.end; ++i) {
+      cv::Mat image = images[i];
+      brightness[i] = cv::mean(image, *masks[i])[0];
+      if (have_keyframe_ && brightness[i] > 1.0) {
+        const double gain = keyframe_.brightness[i] / brightness[i];
+        if (std::abs(gain - 1.0) > 1e-3) {
+          image.convertTo(image, CV_8U, gain);
+          brightness[i] = keyframe_.brightness[i];
+        }
+      }
+      pyramids[i] = build_pyramid(image, params_.temporal);
+    }
+  });
+  auto finish = [&](OdometryResult& r) {
+    r.T_origin_cam = T_origin_cam_;
+    r.features = static_cast<int>(keyframe_.tracks.size());
+    r.feature_views.reserve(keyframe_.tracks.size());
+    for (const Track& t : keyframe_.tracks) {
+      r.feature_views.push_back({cv::Point2f(static_cast<float>(t.last.x()), static_cast<float>(t.last.y())),
+                                 (T_kf_last_.inverse(Eigen::Isometry) * t.point).z()});
+    }
+    return r;
+  };
+  if (!have_keyframe_) {
+    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {});
+    started_ = true;
+    result.state = TrackingState::initializing;
+    result.motion = have_keyframe_ ? MotionStatus::ok : MotionStatus::too_few_points;
+    result.keyframe = have_keyframe_;
+    return finish(result);
+  }
+
+  // Where the keyframe's features should be now, by constant velocity.
+  Keyframe& kf = keyframe_;
+  const Pose T_kf_predicted = T_kf_last_ * T_last_cur_;
+  const Pose T_predicted_kf = T_kf_predicted.inverse(Eigen::Isometry);
+  const std::size_t n = kf.tracks.size();
+  std::vector<cv::Point2f> from[2], guess[2];
+  for (int side = 0; side < 2; ++side) from[side].reserve(n), guess[side].reserve(n);
+  const cv::Size size = left.size();
+  auto in_image = [&](double x, double y) { return x >= 0 && y >= 0 && x < size.width && y < size.height; };
+  for (const Track& t : kf.tracks) {
+    from[0].emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));
+    from[1].emplace_back(static_cast<float>(t.ref.z()), static_cast<float>(t.ref.y()));
+    const Eigen::Vector3d q = T_predicted_kf * t.point;
+    StereoObservation g = t.last;
+    if (q.z() > 0.05) {
+      const StereoObservation p = rig_.project(q);
+      if (in_image(p.x(), p.y()) && in_image(p.z(), p.y())) g = p;
+    }
+    guess[0].emplace_back(static_cast<float>(g.x()), static_cast<float>(g.y()));
+    guess[1].emplace_back(static_cast<float>(g.z()), static_cast<float>(g.y()));
+  }
+  // Keyframe to current frame in each camera, side by side.
+  FlowResult flow[2];
+  const Pyramid* kf_pyramid[2] = {&kf.left, &kf.right};
+  const cv::Mat* valid[2] = {&valid_left_, &valid_right_};
+  cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
+    for (int i = range.start; i < range.end; ++i) {
+      flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.temporal,
+                              params_.checks.forward_backward_px, *valid[i]);
+    }
+  });
+
+  std::vector<StereoCorrespondence> correspondences;
+  std::vector<std::size_t> track_of;
+  correspondences.reserve(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!flow[0].ok[i] || !flow[1].ok[i]) continue;
+    const cv::Point2f& l = flow[0].points[i];
+    const cv::Point2f& r = flow[1].points[i];
+    if (std::abs(l.y - r.y) > params_.checks.row_px) continue;
+    StereoCorrespondence c;
+    c.ref = kf.tracks[i].ref;
+    c.point_ref = kf.tracks[i].point;
+    c.cur = StereoObservation(l.x, 0.5 * (l.y + r.y), r.x);
+    if (!rig_.triangulate(c.cur, c.point_cur)) continue;
+    correspondences.push_back(c);
+    track_of.push_back(i);
+  }
+  result.tracked = static_cast<int>(correspondences.size());
+
+  const RobustMotionEstimate motion = estimate_motion_robust(
+      rig_, correspondences, {T_kf_predicted, T_kf_last_, Pose::Identity()}, params_.robust, frames_);
+  result.motion = motion.status;
+  result.inliers = motion.inliers;
+  result.residual_px = motion.rms_px;
+  if (motion.status != MotionStatus::ok) {
+    // Too little evidence: hold the pose, start a new keyframe here. The next
+    // segment continues from the held pose, so nothing jumps.
+    result.state = TrackingState::lost;
+    T_last_cur_ = Pose::Identity();
+    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {});
+    result.keyframe = have_keyframe_;
+    return finish(result);
+  }
+
+  const Pose T_kf_cur = motion.T_ref_cur;
+  T_last_cur_ = T_kf_last_.inverse(Eigen::Isometry) * T_kf_cur;
+  T_kf_last_ = T_kf_cur;
+  T_origin_cam_ = kf.T_origin_kf * T_kf_cur;
+  result.T_prev_cur = T_last_cur_;
+  result.state = TrackingState::tracking;
+  result.quality = keyframe_quality(motion, result.tracked);
+
+  // Only the inliers stay with the keyframe.
+  std::vector<Track> kept;
+  std::vector<StereoObservation> seen;
+  std::vector<double> depths;
+  for (std::size_t k = 0; k < correspondences.size(); ++k) {
+    if (!motion.inlier[k]) continue;
+    Track t = kf.tracks[track_of[k]];
+    t.last = correspondences[k].cur;
+    kept.push_back(t);
+    seen.push_back(t.last);
+    depths.push_back(t.point.z());
+  }
+  kf.tracks = std::move(kept);
+
+  const KeyframeParams& kp = params_.keyframe;
+  const double angle_deg = Eigen::AngleAxisd(T_kf_cur.rotation()).angle() * 180.0 / M_PI;
+  std::nth_element(depths.begin(), depths.begin() + static_cast<std::ptrdiff_t>(depths.size() / 2), depths.end());
+  const double median_depth = depths.empty() ? 1.0 : depths[depths.size() / 2];
+  const bool view_changed = motion.inliers < kp.min_tracked_ratio * static_cast<double>(kf.initial_tracks) ||
+                            motion.inliers < kp.min_tracked || angle_deg > kp.max_rotation_deg ||
+                            T_kf_cur.translation().norm() > kp.max_translation_ratio * median_depth;
+  if (view_changed) {
+    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, seen);
+    result.keyframe = true;
+  }
+  return finish(result);
 }
 
 }  // namespace vodom

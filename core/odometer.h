@@ -13,9 +13,11 @@
 #include <opencv2/core.hpp>
 
 #include "core/calibration.h"
+#include "core/features.h"
 #include "core/image.h"
 #include "core/motion.h"
 #include "core/params.h"
+#include "core/stereo_motion.h"
 #include "core/types.h"
 
 namespace vodom {
@@ -41,7 +43,9 @@ struct OdometryResult {
   int tracked = 0;      // features carried over from the previous frame with a new 3D point
   int inliers = 0;      // of those, used by the final motion estimate
   int features = 0;     // features with a 3D point after replenishment, for the next frame
-  double residual_rms_m = 0.0;
+  double residual_rms_m = 0.0;  // previous_frame method: 3D residual of the inliers
+  double residual_px = 0.0;     // keyframe method: reprojection error of the inliers
+  bool keyframe = false;        // keyframe method: this frame became the reference
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;
   std::vector<FeatureView> feature_views;
@@ -65,6 +69,27 @@ class Odometer {
   const Pose& pose() const { return T_origin_cam_; }
 
  private:
+  // The keyframe method's reference: its rectified pyramids and features.
+  struct Track {
+    StereoObservation ref;     // in the keyframe
+    Eigen::Vector3d point;     // in the keyframe's camera frame
+    StereoObservation last;    // where it was last seen
+  };
+  struct Keyframe {
+    Pyramid left, right;
+    double brightness[2] = {0, 0};  // mean grey level of the valid pixels
+    std::vector<Track> tracks;
+    Pose T_origin_kf = Pose::Identity();
+    std::size_t initial_tracks = 0;
+  };
+
+  OdometryResult process_previous_frame(OdometryResult result, const cv::Mat& left, const cv::Mat& right);
+  OdometryResult process_keyframe(OdometryResult result, const cv::Mat& left, const cv::Mat& right);
+  // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
+  // (observed in this frame) and adding grid detections in the empty cells.
+  void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
+                     const std::vector<StereoObservation>& carried);
+
   struct Feature {
     cv::Point2f pixel;      // rectified left image
     Eigen::Vector3d point;  // left rectified camera frame, metres
@@ -84,6 +109,15 @@ class Odometer {
   std::vector<Feature> features_;
   Pose T_origin_cam_ = Pose::Identity();
   bool started_ = false;
+
+  // Keyframe method.
+  RectifiedRig rig_;
+  cv::Mat valid_left_, valid_right_;  // rectified pixels that see the scene, less a border
+  Keyframe keyframe_;
+  bool have_keyframe_ = false;
+  Pose T_kf_last_ = Pose::Identity();    // the last good estimate
+  Pose T_last_cur_ = Pose::Identity();   // constant-velocity prediction of the next step
+  std::uint64_t frames_ = 0;             // seeds the RANSAC sampling
 };
 
 }  // namespace vodom

@@ -1,5 +1,6 @@
 // Every parameter of the odometer, in plain structs with named defaults.
-// Params::seed() is the thesis' method with the thesis' values (SPEC.md section 2).
+// Params::seed() is the thesis' method with the thesis' values (SPEC.md section 2);
+// Params::standard() the keyframe method of the `default` profile.
 #pragma once
 
 #include <string>
@@ -40,15 +41,74 @@ struct MotionParams {
   int min_points = 3;
 };
 
+// How the odometer measures motion.
+//  * previous_frame: the thesis' loop - every frame is compared with the one
+//    before, its 3D-3D motion integrated (Params::seed()).
+//  * keyframe: every frame is compared with the current keyframe, which is
+//    replaced only when the view has changed enough (Params::standard()).
+enum class Reference { previous_frame, keyframe };
+
+// Grid detection for the keyframe method: FAST candidates, the strongest one
+// per empty cell. The grid is counted in cells, so the density is the same at
+// every image size.
+struct GridParams {
+  int cells_x = 24;
+  int cells_y = 20;
+  int fast_threshold = 12;     // grey levels
+  double min_eigen = 2e-4;     // Shi-Tomasi score (OpenCV's normalisation) below which a corner is flat
+  int border_px = 12;          // no feature this close to the valid image border
+};
+
+// Consistency checks of the keyframe method, in pixels of the full image.
+struct CheckParams {
+  double forward_backward_px = 0.6;  // temporal track, then back: must land this close
+  double row_px = 1.0;               // rectified rows of left and right must agree
+  double left_right_px = 0.8;        // stereo match, then back: must land this close
+  double min_depth_m = 0.35;         // sets the largest disparity searched
+  double max_depth_m = 60.0;         // sets the smallest disparity accepted
+  int search_patch_px = 9;           // zero-mean NCC patch of the disparity search
+  double min_ncc = 0.7;
+};
+
+// Robust motion of the keyframe method: RANSAC over 3-point Horn hypotheses
+// scored by reprojection error, then Gauss-Newton on the reprojection error
+// in both images of both frames with a Huber loss.
+struct RobustParams {
+  int ransac_iterations = 120;
+  double inlier_px = 2.0;
+  double huber_px = 1.0;
+  int refine_iterations = 10;
+  int min_inliers = 25;             // fewer: lost
+  double min_inlier_ratio = 0.35;   // of the tracked features; fewer: lost
+  double max_translation_sigma_m = 0.02;  // estimated 1-sigma; larger: lost
+  double pixel_sigma = 0.25;        // assumed matching noise, for the covariance
+};
+
+struct KeyframeParams {
+  double min_tracked_ratio = 0.6;  // keep the keyframe while this share of its features is an inlier
+  int min_tracked = 150;           // ... and at least this many
+  double max_rotation_deg = 10.0;  // or until the view turned this far
+  double max_translation_ratio = 0.12;  // or moved this share of the median scene depth
+};
+
 struct Params {
   std::string profile = "seed";
+  Reference reference = Reference::previous_frame;
   DetectParams detect;
   LkParams temporal;  // previous left -> current left
   LkParams stereo{5, 41, 100, 0.005, 40.0, 1e-4};  // current left -> current right
   MotionParams motion;
   double max_range_m = 9.0;  // features farther than this are shown as out of range
+  // Keyframe method only.
+  GridParams grid;
+  CheckParams checks;
+  RobustParams robust;
+  KeyframeParams keyframe;
 
+  // The thesis' method with the thesis' values.
   static Params seed();
+  // The keyframe method: the `default` profile.
+  static Params standard();
   // The named profile, or throws std::invalid_argument naming the known ones.
   static Params from_profile(const std::string& name);
 };

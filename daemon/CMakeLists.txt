@@ -6,7 +6,7 @@ target_link_libraries(vodom_report
   PUBLIC vodom_core nlohmann_json::nlohmann_json opencv_imgcodecs
   PRIVATE vodom_warnings)
 
-add_executable(vodom vodom.cpp client.cpp)
+add_executable(vodom vodom.cpp bench.cpp client.cpp)
 target_link_libraries(vodom PRIVATE vodom_drivers vodom_proto vodom_report Boost::program_options Boost::boost Threads::Threads vodom_warnings)
 install(TARGETS vodom RUNTIME DESTINATION bin)
 

@@ -24,6 +24,7 @@
 #include "core/metrics.h"
 #include "core/odometer.h"
 #include "core/trajectory.h"
+#include "daemon/bench.h"
 #include "daemon/client.h"
 #include "daemon/report.h"
 #include "drivers/recorded.h"
@@ -623,10 +624,84 @@ int cmd_precision(const std::vector<std::string>& args) {
   return samples.empty() ? 1 : 0;
 }
 
+int cmd_bench(const std::vector<std::string>& args) {
+  std::string sequence, scenario = "line", size = "1280x1024", profiles_text = "seed,default";
+  int frames = 150;
+  bool json = false;
+  po::options_description o("vodom bench options");
+  o.add_options()("help,h", "this help")
+      ("sequence", po::value(&sequence), "a recorded sequence folder (vodom, KITTI, EuRoC) instead of a rendered one")
+      ("scenario", po::value(&scenario), "synthetic scenario to render (default line)")
+      ("size", po::value(&size), "rendered image size (default 1280x1024)")
+      ("frames", po::value(&frames), "frames to run: the first N of the sequence (default 150)")
+      ("profile", po::value(&profiles_text), "profiles, comma separated (default seed,default)")
+      ("json", po::bool_switch(&json), "print one JSON line");
+  parse(args, o, "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]");
+  if (frames < 2) throw UsageError("--frames must be at least 2");
+  std::vector<std::string> profiles;
+  for (std::size_t pos = 0; pos <= profiles_text.size();) {
+    const std::size_t comma = std::min(profiles_text.find(',', pos), profiles_text.size());
+    if (comma > pos) profiles.push_back(profiles_text.substr(pos, comma - pos));
+    pos = comma + 1;
+  }
+  try {
+    for (const std::string& p : profiles) Params::from_profile(p);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+  if (profiles.empty()) throw UsageError("--profile names no profile");
+
+  // Every frame is decoded (or rendered) before any profile runs.
+  std::unique_ptr<FrameSource> source;
+  if (!sequence.empty()) {
+    source = open_source_spec(sequence, parse_size(size));
+  } else {
+    synth::SynthOptions options;
+    options.scenario = scenario;
+    options.rig.size = parse_size(size);
+    try {
+      source = std::make_unique<synth::SyntheticSource>(options);
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(e.what());
+    }
+  }
+  const bool tty = isatty(STDERR_FILENO);
+  std::vector<StereoFrame> loaded;
+  while (static_cast<int>(loaded.size()) < frames) {
+    auto frame = source->next();
+    if (!frame) break;
+    loaded.push_back(std::move(*frame));
+    if (tty) std::fprintf(stderr, "\rpreparing frames: %zu/%d", loaded.size(), frames);
+  }
+  if (tty) std::fprintf(stderr, "\n");
+  print_warnings(*source);
+  if (loaded.size() < 2) throw SourceError(source->describe() + ": fewer than 2 frames");
+  const cv::Size image_size = loaded.front().left.size();
+  const std::vector<ProfileFigures> figures = bench_profiles(loaded, source->calibration(), profiles);
+  if (json) {
+    std::printf("%s\n", bench_json(figures, image_size).dump().c_str());
+    return 0;
+  }
+  std::printf("%s\n%zu frames %dx%d; odometry only (decoding and rendering excluded), one process per profile,\n"
+              "%d threads; the first frame (rectification maps) is left out of the figures\n\n",
+              source->describe().c_str(), loaded.size(), image_size.width, image_size.height, cv::getNumThreads());
+  std::printf("%-10s %9s %9s %9s %9s %10s %9s %9s %6s\n", "profile", "fps", "p50_ms", "p99_ms", "max_ms",
+              "first_ms", "rss_mb", "features", "lost");
+  for (const ProfileFigures& f : figures) {
+    std::printf("%-10s %9.1f %9.2f %9.2f %9.2f %10.1f %9.1f %9.1f %6d\n", f.profile.c_str(), f.fps, f.p50_ms,
+                f.p99_ms, f.max_ms, f.first_frame_ms, f.peak_rss_mb, f.features, f.lost);
+  }
+  const nlohmann::ordered_json j = bench_json(figures, image_size);
+  if (!j["ratio"].is_null()) std::printf("\nratio default/seed: %.2fx\n", j["ratio"].get<double>());
+  std::printf("rss_mb: peak resident memory of the odometer beyond the frames held for the run\n");
+  return 0;
+}
+
 void print_help() {
   std::cout << "vodom: stereo visual odometry for indoor laser scanners\n\n"
                "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
-               "  vodom run   --sequence DIR [--profile seed] [--trajectory OUT] [--format tum|kitti]\n"
+               "  vodom run   --sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]\n"
+               "  vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]\n"
                "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
                "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]\n"
                "  vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply --radius MM)\n"
@@ -650,7 +725,7 @@ int main(int argc, char** argv) {
   const std::vector<std::string> args(argv + 2, argv + argc);
   static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
       {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}, {"calibrate", cmd_calibrate},
-      {"align", cmd_align}, {"precision", cmd_precision}};
+      {"align", cmd_align}, {"precision", cmd_precision}, {"bench", cmd_bench}};
   if (is_client_command(command)) return client_command(command, args);
   const auto it = commands.find(command);
   if (it == commands.end()) {

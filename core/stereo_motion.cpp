@@ -1,0 +1,243 @@
+// RANSAC + Gauss-Newton stereo motion on reprojection error.
+#include "core/stereo_motion.h"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+namespace vodom {
+
+RectifiedRig RectifiedRig::from(const StereoCalibration& c) {
+  RectifiedRig rig;
+  rig.fx = c.P_left(0, 0);
+  rig.fy = c.P_left(1, 1);
+  rig.cx = c.P_left(0, 2);
+  rig.cy = c.P_left(1, 2);
+  rig.cx_right = c.P_right(0, 2);
+  rig.baseline_m = c.baseline_m();
+  return rig;
+}
+
+StereoObservation RectifiedRig::project(const Eigen::Vector3d& p) const {
+  const double inv_z = 1.0 / p.z();
+  return {fx * p.x() * inv_z + cx, fy * p.y() * inv_z + cy, fx * (p.x() - baseline_m) * inv_z + cx_right};
+}
+
+bool RectifiedRig::triangulate(const StereoObservation& o, Eigen::Vector3d& point) const {
+  const double d = disparity(o);
+  if (!(d > 0.0)) return false;
+  const double z = fx * baseline_m / d;
+  point = Eigen::Vector3d((o.x() - cx) * z / fx, (o.y() - cy) * z / fy, z);
+  return point.allFinite();
+}
+
+namespace {
+
+using Matrix36 = Eigen::Matrix<double, 3, 6>;
+using Matrix6 = Eigen::Matrix<double, 6, 6>;
+using Vector6 = Eigen::Matrix<double, 6, 1>;
+
+Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
+  Eigen::Matrix3d m;
+  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
+  return m;
+}
+
+// d(u_left, v, u_right) / d(x, y, z).
+Eigen::Matrix3d projection_jacobian(const RectifiedRig& rig, const Eigen::Vector3d& p) {
+  const double iz = 1.0 / p.z(), iz2 = iz * iz;
+  Eigen::Matrix3d J;
+  J << rig.fx * iz, 0, -rig.fx * p.x() * iz2,  //
+      0, rig.fy * iz, -rig.fy * p.y() * iz2,   //
+      rig.fx * iz, 0, -rig.fx * (p.x() - rig.baseline_m) * iz2;
+  return J;
+}
+
+// Both residuals of one correspondence under T_cur_ref; false when a point
+// falls behind a camera.
+struct Residuals {
+  Eigen::Vector3d cur, ref;
+  Eigen::Vector3d q;  // point_ref in the current frame
+  Eigen::Vector3d s;  // point_cur in the reference frame
+};
+
+bool residuals(const RectifiedRig& rig, const StereoCorrespondence& c, const Pose& T_cur_ref, Residuals& r) {
+  r.q = T_cur_ref * c.point_ref;
+  r.s = T_cur_ref.inverse(Eigen::Isometry) * c.point_cur;
+  if (!(r.q.z() > 1e-6 && r.s.z() > 1e-6)) return false;
+  r.cur = c.cur - rig.project(r.q);
+  r.ref = c.ref - rig.project(r.s);
+  return true;
+}
+
+double error_px(const Residuals& r) { return std::max(r.cur.norm(), r.ref.norm()); }
+
+// T <- exp(delta) T with delta = (translation, rotation vector).
+Pose apply(const Vector6& delta, const Pose& T) {
+  Pose step = Pose::Identity();
+  const Eigen::Vector3d w = delta.tail<3>();
+  const double angle = w.norm();
+  if (angle > 0) step.linear() = Eigen::AngleAxisd(angle, w / angle).toRotationMatrix();
+  step.translation() = delta.head<3>();
+  Pose out = step * T;
+  // Keep the rotation orthonormal over many updates.
+  out.linear() = Eigen::Quaterniond(out.rotation()).normalized().toRotationMatrix();
+  return out;
+}
+
+struct Refinement {
+  Pose T_cur_ref;
+  Matrix6 H = Matrix6::Zero();  // unweighted normal matrix of the inliers at the solution
+  bool ok = false;
+};
+
+// Gauss-Newton with Huber weights (iteratively reweighted) over the marked correspondences.
+Refinement refine(const RectifiedRig& rig, const std::vector<StereoCorrespondence>& cs,
+                  const std::vector<unsigned char>& use, Pose T, const RobustParams& params) {
+  Refinement out;
+  for (int iteration = 0; iteration < params.refine_iterations; ++iteration) {
+    Matrix6 H = Matrix6::Zero(), H_plain = Matrix6::Zero();
+    Vector6 g = Vector6::Zero();
+    const Eigen::Matrix3d Rt = T.rotation().transpose();
+    for (std::size_t i = 0; i < cs.size(); ++i) {
+      if (!use[i]) continue;
+      Residuals r;
+      if (!residuals(rig, cs[i], T, r)) continue;
+      Matrix36 dq;  // d q / d delta
+      dq << Eigen::Matrix3d::Identity(), -skew(r.q);
+      Matrix36 ds;  // d s / d delta
+      ds << -Rt, Rt * skew(cs[i].point_cur);
+      const Matrix36 Jc = projection_jacobian(rig, r.q) * dq;
+      const Matrix36 Jr = projection_jacobian(rig, r.s) * ds;
+      const double ec = r.cur.norm(), er = r.ref.norm();
+      const double wc = ec <= params.huber_px ? 1.0 : params.huber_px / ec;
+      const double wr = er <= params.huber_px ? 1.0 : params.huber_px / er;
+      H.noalias() += wc * Jc.transpose() * Jc + wr * Jr.transpose() * Jr;
+      H_plain.noalias() += Jc.transpose() * Jc + Jr.transpose() * Jr;
+      g.noalias() += wc * Jc.transpose() * r.cur + wr * Jr.transpose() * r.ref;
+    }
+    const Eigen::LDLT<Matrix6> solver(H);
+    if (solver.info() != Eigen::Success || !H.allFinite()) return out;
+    const Vector6 delta = solver.solve(g);
+    if (!delta.allFinite()) return out;
+    T = apply(delta, T);
+    out.H = H_plain;
+    out.ok = true;
+    if (delta.head<3>().norm() < 1e-7 && delta.tail<3>().norm() < 1e-8) break;
+  }
+  out.T_cur_ref = T;
+  return out;
+}
+
+}  // namespace
+
+RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig, const std::vector<StereoCorrespondence>& cs,
+                                            const std::vector<Pose>& hypotheses, const RobustParams& params,
+                                            std::uint64_t seed) {
+  RobustMotionEstimate out;
+  out.inlier.assign(cs.size(), 0);
+  const int n = static_cast<int>(cs.size());
+  if (n < std::max(3, params.min_inliers)) return out;
+
+  const double threshold2 = params.inlier_px * params.inlier_px;
+  // MSAC cost of a hypothesis T_cur_ref: truncated squared error.
+  auto cost = [&](const Pose& T_cur_ref, int& inliers) {
+    double total = 0.0;
+    inliers = 0;
+    Residuals r;
+    for (const StereoCorrespondence& c : cs) {
+      double e2 = threshold2;
+      if (residuals(rig, c, T_cur_ref, r)) e2 = std::min(threshold2, std::pow(error_px(r), 2));
+      inliers += e2 < threshold2;
+      total += e2;
+    }
+    return total;
+  };
+
+  Pose best = Pose::Identity();
+  double best_cost = std::numeric_limits<double>::infinity();
+  int best_inliers = 0;
+  auto consider = [&](const Pose& T_cur_ref) {
+    int inliers = 0;
+    const double c = cost(T_cur_ref, inliers);
+    if (c < best_cost) {
+      best_cost = c;
+      best = T_cur_ref;
+      best_inliers = inliers;
+    }
+  };
+  for (const Pose& T_ref_cur : hypotheses) consider(T_ref_cur.inverse(Eigen::Isometry));
+
+  std::mt19937_64 random(seed);
+  std::uniform_int_distribution<int> pick(0, n - 1);
+  int needed = params.ransac_iterations;
+  std::vector<Eigen::Vector3d> from(3), to(3);
+  for (int iteration = 0; iteration < needed; ++iteration) {
+    const int a = pick(random);
+    int b = pick(random), c = pick(random);
+    if (b == a || c == a || c == b) continue;
+    from = {cs[a].point_cur, cs[b].point_cur, cs[c].point_cur};
+    to = {cs[a].point_ref, cs[b].point_ref, cs[c].point_ref};
+    const std::optional<Pose> T_ref_cur = horn(from, to);
+    if (!T_ref_cur) continue;
+    consider(T_ref_cur->inverse(Eigen::Isometry));
+    // Stop early once the best consensus makes a better one improbable (99.9 %).
+    const double w = static_cast<double>(best_inliers) / n;
+    if (w > 0.0) {
+      const double p_fail = 1.0 - w * w * w;
+      if (p_fail <= 1e-12) break;
+      needed = std::min(params.ransac_iterations,
+                        static_cast<int>(std::ceil(std::log(1e-3) / std::log(p_fail))) + 1);
+    }
+  }
+
+  // Refine on the consensus, take the inliers again under the refined motion, refine once more.
+  Pose T = best;
+  Refinement refined;
+  for (int round = 0; round < 2; ++round) {
+    std::vector<unsigned char> use(cs.size(), 0);
+    int count = 0;
+    Residuals r;
+    for (std::size_t i = 0; i < cs.size(); ++i) {
+      use[i] = residuals(rig, cs[i], T, r) && error_px(r) < params.inlier_px;
+      count += use[i];
+    }
+    if (count < std::max(3, params.min_inliers)) return out;
+    refined = refine(rig, cs, use, T, params);
+    if (!refined.ok) {
+      out.status = MotionStatus::degenerate;
+      return out;
+    }
+    T = refined.T_cur_ref;
+  }
+
+  double sum2 = 0.0;
+  Residuals r;
+  for (std::size_t i = 0; i < cs.size(); ++i) {
+    if (residuals(rig, cs[i], T, r) && error_px(r) < params.inlier_px) {
+      out.inlier[i] = 1;
+      ++out.inliers;
+      sum2 += r.cur.squaredNorm() + r.ref.squaredNorm();
+    }
+  }
+  out.T_ref_cur = T.inverse(Eigen::Isometry);
+  out.rms_px = out.inliers > 0 ? std::sqrt(sum2 / (6.0 * out.inliers)) : 0.0;
+  if (out.inliers < params.min_inliers || out.inliers < params.min_inlier_ratio * n) {
+    out.status = MotionStatus::too_few_points;
+    return out;
+  }
+  const Eigen::LDLT<Matrix6> solver(refined.H);
+  const Matrix6 covariance = solver.solve(Matrix6::Identity()) * params.pixel_sigma * params.pixel_sigma;
+  if (!covariance.allFinite() || covariance.diagonal().minCoeff() < 0.0) {
+    out.status = MotionStatus::degenerate;
+    return out;
+  }
+  out.translation_sigma_m = std::sqrt(covariance.topLeftCorner<3, 3>().trace());
+  out.rotation_sigma_deg = std::sqrt(covariance.bottomRightCorner<3, 3>().trace()) * 180.0 / M_PI;
+  out.status = out.translation_sigma_m <= params.max_translation_sigma_m ? MotionStatus::ok : MotionStatus::degenerate;
+  return out;
+}
+
+}  // namespace vodom

@@ -1,0 +1,166 @@
+// Each profile runs in a forked child: the frames are shared copy-on-write,
+// the child's peak resident memory is reset at its start (/proc/self/clear_refs)
+// and its figures come back over a pipe as one JSON line.
+#include "daemon/bench.h"
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <cstring>
+#include <fstream>
+#include <stdexcept>
+
+#include "core/odometer.h"
+
+namespace vodom {
+namespace {
+
+// A "VmRSS:" or "VmHWM:" line of /proc/self/status, in MiB; 0 when unreadable.
+double status_mb(const std::string& key) {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind(key, 0) == 0) return std::stod(line.substr(key.size())) / 1024.0;
+  }
+  return 0.0;
+}
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const auto i = static_cast<std::size_t>(std::min<double>(v.size() - 1, std::ceil(p * v.size()) - 1));
+  return v[i];
+}
+
+nlohmann::json figures_json(const ProfileFigures& f) {
+  return {{"profile", f.profile}, {"frames", f.frames}, {"fps", f.fps}, {"p50", f.p50_ms}, {"p99", f.p99_ms},
+          {"max", f.max_ms}, {"first", f.first_frame_ms}, {"rss", f.peak_rss_mb}, {"features", f.features},
+          {"lost", f.lost}};
+}
+
+ProfileFigures figures_from(const nlohmann::json& j) {
+  ProfileFigures f;
+  f.profile = j.at("profile");
+  f.frames = j.at("frames");
+  f.fps = j.at("fps");
+  f.p50_ms = j.at("p50");
+  f.p99_ms = j.at("p99");
+  f.max_ms = j.at("max");
+  f.first_frame_ms = j.at("first");
+  f.peak_rss_mb = j.at("rss");
+  f.features = j.at("features");
+  f.lost = j.at("lost");
+  return f;
+}
+
+ProfileFigures run_profile(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
+                           const std::string& profile) {
+  { std::ofstream("/proc/self/clear_refs") << "5"; }  // peak RSS := current RSS
+  const double rss_start = status_mb("VmRSS:");
+  ProfileFigures f;
+  f.profile = profile;
+  Odometer odometer(calibration, Params::from_profile(profile));
+  std::vector<double> latency;
+  double total = 0.0, tracked = 0.0;
+  for (const StereoFrame& frame : frames) {
+    const auto start = std::chrono::steady_clock::now();
+    const OdometryResult result = odometer.process(frame);
+    const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    tracked += result.tracked;
+    f.lost += result.state == TrackingState::lost;
+    if (f.frames++ == 0) {
+      f.first_frame_ms = ms;
+      continue;
+    }
+    total += ms;
+    latency.push_back(ms);
+  }
+  f.fps = total > 0 ? 1e3 * static_cast<double>(latency.size()) / total : 0.0;
+  f.p50_ms = percentile(latency, 0.50);
+  f.p99_ms = percentile(latency, 0.99);
+  f.max_ms = latency.empty() ? 0.0 : *std::max_element(latency.begin(), latency.end());
+  f.features = f.frames > 1 ? tracked / (f.frames - 1) : 0.0;
+  f.peak_rss_mb = std::max(0.0, status_mb("VmHWM:") - rss_start);
+  return f;
+}
+
+}  // namespace
+
+std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
+                                           const StereoCalibration& calibration,
+                                           const std::vector<std::string>& profiles) {
+  std::vector<ProfileFigures> out;
+  for (const std::string& profile : profiles) {
+    Params::from_profile(profile);  // an unknown name fails here, in the parent
+    int fds[2];
+    if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
+    const pid_t pid = fork();
+    if (pid < 0) throw std::runtime_error(std::string("fork: ") + std::strerror(errno));
+    if (pid == 0) {
+      close(fds[0]);
+      int code = 0;
+      std::string line;
+      try {
+        line = figures_json(run_profile(frames, calibration, profile)).dump() + "\n";
+      } catch (const std::exception& e) {
+        line = nlohmann::json{{"error", e.what()}}.dump() + "\n";
+        code = 1;
+      }
+      for (std::size_t done = 0; done < line.size();) {
+        const ssize_t n = write(fds[1], line.data() + done, line.size() - done);
+        if (n <= 0 && errno != EINTR) break;
+        if (n > 0) done += static_cast<std::size_t>(n);
+      }
+      _exit(code);
+    }
+    close(fds[1]);
+    std::string text;
+    char buffer[4096];
+    for (;;) {
+      const ssize_t n = read(fds[0], buffer, sizeof buffer);
+      if (n > 0) text.append(buffer, static_cast<std::size_t>(n));
+      else if (n == 0 || errno != EINTR) break;
+    }
+    close(fds[0]);
+    int status = 0;
+    while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+    }
+    const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+    if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0 || j.contains("error")) {
+      const std::string why = j.is_object() && j.contains("error") ? j["error"].get<std::string>()
+                              : WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
+                                                    : "no result";
+      throw std::runtime_error("profile " + profile + ": " + why);
+    }
+    out.push_back(figures_from(j));
+  }
+  return out;
+}
+
+nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv::Size size) {
+  nlohmann::ordered_json j;
+  j["frames"] = figures.empty() ? 0 : figures.front().frames;
+  j["size"] = {size.width, size.height};
+  nlohmann::ordered_json profiles = nlohmann::ordered_json::object();
+  const ProfileFigures* seed = nullptr;
+  const ProfileFigures* standard = nullptr;
+  for (const ProfileFigures& f : figures) {
+    profiles[f.profile] = {{"fps", f.fps},
+                           {"latency_ms", {{"p50", f.p50_ms}, {"p99", f.p99_ms}, {"max", f.max_ms}}},
+                           {"first_frame_ms", f.first_frame_ms},
+                           {"peak_rss_mb", f.peak_rss_mb},
+                           {"features", f.features},
+                           {"lost", f.lost}};
+    if (f.profile == "seed") seed = &f;
+    if (f.profile == "default") standard = &f;
+  }
+  j["profiles"] = profiles;
+  j["ratio"] = seed && standard && seed->fps > 0 ? nlohmann::ordered_json(standard->fps / seed->fps)
+                                                 : nlohmann::ordered_json(nullptr);
+  return j;
+}
+
+}  // namespace vodom

@@ -1,0 +1,35 @@
+// `vodom bench`: the odometry's own speed, profile against profile, on the
+// same decoded frames in one run.
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "core/calibration.h"
+#include "core/types.h"
+
+namespace vodom {
+
+struct ProfileFigures {
+  std::string profile;
+  int frames = 0;
+  double fps = 0;                       // frames / total time in Odometer::process
+  double p50_ms = 0, p99_ms = 0, max_ms = 0;
+  double first_frame_ms = 0;            // builds the rectification maps; not in the figures above
+  double peak_rss_mb = 0;               // the odometer's peak resident memory, beyond the frames held
+  double features = 0;                  // mean features tracked into each frame
+  int lost = 0;
+};
+
+// Runs each profile in a child process of its own (so that its peak memory is
+// its own) over `frames`, already decoded. Throws std::runtime_error when a
+// child fails.
+std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
+                                           const StereoCalibration& calibration,
+                                           const std::vector<std::string>& profiles);
+
+// {"frames":N,"size":[W,H],"profiles":{NAME:{...}},"ratio":default/seed fps or null}
+nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv::Size size);
+
+}  // namespace vodom
