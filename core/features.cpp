@@ -10,8 +10,7 @@
 namespace vodom {
 
 std::vector<cv::Point2f> detect(const cv::Mat& grey, const std::vector<cv::Point2f>& existing,
-                                int max_corners, double min_distance_px,
-                                const DetectParams& params) {
+                                int max_corners, double min_distance_px, const DetectParams& params) {
   std::vector<cv::Point2f> corners;
   if (grey.empty() || max_corners <= 0) return corners;
   cv::Mat mask(grey.size(), CV_8U, cv::Scalar(255));
@@ -31,17 +30,17 @@ bool inside(const cv::Point2f& p, const cv::Size& size) {
          p.x <= static_cast<float>(size.width - 1) && p.y <= static_cast<float>(size.height - 1);
 }
 
-FlowResult lucas_kanade(const cv::Mat& from, const cv::Mat& to,
-                        const std::vector<cv::Point2f>& points, const LkParams& params) {
+FlowResult lucas_kanade(const cv::Mat& from, const cv::Mat& to, const std::vector<cv::Point2f>& points,
+                        const LkParams& params) {
   FlowResult result;
   if (points.empty()) return result;
   std::vector<unsigned char> status;
   std::vector<float> error;
-  const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS,
-                                  params.max_iterations, params.epsilon);
+  const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, params.max_iterations,
+                                  params.epsilon);
   cv::calcOpticalFlowPyrLK(from, to, points, result.points, status, error,
-                           cv::Size(params.window_px, params.window_px), params.max_level,
-                           criteria, 0, params.min_eigen);
+                           cv::Size(params.window_px, params.window_px), params.max_level, criteria, 0,
+                           params.min_eigen);
   result.ok.resize(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
     result.ok[i] = status[i] != 0 && error[i] <= params.max_error && inside(result.points[i], to.size());
@@ -87,7 +86,8 @@ bool valid_at(const cv::Mat& valid, const cv::Point2f& p) {
 }
 
 FlowResult lucas_kanade_guided(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
-                               const std::vector<cv::Point2f>& guesses, const LkParams& params, int max_level) {
+                               const std::vector<cv::Point2f>& guesses, const LkParams& params,
+                               int max_level) {
   FlowResult result;
   if (points.empty()) return result;
   result.points = guesses;
@@ -107,17 +107,15 @@ FlowResult lucas_kanade_guided(const Pyramid& from, const Pyramid& to, const std
 
 }  // namespace
 
-Pyramid build_pyramid(const cv::Mat& grey, const LkParams& params) {
-  Pyramid p;
+void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& p) {
   p.size = grey.size();
   p.max_level = cv::buildOpticalFlowPyramid(grey, p.levels, cv::Size(params.window_px, params.window_px),
                                             params.max_level, true);
-  return p;
 }
 
 FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
-                         const std::vector<cv::Point2f>& guesses, const LkParams& params, double round_trip_px,
-                         const cv::Mat& valid_to) {
+                         const std::vector<cv::Point2f>& guesses, const LkParams& params,
+                         double round_trip_px, const cv::Mat& valid_to) {
   FlowResult forward = lucas_kanade_guided(from, to, points, guesses, params, params.max_level);
   if (forward.points.empty()) return forward;
   // Back from where the forward pass ended, starting at the original point:
@@ -176,7 +174,8 @@ std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
     if (i < 0) continue;
     const cv::Point2f p = corners[static_cast<std::size_t>(i)].pt;
     const int x0 = cvRound(p.x), y0 = cvRound(p.y);
-    if (x0 - half - 1 < 0 || y0 - half - 1 < 0 || x0 + half + 1 >= grey.cols || y0 + half + 1 >= grey.rows) continue;
+    if (x0 - half - 1 < 0 || y0 - half - 1 < 0 || x0 + half + 1 >= grey.cols || y0 + half + 1 >= grey.rows)
+      continue;
     double gxx = 0, gxy = 0, gyy = 0;
     for (int y = y0 - half; y <= y0 + half; ++y) {
       const unsigned char* row = grey.ptr<unsigned char>(y);
@@ -230,9 +229,10 @@ int search_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p, i
 
 }  // namespace
 
-FlowResult match_stereo_rectified(const Pyramid& left, const Pyramid& right, const std::vector<cv::Point2f>& points,
-                                  double min_disparity, double max_disparity, const CheckParams& checks,
-                                  const LkParams& params, const cv::Mat& valid_right) {
+FlowResult match_stereo_rectified(const Pyramid& left, const Pyramid& right,
+                                  const std::vector<cv::Point2f>& points, double min_disparity,
+                                  double max_disparity, const CheckParams& checks, const LkParams& params,
+                                  const cv::Mat& valid_right) {
   FlowResult result;
   result.points = points;
   result.ok.assign(points.size(), 0);

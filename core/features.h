@@ -2,10 +2,9 @@
 // Lucas-Kanade, triangulation through Q. All in rectified pixel coordinates.
 #pragma once
 
-#include <vector>
-
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
+#include <vector>
 
 #include "core/params.h"
 
@@ -14,8 +13,7 @@ namespace vodom {
 // New Shi-Tomasi corners, at most `max_corners`, none closer than
 // `params.mask_radius_px` to any point of `existing`.
 std::vector<cv::Point2f> detect(const cv::Mat& grey, const std::vector<cv::Point2f>& existing,
-                                int max_corners, double min_distance_px,
-                                const DetectParams& params);
+                                int max_corners, double min_distance_px, const DetectParams& params);
 
 // Per-point outcome of a Lucas-Kanade step: the new position and whether it is usable.
 struct FlowResult {
@@ -50,7 +48,9 @@ struct Pyramid {
   bool empty() const { return levels.empty(); }
 };
 
-Pyramid build_pyramid(const cv::Mat& grey, const LkParams& params);
+// Builds into `pyramid`, reusing its buffers. `grey` is used in place (not
+// copied) when it is a view with a margin of at least the window around it.
+void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& pyramid);
 
 // Tracks `points` of `from` into `to`, starting at `guesses`, then back again;
 // a point is ok when both directions converge, stay inside `valid_to` (the

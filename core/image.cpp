@@ -33,10 +33,10 @@ RectificationMaps make_rectification_maps(const StereoCalibration& c, cv::Size s
     maps.identity = true;
     return maps;
   }
-  cv::initUndistortRectifyMap(cv::Mat(c.K_left), c.dist_left, cv::Mat(c.R_left),
-                              cv::Mat(c.P_left), size, CV_16SC2, maps.left_x, maps.left_y);
-  cv::initUndistortRectifyMap(cv::Mat(c.K_right), c.dist_right, cv::Mat(c.R_right),
-                              cv::Mat(c.P_right), size, CV_16SC2, maps.right_x, maps.right_y);
+  cv::initUndistortRectifyMap(cv::Mat(c.K_left), c.dist_left, cv::Mat(c.R_left), cv::Mat(c.P_left), size,
+                              CV_16SC2, maps.left_x, maps.left_y);
+  cv::initUndistortRectifyMap(cv::Mat(c.K_right), c.dist_right, cv::Mat(c.R_right), cv::Mat(c.P_right), size,
+                              CV_16SC2, maps.right_x, maps.right_y);
   return maps;
 }
 
@@ -48,6 +48,28 @@ cv::Mat remap_with(const cv::Mat& grey, const cv::Mat& mx, const cv::Mat& my, bo
   return out;
 }
 }  // namespace
+
+void rectify_into(const RectificationMaps& maps, bool right_camera, const cv::Mat& grey, cv::Mat& out) {
+  if (maps.identity) {
+    grey.copyTo(out);
+    return;
+  }
+  cv::remap(grey, out, right_camera ? maps.right_x : maps.left_x, right_camera ? maps.right_y : maps.left_y,
+            cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+}
+
+cv::Mat ImagePool::acquire(cv::Size size, int border) {
+  const cv::Size whole(size.width + 2 * border, size.height + 2 * border);
+  const cv::Rect view(border, border, size.width, size.height);
+  for (cv::Mat& buffer : buffers_) {
+    // Held by the pool alone: nobody can see it change.
+    if (buffer.size() == whole && buffer.u != nullptr && buffer.u->refcount == 1) return buffer(view);
+  }
+  cv::Mat buffer(whole, CV_8U, cv::Scalar(0));
+  constexpr std::size_t kMaxBuffers = 6;  // beyond this, holders keep their images to themselves
+  if (buffers_.size() < kMaxBuffers) buffers_.push_back(buffer);
+  return buffer(view);
+}
 
 cv::Mat rectify_left(const RectificationMaps& maps, const cv::Mat& grey) {
   return remap_with(grey, maps.left_x, maps.left_y, maps.identity);

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <opencv2/core.hpp>
+#include <vector>
 
 #include "core/calibration.h"
 
@@ -23,5 +24,20 @@ RectificationMaps make_rectification_maps(const StereoCalibration& calibration, 
 // Returns the rectified grey image of one camera.
 cv::Mat rectify_left(const RectificationMaps& maps, const cv::Mat& grey);
 cv::Mat rectify_right(const RectificationMaps& maps, const cv::Mat& grey);
+// The same, written into `out` (which keeps its buffer when it has the right size).
+void rectify_into(const RectificationMaps& maps, bool right_camera, const cv::Mat& grey, cv::Mat& out);
+
+// 8-bit images with a zero margin around them, reused once nobody else holds
+// them: a frame's images are handed out with its result and may be kept
+// (by a display, say) for as long as the holder likes. Reuse matters because
+// fresh megapixel buffers cost page faults every frame.
+class ImagePool {
+ public:
+  // A `size` view into a buffer with `border` pixels of margin on every side.
+  cv::Mat acquire(cv::Size size, int border);
+
+ private:
+  std::vector<cv::Mat> buffers_;  // whole buffers; the view handed out shares one
+};
 
 }  // namespace vodom

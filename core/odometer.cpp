@@ -3,22 +3,26 @@
 
 #include <algorithm>
 #include <cmath>
-
 #include <opencv2/imgproc.hpp>
 
 namespace vodom {
 
 const char* to_string(TrackingState state) {
   switch (state) {
-    case TrackingState::initializing: return "initializing";
-    case TrackingState::tracking: return "tracking";
-    case TrackingState::lost: return "lost";
+    case TrackingState::initializing:
+      return "initializing";
+    case TrackingState::tracking:
+      return "tracking";
+    case TrackingState::lost:
+      return "lost";
   }
   return "unknown";
 }
 
 Odometer::Odometer(StereoCalibration calibration, Params params)
-    : calibration_(std::move(calibration)), params_(std::move(params)), rig_(RectifiedRig::from(calibration_)) {}
+    : calibration_(std::move(calibration)),
+      params_(std::move(params)),
+      rig_(RectifiedRig::from(calibration_)) {}
 
 void Odometer::reset_origin() {
   // The keyframe keeps its place relative to the camera, so tracking goes on
@@ -58,8 +62,8 @@ void Odometer::add_features(const std::vector<cv::Point2f>& candidates, const cv
 
 void Odometer::detect_all(const cv::Mat& left, const cv::Mat& right) {
   features_.clear();
-  add_features(detect(left, {}, params_.detect.initial_max_corners,
-                      params_.detect.initial_min_distance_px, params_.detect),
+  add_features(detect(left, {}, params_.detect.initial_max_corners, params_.detect.initial_min_distance_px,
+                      params_.detect),
                left, right);
 }
 
@@ -68,8 +72,8 @@ void Odometer::replenish(const cv::Mat& left, const cv::Mat& right) {
   std::vector<cv::Point2f> existing;
   existing.reserve(features_.size());
   for (const Feature& f : features_) existing.push_back(f.pixel);
-  add_features(detect(left, existing, params_.detect.batch_max_corners,
-                      params_.detect.batch_min_distance_px, params_.detect),
+  add_features(detect(left, existing, params_.detect.batch_max_corners, params_.detect.batch_min_distance_px,
+                      params_.detect),
                left, right);
 }
 
@@ -100,20 +104,21 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
     return result;
   }
   ensure_maps(grey_left.size());
-  // The two images are independent until they are matched: rectify them side by side.
+  // Each image into a buffer with the margin the tracking pyramids need, so
+  // that the pyramids use it in place (cv::remap spreads each over the cores).
   cv::Mat rectified[2];
-  cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
-    for (int i = range.start; i < range.end; ++i) {
-      rectified[i] = i == 0 ? rectify_left(maps_, grey_left) : rectify_right(maps_, grey_right);
-    }
-  });
+  const int margin = std::max(params_.temporal.window_px, params_.stereo.window_px) + 1;
+  for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey_left.size(), margin);
+  for (int i = 0; i < 2; ++i) rectify_into(maps_, i == 1, i == 0 ? grey_left : grey_right, rectified[i]);
   result.rectified_left = rectified[0];
   ++frames_;
-  if (params_.reference == Reference::keyframe) return process_keyframe(std::move(result), rectified[0], rectified[1]);
+  if (params_.reference == Reference::keyframe)
+    return process_keyframe(std::move(result), rectified[0], rectified[1]);
   return process_previous_frame(std::move(result), rectified[0], rectified[1]);
 }
 
-OdometryResult Odometer::process_previous_frame(OdometryResult result, const cv::Mat& left, const cv::Mat& right) {
+OdometryResult Odometer::process_previous_frame(OdometryResult result, const cv::Mat& left,
+                                                const cv::Mat& right) {
   if (!started_ || prev_left_.empty() || prev_left_.size() != left.size()) {
     detect_all(left, right);
     started_ = true;
@@ -203,12 +208,15 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
                                                   params_.checks, params_.stereo, valid_right_);
   for (std::size_t i = 0; i < candidates.size(); ++i) {
     if (!match.ok[i]) continue;
-    const StereoObservation o(candidates[i].x, 0.5 * (candidates[i].y + match.points[i].y), match.points[i].x);
+    const StereoObservation o(candidates[i].x, 0.5 * (candidates[i].y + match.points[i].y),
+                              match.points[i].x);
     Eigen::Vector3d point;
     if (rig_.triangulate(o, point)) kf.tracks.push_back({o, point, o});
   }
   kf.brightness[0] = brightness[0];
   kf.brightness[1] = brightness[1];
+  spare_[0] = std::move(kf.left);
+  spare_[1] = std::move(kf.right);
   kf.left = std::move(left);
   kf.right = std::move(right);
   kf.T_origin_kf = T_origin_cam_;
@@ -248,7 +256,8 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
           brightness[i] = keyframe_.brightness[i];
         }
       }
-      pyramids[i] = build_pyramid(image, params_.temporal);
+      pyramids[i] = std::move(spare_[i]);
+      build_pyramid(image, params_.temporal, pyramids[i]);
     }
   });
   auto finish = [&](OdometryResult& r) {
@@ -359,7 +368,8 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
 
   const KeyframeParams& kp = params_.keyframe;
   const double angle_deg = Eigen::AngleAxisd(T_kf_cur.rotation()).angle() * 180.0 / M_PI;
-  std::nth_element(depths.begin(), depths.begin() + static_cast<std::ptrdiff_t>(depths.size() / 2), depths.end());
+  std::nth_element(depths.begin(), depths.begin() + static_cast<std::ptrdiff_t>(depths.size() / 2),
+                   depths.end());
   const double median_depth = depths.empty() ? 1.0 : depths[depths.size() / 2];
   const bool view_changed = motion.inliers < kp.min_tracked_ratio * static_cast<double>(kf.initial_tracks) ||
                             motion.inliers < kp.min_tracked || angle_deg > kp.max_rotation_deg ||
@@ -367,6 +377,9 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
   if (view_changed) {
     make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, seen);
     result.keyframe = true;
+  } else {
+    spare_[0] = std::move(pyramids[0]);
+    spare_[1] = std::move(pyramids[1]);
   }
   return finish(result);
 }

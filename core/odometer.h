@@ -114,6 +114,8 @@ class Odometer {
   RectifiedRig rig_;
   cv::Mat valid_left_, valid_right_;  // rectified pixels that see the scene, less a border
   Keyframe keyframe_;
+  Pyramid spare_[2];    // buffers for the next frame's pyramids
+  ImagePool pools_[2];  // rectified images, left and right
   bool have_keyframe_ = false;
   Pose T_kf_last_ = Pose::Identity();    // the last good estimate
   Pose T_last_cur_ = Pose::Identity();   // constant-velocity prediction of the next step

@@ -9,8 +9,8 @@ namespace vodom {
 
 // Pyramidal Lucas-Kanade settings.
 struct LkParams {
-  int max_level = 3;        // pyramid levels above the base image (OpenCV maxLevel)
-  int window_px = 21;       // square search window side
+  int max_level = 3;   // pyramid levels above the base image (OpenCV maxLevel)
+  int window_px = 21;  // square search window side
   int max_iterations = 100;
   double epsilon = 0.001;   // stop when the update is smaller (pixels)
   double max_error = 30.0;  // reject when OpenCV's mean absolute patch difference exceeds this
@@ -21,14 +21,14 @@ struct LkParams {
 
 // Shi-Tomasi detection with the thesis' mask-and-small-batch replenishment.
 struct DetectParams {
-  int initial_max_corners = 1200;     // at start-up (and after a loss)
+  int initial_max_corners = 1200;  // at start-up (and after a loss)
   double initial_min_distance_px = 7.0;
-  int replenish_below = 1200;         // replenish when this many or fewer features remain
-  int batch_max_corners = 80;         // at most this many new corners per frame
+  int replenish_below = 1200;  // replenish when this many or fewer features remain
+  int batch_max_corners = 80;  // at most this many new corners per frame
   double batch_min_distance_px = 15.0;
-  double quality = 0.001;             // relative to the strongest corner of the image
+  double quality = 0.001;  // relative to the strongest corner of the image
   int block_size_px = 21;
-  double mask_radius_px = 7.0;        // no new corner this close to a tracked feature
+  double mask_radius_px = 7.0;  // no new corner this close to a tracked feature
 };
 
 struct MotionParams {
@@ -54,9 +54,9 @@ enum class Reference { previous_frame, keyframe };
 struct GridParams {
   int cells_x = 24;
   int cells_y = 20;
-  int fast_threshold = 12;     // grey levels
-  double min_eigen = 2e-4;     // Shi-Tomasi score (OpenCV's normalisation) below which a corner is flat
-  int border_px = 12;          // no feature this close to the valid image border
+  int fast_threshold = 12;  // grey levels
+  double min_eigen = 2e-4;  // Shi-Tomasi score (OpenCV's normalisation) below which a corner is flat
+  int border_px = 12;       // no feature this close to the valid image border
 };
 
 // Consistency checks of the keyframe method, in pixels of the full image.
@@ -78,16 +78,16 @@ struct RobustParams {
   double inlier_px = 2.0;
   double huber_px = 1.0;
   int refine_iterations = 10;
-  int min_inliers = 25;             // fewer: lost
-  double min_inlier_ratio = 0.35;   // of the tracked features; fewer: lost
+  int min_inliers = 25;                   // fewer: lost
+  double min_inlier_ratio = 0.35;         // of the tracked features; fewer: lost
   double max_translation_sigma_m = 0.02;  // estimated 1-sigma; larger: lost
-  double pixel_sigma = 0.25;        // assumed matching noise, for the covariance
+  double pixel_sigma = 0.25;              // assumed matching noise, for the covariance
 };
 
 struct KeyframeParams {
-  double min_tracked_ratio = 0.6;  // keep the keyframe while this share of its features is an inlier
-  int min_tracked = 150;           // ... and at least this many
-  double max_rotation_deg = 10.0;  // or until the view turned this far
+  double min_tracked_ratio = 0.6;       // keep the keyframe while this share of its features is an inlier
+  int min_tracked = 150;                // ... and at least this many
+  double max_rotation_deg = 10.0;       // or until the view turned this far
   double max_translation_ratio = 0.12;  // or moved this share of the median scene depth
 };
 
@@ -95,7 +95,7 @@ struct Params {
   std::string profile = "seed";
   Reference reference = Reference::previous_frame;
   DetectParams detect;
-  LkParams temporal;  // previous left -> current left
+  LkParams temporal;                               // previous left -> current left
   LkParams stereo{5, 41, 100, 0.005, 40.0, 1e-4};  // current left -> current right
   MotionParams motion;
   double max_range_m = 9.0;  // features farther than this are shown as out of range

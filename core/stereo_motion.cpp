@@ -133,7 +133,8 @@ Refinement refine(const RectifiedRig& rig, const std::vector<StereoCorrespondenc
 
 }  // namespace
 
-RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig, const std::vector<StereoCorrespondence>& cs,
+RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
+                                            const std::vector<StereoCorrespondence>& cs,
                                             const std::vector<Pose>& hypotheses, const RobustParams& params,
                                             std::uint64_t seed) {
   RobustMotionEstimate out;
@@ -236,7 +237,8 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig, const std::
   }
   out.translation_sigma_m = std::sqrt(covariance.topLeftCorner<3, 3>().trace());
   out.rotation_sigma_deg = std::sqrt(covariance.bottomRightCorner<3, 3>().trace()) * 180.0 / M_PI;
-  out.status = out.translation_sigma_m <= params.max_translation_sigma_m ? MotionStatus::ok : MotionStatus::degenerate;
+  out.status =
+      out.translation_sigma_m <= params.max_translation_sigma_m ? MotionStatus::ok : MotionStatus::degenerate;
   return out;
 }
 

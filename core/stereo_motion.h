@@ -7,10 +7,9 @@
 // which a 3D residual (and the thesis' 1/z^2 weight) only approximates.
 #pragma once
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "core/calibration.h"
 #include "core/motion.h"

@@ -36,8 +36,15 @@ double percentile(std::vector<double> v, double p) {
 }
 
 nlohmann::json figures_json(const ProfileFigures& f) {
-  return {{"profile", f.profile}, {"frames", f.frames}, {"fps", f.fps}, {"p50", f.p50_ms}, {"p99", f.p99_ms},
-          {"max", f.max_ms}, {"first", f.first_frame_ms}, {"rss", f.peak_rss_mb}, {"features", f.features},
+  return {{"profile", f.profile},
+          {"frames", f.frames},
+          {"fps", f.fps},
+          {"p50", f.p50_ms},
+          {"p99", f.p99_ms},
+          {"max", f.max_ms},
+          {"first", f.first_frame_ms},
+          {"rss", f.peak_rss_mb},
+          {"features", f.features},
           {"lost", f.lost}};
 }
 
@@ -68,7 +75,8 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& frames, const StereoC
   for (const StereoFrame& frame : frames) {
     const auto start = std::chrono::steady_clock::now();
     const OdometryResult result = odometer.process(frame);
-    const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    const double ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     tracked += result.tracked;
     f.lost += result.state == TrackingState::lost;
     if (f.frames++ == 0) {
@@ -121,8 +129,10 @@ std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frame
     char buffer[4096];
     for (;;) {
       const ssize_t n = read(fds[0], buffer, sizeof buffer);
-      if (n > 0) text.append(buffer, static_cast<std::size_t>(n));
-      else if (n == 0 || errno != EINTR) break;
+      if (n > 0)
+        text.append(buffer, static_cast<std::size_t>(n));
+      else if (n == 0 || errno != EINTR)
+        break;
     }
     close(fds[0]);
     int status = 0;

@@ -14,11 +14,11 @@ namespace vodom {
 struct ProfileFigures {
   std::string profile;
   int frames = 0;
-  double fps = 0;                       // frames / total time in Odometer::process
+  double fps = 0;  // frames / total time in Odometer::process
   double p50_ms = 0, p99_ms = 0, max_ms = 0;
-  double first_frame_ms = 0;            // builds the rectification maps; not in the figures above
-  double peak_rss_mb = 0;               // the odometer's peak resident memory, beyond the frames held
-  double features = 0;                  // mean features tracked into each frame
+  double first_frame_ms = 0;  // builds the rectification maps; not in the figures above
+  double peak_rss_mb = 0;     // the odometer's peak resident memory, beyond the frames held
+  double features = 0;        // mean features tracked into each frame
   int lost = 0;
 };
 
