@@ -1,6 +1,7 @@
 # core: the odometer itself. Pure functions and value types on OpenCV and Eigen;
 # no threads, no clocks, no logging. Files are touched only by the explicit load/save functions.
 add_library(vodom_core
+  bundle_adjustment.cpp
   calibrate.cpp
   calibration.cpp
   features.cpp

@@ -1,9 +1,13 @@
 // The per-frame loop of the odometer (SPEC.md section 2).
 #include "core/odometer.h"
 
+#include <unordered_map>
+
 #include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
+
+#include "core/bundle_adjustment.h"
 
 namespace vodom {
 
@@ -27,7 +31,9 @@ Odometer::Odometer(StereoCalibration calibration, Params params)
 void Odometer::reset_origin() {
   // The keyframe keeps its place relative to the camera, so tracking goes on
   // unchanged in the new frame.
-  keyframe_.T_origin_kf = T_origin_cam_.inverse(Eigen::Isometry) * keyframe_.T_origin_kf;
+  const Pose T_new_old = T_origin_cam_.inverse(Eigen::Isometry);
+  keyframe_.T_origin_kf = T_new_old * keyframe_.T_origin_kf;
+  for (WindowEntry& entry : window_) entry.T_origin_kf = T_new_old * entry.T_origin_kf;
   T_origin_cam_ = Pose::Identity();
 }
 
@@ -188,15 +194,15 @@ OdometryResult Odometer::process_previous_frame(OdometryResult result, const cv:
 namespace vodom {
 
 void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
-                             const std::vector<StereoObservation>& carried) {
+                             const std::vector<Sighting>& carried, bool connected) {
   Keyframe& kf = keyframe_;
   kf.tracks.clear();
   std::vector<cv::Point2f> existing;
   existing.reserve(carried.size());
-  for (const StereoObservation& o : carried) {
+  for (const auto& [landmark, o] : carried) {
     Eigen::Vector3d point;
     if (!rig_.triangulate(o, point)) continue;
-    kf.tracks.push_back({o, point, o});
+    kf.tracks.push_back({landmark, o, point, o});
     existing.emplace_back(static_cast<float>(o.x()), static_cast<float>(o.y()));
   }
   const std::vector<cv::Point2f> candidates = detect_grid(left.image(0), valid_left_, existing, params_.grid);
@@ -211,7 +217,7 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
     const StereoObservation o(candidates[i].x, 0.5 * (candidates[i].y + match.points[i].y),
                               match.points[i].x);
     Eigen::Vector3d point;
-    if (rig_.triangulate(o, point)) kf.tracks.push_back({o, point, o});
+    if (rig_.triangulate(o, point)) kf.tracks.push_back({next_landmark_++, o, point, o});
   }
   kf.brightness[0] = brightness[0];
   kf.brightness[1] = brightness[1];
@@ -223,6 +229,51 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
   kf.initial_tracks = kf.tracks.size();
   T_kf_last_ = Pose::Identity();
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
+
+  if (!connected || !have_keyframe_) window_.clear();
+  if (!have_keyframe_) return;
+  WindowEntry entry{kf.T_origin_kf, {}};
+  entry.sightings.reserve(kf.tracks.size());
+  for (const Track& t : kf.tracks) entry.sightings.emplace_back(t.landmark, t.ref);
+  window_.push_back(std::move(entry));
+  while (static_cast<int>(window_.size()) > std::max(1, params_.keyframe.window)) window_.pop_front();
+  if (window_.size() >= 2) adjust_window();
+}
+
+void Odometer::adjust_window() {
+  BundleProblem problem;
+  std::unordered_map<std::uint64_t, int> index;  // landmark -> point
+  for (std::size_t k = 0; k < window_.size(); ++k) {
+    problem.T_origin_kf.push_back(window_[k].T_origin_kf);
+    for (const auto& [landmark, o] : window_[k].sightings) {
+      auto [it, added] = index.try_emplace(landmark, static_cast<int>(problem.points.size()));
+      if (added) {
+        // First seen here: its stereo point in this keyframe, in the origin frame.
+        Eigen::Vector3d point;
+        if (!rig_.triangulate(o, point)) {
+          index.erase(it);
+          continue;
+        }
+        problem.points.push_back(window_[k].T_origin_kf * point);
+      }
+      problem.observations.push_back({static_cast<int>(k), it->second, o});
+    }
+  }
+  problem.fixed = 1;
+  const BundleReport report =
+      bundle_adjust(rig_, problem, params_.keyframe.bundle_iterations, params_.robust.huber_px);
+  if (!report.improved) return;
+  for (std::size_t k = 0; k < window_.size(); ++k) window_[k].T_origin_kf = problem.T_origin_kf[k];
+  // The current frame is the newest keyframe: its pose and points follow.
+  keyframe_.T_origin_kf = window_.back().T_origin_kf;
+  T_origin_cam_ = keyframe_.T_origin_kf;
+  const Pose T_kf_origin = keyframe_.T_origin_kf.inverse(Eigen::Isometry);
+  for (Track& t : keyframe_.tracks) {
+    const auto it = index.find(t.landmark);
+    if (it == index.end()) continue;
+    const Eigen::Vector3d point = T_kf_origin * problem.points[static_cast<std::size_t>(it->second)];
+    if (point.z() > 0.0) t.point = point;
+  }
 }
 
 namespace {
@@ -271,9 +322,10 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
     return r;
   };
   if (!have_keyframe_) {
-    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {});
+    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
+    // Before the first keyframe the odometer is starting; after, it has lost the scene.
+    result.state = started_ ? TrackingState::lost : TrackingState::initializing;
     started_ = true;
-    result.state = TrackingState::initializing;
     result.motion = have_keyframe_ ? MotionStatus::ok : MotionStatus::too_few_points;
     result.keyframe = have_keyframe_;
     return finish(result);
@@ -334,12 +386,13 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
   result.motion = motion.status;
   result.inliers = motion.inliers;
   result.residual_px = motion.rms_px;
+  result.sigma_m = motion.translation_sigma_m;
   if (motion.status != MotionStatus::ok) {
     // Too little evidence: hold the pose, start a new keyframe here. The next
     // segment continues from the held pose, so nothing jumps.
     result.state = TrackingState::lost;
     T_last_cur_ = Pose::Identity();
-    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {});
+    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
     result.keyframe = have_keyframe_;
     return finish(result);
   }
@@ -354,14 +407,14 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
 
   // Only the inliers stay with the keyframe.
   std::vector<Track> kept;
-  std::vector<StereoObservation> seen;
+  std::vector<Sighting> seen;
   std::vector<double> depths;
   for (std::size_t k = 0; k < correspondences.size(); ++k) {
     if (!motion.inlier[k]) continue;
     Track t = kf.tracks[track_of[k]];
     t.last = correspondences[k].cur;
     kept.push_back(t);
-    seen.push_back(t.last);
+    seen.emplace_back(t.landmark, t.last);
     depths.push_back(t.point.z());
   }
   kf.tracks = std::move(kept);
@@ -375,7 +428,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
                             motion.inliers < kp.min_tracked || angle_deg > kp.max_rotation_deg ||
                             T_kf_cur.translation().norm() > kp.max_translation_ratio * median_depth;
   if (view_changed) {
-    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, seen);
+    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, seen, true);
     result.keyframe = true;
   } else {
     spare_[0] = std::move(pyramids[0]);

@@ -7,6 +7,9 @@
 // one, and T_origin_cam(k) = T_origin_cam(k-1) * T_prev_cur(k).
 #pragma once
 
+#include <cstdint>
+#include <deque>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Core>
@@ -45,6 +48,7 @@ struct OdometryResult {
   int features = 0;     // features with a 3D point after replenishment, for the next frame
   double residual_rms_m = 0.0;  // previous_frame method: 3D residual of the inliers
   double residual_px = 0.0;     // keyframe method: reprojection error of the inliers
+  double sigma_m = 0.0;         // keyframe method: estimated 1-sigma of the position, this frame
   bool keyframe = false;        // keyframe method: this frame became the reference
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;
@@ -71,6 +75,7 @@ class Odometer {
  private:
   // The keyframe method's reference: its rectified pyramids and features.
   struct Track {
+    std::uint64_t landmark;    // the same scene point across keyframes
     StereoObservation ref;     // in the keyframe
     Eigen::Vector3d point;     // in the keyframe's camera frame
     StereoObservation last;    // where it was last seen
@@ -85,10 +90,21 @@ class Odometer {
 
   OdometryResult process_previous_frame(OdometryResult result, const cv::Mat& left, const cv::Mat& right);
   OdometryResult process_keyframe(OdometryResult result, const cv::Mat& left, const cv::Mat& right);
+  using Sighting = std::pair<std::uint64_t, StereoObservation>;  // landmark, where seen
+  // The last keyframes with what they saw, for the windowed bundle adjustment.
+  struct WindowEntry {
+    Pose T_origin_kf;
+    std::vector<Sighting> sightings;
+  };
+
   // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
-  // (observed in this frame) and adding grid detections in the empty cells.
-  void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
-                     const std::vector<StereoObservation>& carried);
+  // (observed in this frame) and adding grid detections in the empty cells;
+  // `connected` says whether it shares landmarks with the keyframes before.
+  void make_keyframe(Pyramid left, Pyramid right, const double brightness[2], const std::vector<Sighting>& carried,
+                     bool connected);
+  // Refines the window's keyframes and the current keyframe's points; moves
+  // the current pose with the newest keyframe.
+  void adjust_window();
 
   struct Feature {
     cv::Point2f pixel;      // rectified left image
@@ -120,6 +136,8 @@ class Odometer {
   Pose T_kf_last_ = Pose::Identity();    // the last good estimate
   Pose T_last_cur_ = Pose::Identity();   // constant-velocity prediction of the next step
   std::uint64_t frames_ = 0;             // seeds the RANSAC sampling
+  std::uint64_t next_landmark_ = 0;
+  std::deque<WindowEntry> window_;
 };
 
 }  // namespace vodom

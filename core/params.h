@@ -52,8 +52,8 @@ enum class Reference { previous_frame, keyframe };
 // per empty cell. The grid is counted in cells, so the density is the same at
 // every image size.
 struct GridParams {
-  int cells_x = 24;
-  int cells_y = 20;
+  int cells_x = 40;
+  int cells_y = 32;
   int fast_threshold = 12;  // grey levels
   double min_eigen = 2e-4;  // Shi-Tomasi score (OpenCV's normalisation) below which a corner is flat
   int border_px = 12;       // no feature this close to the valid image border
@@ -78,9 +78,9 @@ struct RobustParams {
   double inlier_px = 2.0;
   double huber_px = 1.0;
   int refine_iterations = 10;
-  int min_inliers = 25;                   // fewer: lost
+  int min_inliers = 40;                   // fewer: lost
   double min_inlier_ratio = 0.35;         // of the tracked features; fewer: lost
-  double max_translation_sigma_m = 0.02;  // estimated 1-sigma; larger: lost
+  double max_translation_sigma_m = 0.01;  // estimated 1-sigma; larger: lost
   double pixel_sigma = 0.25;              // assumed matching noise, for the covariance
 };
 
@@ -89,6 +89,10 @@ struct KeyframeParams {
   int min_tracked = 150;                // ... and at least this many
   double max_rotation_deg = 10.0;       // or until the view turned this far
   double max_translation_ratio = 0.12;  // or moved this share of the median scene depth
+  // Windowed bundle adjustment at every new keyframe over this many keyframes
+  // (the oldest held fixed); fewer than 2 turns it off.
+  int window = 5;
+  int bundle_iterations = 6;
 };
 
 struct Params {

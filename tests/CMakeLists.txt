@@ -29,7 +29,7 @@ vodom_test(test_drivers
   drivers/test_recorded.cpp
   drivers/test_stereo_pairing.cpp
   drivers/test_synthetic.cpp)
-vodom_test(test_sequences sequences/test_seed_profile.cpp)
+vodom_test(test_sequences sequences/test_seed_profile.cpp sequences/test_default_profile.cpp)
 vodom_test(test_cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp cli/test_align_cli.cpp)
 add_dependencies(test_cli vodom)
 target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)

@@ -1,0 +1,212 @@
+// Levenberg-Marquardt over keyframe poses and points with the Schur complement.
+#include "core/bundle_adjustment.h"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Geometry>
+#include <cmath>
+
+namespace vodom {
+namespace {
+
+using Matrix6 = Eigen::Matrix<double, 6, 6>;
+using Matrix63 = Eigen::Matrix<double, 6, 3>;
+using Vector6 = Eigen::Matrix<double, 6, 1>;
+
+Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
+  Eigen::Matrix3d m;
+  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
+  return m;
+}
+
+Eigen::Matrix3d projection_jacobian(const RectifiedRig& rig, const Eigen::Vector3d& p) {
+  const double iz = 1.0 / p.z(), iz2 = iz * iz;
+  Eigen::Matrix3d J;
+  J << rig.fx * iz, 0, -rig.fx * p.x() * iz2,  //
+      0, rig.fy * iz, -rig.fy * p.y() * iz2,   //
+      rig.fx * iz, 0, -rig.fx * (p.x() - rig.baseline_m) * iz2;
+  return J;
+}
+
+double huber_cost(double e, double k) { return e <= k ? e * e : 2.0 * k * e - k * k; }
+
+Pose step(const Vector6& delta) {
+  Pose T = Pose::Identity();
+  const Eigen::Vector3d w = delta.tail<3>();
+  const double angle = w.norm();
+  if (angle > 0) T.linear() = Eigen::AngleAxisd(angle, w / angle).toRotationMatrix();
+  T.translation() = delta.head<3>();
+  return T;
+}
+
+struct State {
+  std::vector<Pose> T_kf_origin;
+  std::vector<Eigen::Vector3d> points;
+};
+
+// Total robust cost and squared error; observations behind the camera count as at the Huber limit.
+double total_cost(const RectifiedRig& rig, const State& s, const std::vector<BundleObservation>& obs,
+                  const std::vector<unsigned char>& used, double k, double& sum2) {
+  double cost = 0.0;
+  sum2 = 0.0;
+  for (std::size_t n = 0; n < obs.size(); ++n) {
+    if (!used[static_cast<std::size_t>(obs[n].point)]) continue;
+    const Eigen::Vector3d q = s.T_kf_origin[static_cast<std::size_t>(obs[n].keyframe)] *
+                              s.points[static_cast<std::size_t>(obs[n].point)];
+    if (!(q.z() > 1e-6)) {
+      cost += huber_cost(10 * k, k);
+      continue;
+    }
+    const double e2 = (obs[n].observation - rig.project(q)).squaredNorm();
+    sum2 += e2;
+    cost += huber_cost(std::sqrt(e2), k);
+  }
+  return cost;
+}
+
+}  // namespace
+
+BundleReport bundle_adjust(const RectifiedRig& rig, BundleProblem& problem, int iterations, double huber_px) {
+  BundleReport report;
+  const int poses = static_cast<int>(problem.T_origin_kf.size());
+  const int free = poses - problem.fixed;
+  const std::size_t n_points = problem.points.size();
+  if (free <= 0 || n_points == 0) return report;
+
+  // Points seen from at least two keyframes.
+  std::vector<std::vector<int>> by_point(n_points);
+  for (std::size_t n = 0; n < problem.observations.size(); ++n) {
+    by_point[static_cast<std::size_t>(problem.observations[n].point)].push_back(static_cast<int>(n));
+  }
+  std::vector<unsigned char> used(n_points, 0);
+  std::size_t used_observations = 0;
+  for (std::size_t j = 0; j < n_points; ++j) {
+    used[j] = by_point[j].size() >= 2;
+    if (used[j]) used_observations += by_point[j].size();
+  }
+  if (used_observations == 0) return report;
+
+  State state;
+  for (const Pose& T : problem.T_origin_kf) state.T_kf_origin.push_back(T.inverse(Eigen::Isometry));
+  state.points = problem.points;
+  double sum2 = 0.0;
+  double cost = total_cost(rig, state, problem.observations, used, huber_px, sum2);
+  report.initial_rms_px = std::sqrt(sum2 / (3.0 * static_cast<double>(used_observations)));
+  report.final_rms_px = report.initial_rms_px;
+
+  double lambda = 1e-4;
+  const auto dim = static_cast<Eigen::Index>(6 * free);
+  std::vector<Matrix63> W(problem.observations.size());
+  for (int it = 0; it < iterations; ++it) {
+    ++report.iterations;
+    std::vector<Matrix6> U(static_cast<std::size_t>(poses), Matrix6::Zero());
+    std::vector<Vector6> gp(static_cast<std::size_t>(poses), Vector6::Zero());
+    std::vector<Eigen::Matrix3d> V(n_points, Eigen::Matrix3d::Zero());
+    std::vector<Eigen::Vector3d> gx(n_points, Eigen::Vector3d::Zero());
+    for (std::size_t n = 0; n < problem.observations.size(); ++n) {
+      const BundleObservation& o = problem.observations[n];
+      const auto i = static_cast<std::size_t>(o.keyframe);
+      const auto j = static_cast<std::size_t>(o.point);
+      W[n].setZero();
+      if (!used[j]) continue;
+      const Pose& T = state.T_kf_origin[i];
+      const Eigen::Vector3d q = T * state.points[j];
+      if (!(q.z() > 1e-6)) continue;
+      const Eigen::Vector3d r = o.observation - rig.project(q);
+      const double e = r.norm();
+      const double w = e <= huber_px ? 1.0 : huber_px / e;
+      const Eigen::Matrix3d Jp = projection_jacobian(rig, q);
+      Eigen::Matrix<double, 3, 6> Jpose;
+      Jpose << Jp, -Jp * skew(q);
+      const Eigen::Matrix3d Jx = Jp * T.rotation();
+      V[j].noalias() += w * Jx.transpose() * Jx;
+      gx[j].noalias() += w * Jx.transpose() * r;
+      if (o.keyframe >= problem.fixed) {
+        U[i].noalias() += w * Jpose.transpose() * Jpose;
+        gp[i].noalias() += w * Jpose.transpose() * r;
+        W[n].noalias() = w * Jpose.transpose() * Jx;
+      }
+    }
+
+    // Reduced camera system over the free poses.
+    Eigen::MatrixXd S = Eigen::MatrixXd::Zero(dim, dim);
+    Eigen::VectorXd b = Eigen::VectorXd::Zero(dim);
+    for (int i = problem.fixed; i < poses; ++i) {
+      const auto a = static_cast<Eigen::Index>(6 * (i - problem.fixed));
+      Matrix6 Ui = U[static_cast<std::size_t>(i)];
+      Ui.diagonal() *= 1.0 + lambda;
+      Ui.diagonal().array() += 1e-9;
+      S.block<6, 6>(a, a) += Ui;
+      b.segment<6>(a) += gp[static_cast<std::size_t>(i)];
+    }
+    std::vector<Eigen::Matrix3d> Vinv(n_points, Eigen::Matrix3d::Zero());
+    for (std::size_t j = 0; j < n_points; ++j) {
+      if (!used[j]) continue;
+      Eigen::Matrix3d Vj = V[j];
+      Vj.diagonal() *= 1.0 + lambda;
+      Vj.diagonal().array() += 1e-9;
+      Vinv[j] = Vj.inverse();
+      for (const int na : by_point[j]) {
+        const BundleObservation& oa = problem.observations[static_cast<std::size_t>(na)];
+        if (oa.keyframe < problem.fixed) continue;
+        const auto a = static_cast<Eigen::Index>(6 * (oa.keyframe - problem.fixed));
+        const Matrix63 WaVinv = W[static_cast<std::size_t>(na)] * Vinv[j];
+        b.segment<6>(a) -= WaVinv * gx[j];
+        for (const int nb : by_point[j]) {
+          const BundleObservation& ob = problem.observations[static_cast<std::size_t>(nb)];
+          if (ob.keyframe < problem.fixed) continue;
+          const auto c = static_cast<Eigen::Index>(6 * (ob.keyframe - problem.fixed));
+          S.block<6, 6>(a, c) -= WaVinv * W[static_cast<std::size_t>(nb)].transpose();
+        }
+      }
+    }
+    const Eigen::LDLT<Eigen::MatrixXd> solver(S);
+    if (solver.info() != Eigen::Success) break;
+    const Eigen::VectorXd dp = solver.solve(b);
+    if (!dp.allFinite()) break;
+
+    State trial = state;
+    for (int i = problem.fixed; i < poses; ++i) {
+      const Vector6 d = dp.segment<6>(6 * (i - problem.fixed));
+      Pose& T = trial.T_kf_origin[static_cast<std::size_t>(i)];
+      T = step(d) * T;
+      T.linear() = Eigen::Quaterniond(T.rotation()).normalized().toRotationMatrix();
+    }
+    for (std::size_t j = 0; j < n_points; ++j) {
+      if (!used[j]) continue;
+      Eigen::Vector3d rhs = gx[j];
+      for (const int na : by_point[j]) {
+        const BundleObservation& oa = problem.observations[static_cast<std::size_t>(na)];
+        if (oa.keyframe < problem.fixed) continue;
+        rhs -= W[static_cast<std::size_t>(na)].transpose() * dp.segment<6>(6 * (oa.keyframe - problem.fixed));
+      }
+      trial.points[j] += Vinv[j] * rhs;
+    }
+    double trial_sum2 = 0.0;
+    const double trial_cost = total_cost(rig, trial, problem.observations, used, huber_px, trial_sum2);
+    if (trial_cost < cost) {
+      const bool converged = cost - trial_cost < 1e-6 * cost;
+      state = std::move(trial);
+      cost = trial_cost;
+      sum2 = trial_sum2;
+      report.improved = true;
+      lambda = std::max(1e-7, lambda / 3.0);
+      if (converged) break;
+    } else {
+      lambda *= 4.0;
+      if (lambda > 1e3) break;
+    }
+  }
+  report.final_rms_px = std::sqrt(sum2 / (3.0 * static_cast<double>(used_observations)));
+  if (report.improved) {
+    for (int i = problem.fixed; i < poses; ++i) {
+      problem.T_origin_kf[static_cast<std::size_t>(i)] =
+          state.T_kf_origin[static_cast<std::size_t>(i)].inverse(Eigen::Isometry);
+    }
+    for (std::size_t j = 0; j < n_points; ++j) {
+      if (used[j]) problem.points[j] = state.points[j];
+    }
+  }
+  return report;
+}
+
+}  // namespace vodom
