@@ -9,9 +9,8 @@
 // solve.
 #pragma once
 
-#include <vector>
-
 #include <Eigen/Core>
+#include <vector>
 
 #include "core/stereo_motion.h"
 #include "core/types.h"

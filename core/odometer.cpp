@@ -1,11 +1,10 @@
 // The per-frame loop of the odometer (SPEC.md section 2).
 #include "core/odometer.h"
 
-#include <unordered_map>
-
 #include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
+#include <unordered_map>
 
 #include "core/bundle_adjustment.h"
 
@@ -113,7 +112,11 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
   // Each image into a buffer with the margin the tracking pyramids need, so
   // that the pyramids use it in place (cv::remap spreads each over the cores).
   cv::Mat rectified[2];
-  const int margin = std::max(params_.temporal.window_px, params_.stereo.window_px) + 1;
+  // The thesis' method reads its images through OpenCV's border rules (an
+  // image with a margin would expose the margin to its detector): none there.
+  const int margin = params_.reference == Reference::keyframe
+                         ? std::max(params_.temporal.window_px, params_.stereo.window_px) + 1
+                         : 0;
   for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey_left.size(), margin);
   for (int i = 0; i < 2; ++i) rectify_into(maps_, i == 1, i == 0 ? grey_left : grey_right, rectified[i]);
   result.rectified_left = rectified[0];

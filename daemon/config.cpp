@@ -159,7 +159,7 @@ std::string config_reference() {
 # listen = 127.0.0.1:7460       comma-separated TCP addresses (use 0.0.0.0:7460 for the LAN)
 # unix_socket = /run/vodomd/vodomd.sock   empty for none
 # state_dir = /var/lib/vodomd   where the snapshot journal lives
-# profile = seed                odometer profile
+# profile = default             odometer profile: default or seed (the thesis)
 # alignment =                   stereoAlign.yml (Tvl, Tlv); empty: scanner frame = odometer frame
 # snapshot_units = mm           lengths of the ScannerPose.txt export: mm | m
 # loop = false                  replays start over at their end

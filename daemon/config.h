@@ -28,7 +28,7 @@ struct Config {
   std::vector<std::string> listen = {"127.0.0.1:7460"};
   std::string unix_socket = "/run/vodomd/vodomd.sock";  // empty: none
   std::string state_dir = "/var/lib/vodomd";
-  std::string profile = "seed";
+  std::string profile = "default";
   std::string alignment;                         // stereoAlign.yml; empty: scanner = odometer
   std::string snapshot_units = "mm";             // ScannerPose.txt lengths: mm | m
   bool loop = false;                             // replays start over at the end

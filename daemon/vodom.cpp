@@ -136,13 +136,13 @@ std::vector<double> parse_lengths(const std::string& text) {
 }
 
 int cmd_run(const std::vector<std::string>& args) {
-  std::string sequence, profile = "seed", trajectory_out, format = "tum", size = "640x512", gt_out;
+  std::string sequence, profile = "default", trajectory_out, format = "tum", size = "640x512", gt_out;
   int max_frames = 0;
   bool quiet = false, no_eval = false;
   po::options_description o("vodom run options");
   o.add_options()("help,h", "this help")
       ("sequence", po::value(&sequence)->required(), "sequence folder (vodom, KITTI, EuRoC) or synthetic:SCENARIO")
-      ("profile", po::value(&profile), "odometer profile (default seed)")
+      ("profile", po::value(&profile), "odometer profile: default (the keyframe method) or seed (the thesis)")
       ("trajectory", po::value(&trajectory_out), "write the trajectory here")
       ("format", po::value(&format), "trajectory format: tum (default) or kitti")
       ("groundtruth-out", po::value(&gt_out), "also write the sequence's ground truth (left rectified camera)")

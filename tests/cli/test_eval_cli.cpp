@@ -24,8 +24,9 @@ TEST(EvalCli, GivesTheNumbersOfAnIndependentComputation) {
   save_trajectory((dir.path() / "gt.txt").string(), gt, TrajectoryFormat::tum);
   save_trajectory((dir.path() / "est.txt").string(), est, TrajectoryFormat::tum);
   std::string out;
-  const std::string cmd = test::binary("vodom").string() + " eval --groundtruth " + (dir.path() / "gt.txt").string() +
-                          " --trajectory " + (dir.path() / "est.txt").string() + " --json --lengths 2,5 --plot " +
+  const std::string cmd = test::binary("vodom").string() + " eval --groundtruth " +
+                          (dir.path() / "gt.txt").string() + " --trajectory " +
+                          (dir.path() / "est.txt").string() + " --json --lengths 2,5 --plot " +
                           (dir.path() / "plot.png").string();
   ASSERT_EQ(test::run_command(cmd, &out), 0) << out;
   const auto j = nlohmann::json::parse(out);
@@ -56,7 +57,9 @@ TEST(EvalCli, GivesTheNumbersOfAnIndependentComputation) {
 
 TEST(EvalCli, RejectsBadArguments) {
   std::string out;
-  EXPECT_EQ(test::run_command(test::binary("vodom").string() + " eval --trajectory /nonexistent 2>&1", &out), 2) << out;
+  EXPECT_EQ(test::run_command(test::binary("vodom").string() + " eval --trajectory /nonexistent 2>&1", &out),
+            2)
+      << out;
   EXPECT_NE(out.find("exactly one of --groundtruth and --sequence"), std::string::npos) << out;
   EXPECT_EQ(test::run_command(test::binary("vodom").string() +
                                   " eval --groundtruth /nonexistent --trajectory /nonexistent 2>&1",
@@ -71,18 +74,49 @@ TEST(RunCli, SynthRunEvalChain) {
   const std::string vodom = test::binary("vodom").string();
   const std::string seq = (dir.path() / "seq").string();
   std::string out;
-  ASSERT_EQ(test::run_command(vodom + " synth --scenario line --out " + seq + " --size 320x256 --frames 40 2>&1", &out), 0)
+  ASSERT_EQ(test::run_command(
+                vodom + " synth --scenario line --out " + seq + " --size 320x256 --frames 40 2>&1", &out),
+            0)
       << out;
-  ASSERT_EQ(test::run_command(vodom + " run -q --sequence " + seq + " --trajectory " + seq + "/est.txt 2>&1", &out), 0)
+  ASSERT_EQ(
+      test::run_command(vodom + " run -q --sequence " + seq + " --trajectory " + seq + "/est.txt 2>&1", &out),
+      0)
       << out;
   EXPECT_NE(out.find("40 frames"), std::string::npos) << out;
   EXPECT_NE(out.find("end-point error"), std::string::npos) << out;
-  ASSERT_EQ(test::run_command(vodom + " eval --sequence " + seq + " --trajectory " + seq + "/est.txt --json", &out), 0)
+  ASSERT_EQ(
+      test::run_command(vodom + " eval --sequence " + seq + " --trajectory " + seq + "/est.txt --json", &out),
+      0)
       << out;
   const auto j = nlohmann::json::parse(out);
   EXPECT_EQ(j["poses"].get<int>(), 40);
   EXPECT_LT(j["end_error_pct"].get<double>(), 20.0);
   EXPECT_EQ(test::run_command(vodom + " run --sequence " + seq + " --profile turbo 2>&1", &out), 2);
+  EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
+}
+
+TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
+  std::string out;
+  const std::string vodom = test::binary("vodom").string();
+  ASSERT_EQ(test::run_command(vodom + " bench --scenario line --size 320x256 --frames 12 --json", &out), 0)
+      << out;
+  const auto j = nlohmann::json::parse(out);
+  EXPECT_EQ(j["frames"].get<int>(), 12);
+  EXPECT_EQ(j["size"], nlohmann::json::array({320, 256}));
+  for (const char* profile : {"seed", "default"}) {
+    const auto& p = j["profiles"][profile];
+    EXPECT_GT(p["fps"].get<double>(), 0.0) << profile;
+    const double p50 = p["latency_ms"]["p50"].get<double>(), p99 = p["latency_ms"]["p99"].get<double>();
+    EXPECT_GT(p50, 0.0) << profile;
+    EXPECT_LE(p50, p99) << profile;
+    EXPECT_LE(p99, p["latency_ms"]["max"].get<double>()) << profile;
+    EXPECT_GE(p["peak_rss_mb"].get<double>(), 0.0) << profile;
+    EXPECT_GT(p["features"].get<double>(), 10.0) << profile;
+  }
+  EXPECT_NEAR(j["ratio"].get<double>(),
+              j["profiles"]["default"]["fps"].get<double>() / j["profiles"]["seed"]["fps"].get<double>(),
+              1e-9);
+  EXPECT_EQ(test::run_command(vodom + " bench --scenario line --profile turbo 2>&1", &out), 2);
   EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
 }
 

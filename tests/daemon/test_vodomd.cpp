@@ -58,7 +58,7 @@ TEST(Vodomd, SnapshotsAtStationsMatchTheOdometerAndGroundTruth) {
   std::vector<Pose> offline;
   {
     auto replay = open_sequence(seq);
-    Odometer odometer(replay->calibration(), Params::seed());
+    Odometer odometer(replay->calibration(), Params::standard());  // vodomd's default profile
     while (auto f = replay->next()) offline.push_back(odometer.process(*f).T_origin_cam);
   }
   const Trajectory gt = *source.groundtruth();
@@ -91,9 +91,9 @@ TEST(Vodomd, SnapshotsAtStationsMatchTheOdometerAndGroundTruth) {
     // Exactly what the odometer computes for that frame...
     const Pose T = pose_of(s["T"]);
     EXPECT_LT((T.matrix() - offline[static_cast<std::size_t>(frame)].matrix()).cwiseAbs().maxCoeff(), 1e-9) << frame;
-    // ...and near the truth, within what the seed profile achieves.
+    // ...and near the truth (a loose bound: it catches a broken pipeline).
     const Pose truth = gt.front().T.inverse() * gt[static_cast<std::size_t>(frame)].T;
-    // (At 320x256 the thesis' method over-estimates motion by about 10 %.)
+    // (At 320x256 and three times the scenario's speed.)
     EXPECT_LT((T.translation() - truth.translation()).norm(), 0.15 * 4.5 * static_cast<double>(i) + 0.05) << frame;
   }
 

@@ -26,7 +26,7 @@ struct ProfileRun {
 };
 
 ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
-                const Trajectory& groundtruth, const std::string& profile) {
+                       const Trajectory& groundtruth, const std::string& profile) {
   ProfileRun r;
   Odometer odometer(calibration, Params::from_profile(profile));
   Trajectory trajectory;
@@ -47,10 +47,11 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
 
 void print(const std::string& name, const std::string& profile, const ProfileRun& r) {
   const Evaluation& e = r.evaluation;
-  std::printf("[ figures  ] %-12s %-7s lost %3d  path %6.2f m  end %.4f m (%.3f %%)  rot %.3f deg  ATE %.4f m  "
-              "t_err %.3f %%\n",
-              name.c_str(), profile.c_str(), r.lost, e.path_length_m, e.end_error_m, e.end_error_pct,
-              e.end_rotation_deg, e.ate_rmse_m, e.translation_error_pct);
+  std::printf(
+      "[ figures  ] %-12s %-7s lost %3d  path %6.2f m  end %.4f m (%.3f %%)  rot %.3f deg  ATE %.4f m  "
+      "t_err %.3f %%\n",
+      name.c_str(), profile.c_str(), r.lost, e.path_length_m, e.end_error_m, e.end_error_pct,
+      e.end_rotation_deg, e.ate_rmse_m, e.translation_error_pct);
 }
 
 struct Both {
@@ -65,7 +66,8 @@ Both run_both(FrameSource& source, const std::string& name) {
          run_profile(frames, source.calibration(), gt, "default")};
   print(name, "seed", b.seed);
   print(name, "default", b.standard);
-  ::testing::Test::RecordProperty("default_end_error_pct", std::to_string(b.standard.evaluation.end_error_pct));
+  ::testing::Test::RecordProperty("default_end_error_pct",
+                                  std::to_string(b.standard.evaluation.end_error_pct));
   ::testing::Test::RecordProperty("seed_end_error_pct", std::to_string(b.seed.evaluation.end_error_pct));
   return b;
 }
@@ -157,7 +159,8 @@ TEST(DefaultProfile, EveryStationWhereItIs) {
     const auto [arrival, last] = stations[k];
     const std::size_t first = arrival + 2;
     for (std::size_t i = first; i <= last; ++i) {
-      worst_hold_m = std::max(worst_hold_m, (r.estimate[i].translation() - r.estimate[first].translation()).norm());
+      worst_hold_m =
+          std::max(worst_hold_m, (r.estimate[i].translation() - r.estimate[first].translation()).norm());
     }
     if (k == 0) continue;
     const std::size_t a = stations[k - 1].second, c = stations[k].second;
@@ -165,13 +168,14 @@ TEST(DefaultProfile, EveryStationWhereItIs) {
     const Pose gt = r.groundtruth[a].inverse() * r.groundtruth[c];
     const double e_m = (est.translation() - gt.translation()).norm();
     const double e_deg = rotation_angle_deg((gt.inverse() * est).rotation());
-    std::printf("[ figures  ] stations default: station %zu from %zu: %.2f mm, %.4f deg over %.2f m\n", k, k - 1,
-                1e3 * e_m, e_deg, gt.translation().norm());
+    std::printf("[ figures  ] stations default: station %zu from %zu: %.2f mm, %.4f deg over %.2f m\n", k,
+                k - 1, 1e3 * e_m, e_deg, gt.translation().norm());
     worst_m = std::max(worst_m, e_m);
     worst_deg = std::max(worst_deg, e_deg);
   }
-  std::printf("[ figures  ] stations default: worst %.2f mm, %.4f deg; largest drift while standing %.3f mm\n",
-              1e3 * worst_m, worst_deg, 1e3 * worst_hold_m);
+  std::printf(
+      "[ figures  ] stations default: worst %.2f mm, %.4f deg; largest drift while standing %.3f mm\n",
+      1e3 * worst_m, worst_deg, 1e3 * worst_hold_m);
   EXPECT_LT(worst_hold_m, 0.0005);
   // Full size: 5 mm and 0.1 deg; these images have half its resolution.
   EXPECT_LT(worst_m, 0.012);
