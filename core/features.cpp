@@ -131,8 +131,8 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
     starts.push_back(points[i]);
     index.push_back(i);
   }
-  // Close to its origin already: no need for the coarse levels.
-  const FlowResult backward = lucas_kanade_guided(to, from, sources, starts, params, 1);
+  // Close to its origin already: the full-resolution level alone.
+  const FlowResult backward = lucas_kanade_guided(to, from, sources, starts, params, 0);
   const double limit2 = round_trip_px * round_trip_px;
   for (std::size_t k = 0; k < index.size(); ++k) {
     const cv::Point2f d = backward.points[k] - points[index[k]];

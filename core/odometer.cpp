@@ -109,6 +109,14 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
     return result;
   }
   ensure_maps(grey_left.size());
+  if (frame.discontinuity && started_) {
+    // Frames from before the gap are no reference: start again where we are.
+    result.segment_start = true;
+    prev_left_.release();
+    have_keyframe_ = false;
+    window_.clear();
+    T_last_cur_ = Pose::Identity();
+  }
   // Each image into a buffer with the margin the tracking pyramids need, so
   // that the pyramids use it in place (cv::remap spreads each over the cores).
   cv::Mat rectified[2];
@@ -327,7 +335,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
   if (!have_keyframe_) {
     make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
     // Before the first keyframe the odometer is starting; after, it has lost the scene.
-    result.state = started_ ? TrackingState::lost : TrackingState::initializing;
+    result.state = started_ && !result.segment_start ? TrackingState::lost : TrackingState::initializing;
     started_ = true;
     result.motion = have_keyframe_ ? MotionStatus::ok : MotionStatus::too_few_points;
     result.keyframe = have_keyframe_;

@@ -50,6 +50,7 @@ struct OdometryResult {
   double residual_px = 0.0;     // keyframe method: reprojection error of the inliers
   double sigma_m = 0.0;         // keyframe method: estimated 1-sigma of the position, this frame
   bool keyframe = false;        // keyframe method: this frame became the reference
+  bool segment_start = false;   // after a gap in the stream: a new start from the held pose
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;
   std::vector<FeatureView> feature_views;

@@ -19,6 +19,10 @@ struct StereoFrame {
   std::int64_t t_ns_right = 0;  // right image (skew = t_ns_right - t_ns)
   cv::Mat left;                 // raw (distorted) or already rectified, grey or colour, 8 or 16 bit
   cv::Mat right;
+  // The first frame after a gap in the stream (a camera was gone): the
+  // odometer starts a new segment from its last pose instead of matching
+  // against frames from before the gap.
+  bool discontinuity = false;
 };
 
 // Division rather than a product with 1e-9, so that 3750000000 ns reads 3.75.

@@ -1,6 +1,6 @@
-// Each profile runs in a forked child: the frames are shared copy-on-write,
-// the child's peak resident memory is reset at its start (/proc/self/clear_refs)
-// and its figures come back over a pipe as one JSON line.
+// Each profile runs in a forked child with its own copy of the frames; the
+// child's peak resident memory is reset once they are copied
+// (/proc/self/clear_refs) and its figures come back over a pipe as one JSON line.
 #include "daemon/bench.h"
 
 #include <sys/wait.h>
@@ -63,8 +63,19 @@ ProfileFigures figures_from(const nlohmann::json& j) {
   return f;
 }
 
-ProfileFigures run_profile(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
-                           const std::string& profile) {
+ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
+                           const StereoCalibration& calibration, const std::string& profile) {
+  // Frames of its own, as in the daemon, where the capture thread allocates
+  // them: reading pages shared copy-on-write with the parent measurably
+  // slows the rectification.
+  std::vector<StereoFrame> frames;
+  frames.reserve(shared_frames.size());
+  for (const StereoFrame& f : shared_frames) {
+    StereoFrame own = f;
+    own.left = f.left.clone();
+    own.right = f.right.clone();
+    frames.push_back(std::move(own));
+  }
   { std::ofstream("/proc/self/clear_refs") << "5"; }  // peak RSS := current RSS
   const double rss_start = status_mb("VmRSS:");
   ProfileFigures f;

@@ -1,11 +1,17 @@
 # drivers: everything that turns the world into StereoFrames (recorded
 # sequences, the synthetic renderer; cameras come here too).
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
+
 add_library(vodom_drivers
+  camera_directory.cpp
   recorded.cpp
   source_spec.cpp
+  stereo_cameras.cpp
   stereo_pairing.cpp
-  synthetic.cpp)
+  synthetic.cpp
+  v4l2_camera.cpp)
 add_library(vodom::drivers ALIAS vodom_drivers)
 target_link_libraries(vodom_drivers
   PUBLIC vodom_core opencv_imgcodecs
-  PRIVATE vodom_warnings)
+  PRIVATE vodom_warnings PkgConfig::LIBUSB)

@@ -36,6 +36,11 @@ class FrameSource {
   virtual double nominal_fps() const { return 0.0; }
   // Ground truth of the left rectified camera in the world (camera-to-world), if any.
   virtual std::optional<Trajectory> groundtruth() const { return std::nullopt; }
+  // A live source (cameras) never ends: an empty next() means "no frame now".
+  virtual bool live() const { return false; }
+  // Whether every camera is delivering; a one-line account for health.
+  virtual bool cameras_ok() const { return true; }
+  virtual std::string camera_summary() const { return {}; }
 
   // What the source skipped or noticed since the last call (frames without a
   // partner, unreadable files), one sentence each.

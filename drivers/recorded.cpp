@@ -140,8 +140,9 @@ SequenceLayout detect_layout(const std::string& dir) {
   if (fs::is_directory(d / "mav0", ec)) return SequenceLayout::euroc;
   if (fs::is_directory(d / "image_0", ec) && fs::exists(d / "calib.txt", ec)) return SequenceLayout::kitti;
   if (fs::is_directory(d / "left", ec)) return SequenceLayout::vodom;
-  throw SourceError(dir + ": not a sequence (expected left/ right/ times.txt stereoCalibration.yml, "
-                          "or KITTI image_0/ image_1/ calib.txt, or EuRoC mav0/)");
+  throw SourceError(dir +
+                    ": not a sequence (expected left/ right/ times.txt stereoCalibration.yml, "
+                    "or KITTI image_0/ image_1/ calib.txt, or EuRoC mav0/)");
 }
 
 std::unique_ptr<RecordedSequence> open_vodom_sequence(const std::string& dir) {
@@ -171,8 +172,8 @@ std::unique_ptr<RecordedSequence> open_vodom_sequence(const std::string& dir) {
     if (!left.count(stem)) unpaired.push_back("right/" + stem);
   }
   if (!unpaired.empty()) {
-    warnings.push_back(std::to_string(unpaired.size()) + " images without a partner skipped: " +
-                       summarise(unpaired));
+    warnings.push_back(std::to_string(unpaired.size()) +
+                       " images without a partner skipped: " + summarise(unpaired));
   }
   for (std::size_t k = 1; k < entries.size(); ++k) {
     if (entries[k].t_ns <= entries[k - 1].t_ns) {
@@ -242,8 +243,8 @@ std::unique_ptr<RecordedSequence> open_kitti_sequence(const std::string& dir) {
     ++i;
   }
   if (!unpaired.empty()) {
-    warnings.push_back(std::to_string(unpaired.size()) + " images without a partner skipped: " +
-                       summarise(unpaired));
+    warnings.push_back(std::to_string(unpaired.size()) +
+                       " images without a partner skipped: " + summarise(unpaired));
   }
 
   // Ground truth, when the folder carries it (poses.txt: one 3x4 line per frame).
@@ -305,8 +306,8 @@ EurocCamera read_euroc_camera(const fs::path& cam_dir) {
   const std::vector<double> intr = numbers(fsr["intrinsics"], "intrinsics", 4);
   const std::vector<double> res = numbers(fsr["resolution"], "resolution", 2);
   const cv::FileNode dist_node = fsr["distortion_coefficients"];
-  const std::vector<double> dist = numbers(dist_node, "distortion_coefficients",
-                                           dist_node.isSeq() ? dist_node.size() : 4);
+  const std::vector<double> dist =
+      numbers(dist_node, "distortion_coefficients", dist_node.isSeq() ? dist_node.size() : 4);
   if (dist.size() != 4 && dist.size() != 5) {
     throw SourceError(yaml + ": key 'distortion_coefficients' should have 4 (radial-tangential) values");
   }
@@ -359,8 +360,8 @@ std::unique_ptr<RecordedSequence> open_euroc_sequence(const std::string& dir) {
   for (const auto* cam : {&cam0, &cam1}) {
     if (!cam->missing.empty()) {
       warnings.push_back(std::string(cam == &cam0 ? "cam0" : "cam1") + "/data.csv lists " +
-                         std::to_string(cam->missing.size()) + " images that are missing: " +
-                         summarise(cam->missing));
+                         std::to_string(cam->missing.size()) +
+                         " images that are missing: " + summarise(cam->missing));
     }
   }
   if (cam0.size != cam1.size) throw SourceError(dir + ": cam0 and cam1 have different resolutions");
@@ -397,8 +398,7 @@ std::unique_ptr<RecordedSequence> open_euroc_sequence(const std::string& dir) {
     for (int c = 0; c < 3; ++c) R(r, c) = T_cam1_cam0.linear()(r, c);
     T[r] = T_cam1_cam0.translation()(r);
   }
-  StereoCalibration calibration =
-      calibration_from_raw(cam0.K, cam0.dist, cam1.K, cam1.dist, R, T, cam0.size);
+  StereoCalibration calibration = calibration_from_raw(cam0.K, cam0.dist, cam1.K, cam1.dist, R, T, cam0.size);
 
   std::optional<Trajectory> gt;
   const fs::path gt_csv = mav / "state_groundtruth_estimate0" / "data.csv";
@@ -440,9 +440,12 @@ std::unique_ptr<RecordedSequence> open_euroc_sequence(const std::string& dir) {
 
 std::unique_ptr<RecordedSequence> open_sequence(const std::string& dir) {
   switch (detect_layout(dir)) {
-    case SequenceLayout::euroc: return open_euroc_sequence(dir);
-    case SequenceLayout::kitti: return open_kitti_sequence(dir);
-    case SequenceLayout::vodom: return open_vodom_sequence(dir);
+    case SequenceLayout::euroc:
+      return open_euroc_sequence(dir);
+    case SequenceLayout::kitti:
+      return open_kitti_sequence(dir);
+    case SequenceLayout::vodom:
+      return open_vodom_sequence(dir);
   }
   throw SourceError(dir + ": unknown layout");
 }

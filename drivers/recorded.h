@@ -18,8 +18,7 @@ class RecordedSequence : public FrameSource {
   };
 
   RecordedSequence(std::string description, StereoCalibration calibration, std::vector<Entry> entries,
-                   std::optional<Trajectory> groundtruth, double fps,
-                   std::vector<std::string> open_warnings);
+                   std::optional<Trajectory> groundtruth, double fps, std::vector<std::string> open_warnings);
 
   // Skips (with a warning) a pair whose image cannot be read; throws
   // SourceError when an image's size disagrees with the calibration.

@@ -11,7 +11,8 @@ namespace vodom {
 std::optional<cv::Size> parse_image_size(const std::string& text) {
   int w = 0, h = 0;
   char x = 0, extra = 0;
-  if (std::sscanf(text.c_str(), "%d%c%d%c", &w, &x, &h, &extra) != 3 || (x != 'x' && x != 'X') || w < 16 || h < 16) {
+  if (std::sscanf(text.c_str(), "%d%c%d%c", &w, &x, &h, &extra) != 3 || (x != 'x' && x != 'X') || w < 16 ||
+      h < 16) {
     return std::nullopt;
   }
   return cv::Size(w, h);
@@ -19,8 +20,9 @@ std::optional<cv::Size> parse_image_size(const std::string& text) {
 
 std::unique_ptr<FrameSource> open_source_spec(const std::string& spec, cv::Size synthetic_size) {
   if (spec == "v4l2") {
-    throw SourceError("source v4l2: camera capture is not available in this build; use a sequence folder or "
-                      "synthetic:SCENARIO");
+    throw SourceError(
+        "source v4l2: camera capture is not available in this build; use a sequence folder or "
+        "synthetic:SCENARIO");
   }
   const std::string prefix = "synthetic:";
   if (spec.rfind(prefix, 0) == 0) {

@@ -6,9 +6,8 @@
 
 #include <cstdint>
 #include <deque>
-#include <vector>
-
 #include <opencv2/core.hpp>
+#include <vector>
 
 namespace vodom {
 

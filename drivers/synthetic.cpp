@@ -93,8 +93,7 @@ double albedo(const Material& m, double u, double v, double footprint) {
   const double coarse = tiles(u, v, 4.0 * t, m.seed, footprint);
   const double fine = tiles(u + 17.3, v + 5.1, t, m.seed + 1, footprint);
   const double grain = value_noise(u, v, 0.5 * t, m.seed + 2, footprint);
-  const double a = m.base + m.contrast * (0.55 * (coarse - 0.5) + 0.4 * (fine - 0.5) +
-                                          0.3 * (grain - 0.5));
+  const double a = m.base + m.contrast * (0.55 * (coarse - 0.5) + 0.4 * (fine - 0.5) + 0.3 * (grain - 0.5));
   return std::clamp(a, 0.02, 1.0);
 }
 
@@ -165,9 +164,18 @@ bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector
 // Surface coordinates of a point on a face whose normal is along `axis`.
 inline void face_uv(const Eigen::Vector3d& p, int axis, double& u, double& v) {
   switch (axis) {
-    case 0: u = p.z(); v = p.y(); break;
-    case 1: u = p.x(); v = p.z(); break;
-    default: u = p.x(); v = p.y(); break;
+    case 0:
+      u = p.z();
+      v = p.y();
+      break;
+    case 1:
+      u = p.x();
+      v = p.z();
+      break;
+    default:
+      u = p.x();
+      v = p.y();
+      break;
   }
 }
 
@@ -210,10 +218,10 @@ cv::Mat ray_table(const cv::Matx33d& K, const cv::Mat& dist, cv::Size size) {
 
 Pose make_pose(const Eigen::Vector3d& position, double yaw, double pitch = 0.0, double roll = 0.0) {
   Pose T = Pose::Identity();
-  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()) *
-                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitX()) *
-                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()))
-                   .toRotationMatrix();
+  T.linear() =
+      (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitX()) *
+       Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitZ()))
+          .toRotationMatrix();
   T.translation() = position;
   return T;
 }
@@ -275,10 +283,9 @@ Pose walking(const Eigen::Vector3d& position, double yaw, double distance) {
   const double bob = 0.012 * std::sin(2 * kPi * distance / 0.7);
   const double sway = 0.01 * std::sin(2 * kPi * distance / 1.4);
   const Eigen::Vector3d side(std::cos(yaw), 0, -std::sin(yaw));
-  return make_pose(position + side * sway + Eigen::Vector3d(0, bob, 0),
-                   yaw + 0.015 * std::sin(2 * kPi * distance / 2.3),
-                   -0.03 + 0.01 * std::sin(2 * kPi * distance / 1.7),
-                   0.008 * std::sin(2 * kPi * distance / 1.4));
+  return make_pose(
+      position + side * sway + Eigen::Vector3d(0, bob, 0), yaw + 0.015 * std::sin(2 * kPi * distance / 2.3),
+      -0.03 + 0.01 * std::sin(2 * kPi * distance / 1.7), 0.008 * std::sin(2 * kPi * distance / 1.4));
 }
 
 Box box(Eigen::Vector3d lo, Eigen::Vector3d hi, int material) {
@@ -296,10 +303,10 @@ Material bare(float base) { return Material{7, base, 0.0f, 1.0f}; }
 // display cases on the floor, a bare ceiling.
 Scene make_hall() {
   Scene s;
-  s.materials = {textured(11, 0.55f, 0.8f, 0.09f), textured(12, 0.5f, 0.8f, 0.1f), bare(0.75f),
-                 textured(13, 0.45f, 0.7f, 0.15f), textured(14, 0.5f, 0.85f, 0.09f),
-                 textured(15, 0.6f, 0.7f, 0.06f), textured(16, 0.45f, 0.9f, 0.05f),
-                 textured(17, 0.5f, 0.9f, 0.06f)};
+  s.materials = {
+      textured(11, 0.55f, 0.8f, 0.09f), textured(12, 0.5f, 0.8f, 0.1f),   bare(0.75f),
+      textured(13, 0.45f, 0.7f, 0.15f), textured(14, 0.5f, 0.85f, 0.09f), textured(15, 0.6f, 0.7f, 0.06f),
+      textured(16, 0.45f, 0.9f, 0.05f), textured(17, 0.5f, 0.9f, 0.06f)};
   s.room = Box{{-2.5, -2.2, -4.0}, {2.5, 1.4, 26.0}, {0, 1, 2, 3, 4, 4}};
   for (double z = -2.0; z <= 26.0; z += 4.0) {
     s.solids.push_back(box({-2.5, -2.2, z - 0.2}, {-2.1, 1.4, z + 0.2}, 5));
@@ -317,16 +324,20 @@ Scene make_hall() {
 // A furnished room; with `bare_wall`, the +x wall carries no texture at all.
 Scene make_room(bool bare_wall) {
   Scene s;
-  s.materials = {textured(31, 0.55f, 0.8f, 0.08f), textured(32, 0.5f, 0.8f, 0.1f), bare(0.75f),
-                 textured(33, 0.45f, 0.7f, 0.14f), textured(34, 0.5f, 0.85f, 0.09f),
-                 textured(35, 0.55f, 0.8f, 0.07f), textured(36, 0.4f, 0.9f, 0.05f),
+  s.materials = {textured(31, 0.55f, 0.8f, 0.08f),
+                 textured(32, 0.5f, 0.8f, 0.1f),
+                 bare(0.75f),
+                 textured(33, 0.45f, 0.7f, 0.14f),
+                 textured(34, 0.5f, 0.85f, 0.09f),
+                 textured(35, 0.55f, 0.8f, 0.07f),
+                 textured(36, 0.4f, 0.9f, 0.05f),
                  bare(0.62f)};
   s.room = Box{{-4.0, -1.8, -3.5}, {4.0, 1.3, 4.5}, {0, bare_wall ? 7 : 1, 2, 3, 4, 0}};
-  s.solids.push_back(box({-4.0, -0.7, -1.0}, {-3.4, 1.3, 1.0}, 5));   // cabinet on the -x wall
-  s.solids.push_back(box({-0.8, 0.55, 0.0}, {0.8, 1.3, 1.0}, 6));     // table
-  s.solids.push_back(box({2.8, -1.8, 3.0}, {3.3, 1.3, 3.5}, 5));      // column
-  s.solids.push_back(box({-2.0, 0.5, 3.9}, {-0.5, 1.3, 4.5}, 6));     // chest on the +z wall
-  s.solids.push_back(box({1.0, -0.5, -3.5}, {2.5, 1.3, -3.0}, 5));    // cabinet on the -z wall
+  s.solids.push_back(box({-4.0, -0.7, -1.0}, {-3.4, 1.3, 1.0}, 5));      // cabinet on the -x wall
+  s.solids.push_back(box({-0.8, 0.55, 0.0}, {0.8, 1.3, 1.0}, 6));        // table
+  s.solids.push_back(box({2.8, -1.8, 3.0}, {3.3, 1.3, 3.5}, 5));         // column
+  s.solids.push_back(box({-2.0, 0.5, 3.9}, {-0.5, 1.3, 4.5}, 6));        // chest on the +z wall
+  s.solids.push_back(box({1.0, -0.5, -3.5}, {2.5, 1.3, -3.0}, 5));       // cabinet on the -z wall
   s.solids.push_back(box({-3.99, -1.2, -2.8}, {-3.94, -0.2, -1.4}, 6));  // painting
   return s;
 }
@@ -365,8 +376,15 @@ Scenario make_scenario(const std::string& name) {
     sc.scene = make_room(false);
     sc.default_frames = 480;
     auto path = std::make_shared<Path>(Eigen::Vector3d(0.0, 0.0, -1.8), kPi / 2);
-    path->straight(1.2).arc(1.0, -kPi / 2).straight(2.6).arc(1.0, -kPi / 2).straight(2.4)
-        .arc(1.0, -kPi / 2).straight(2.6).arc(1.0, -kPi / 2).straight(1.2);
+    path->straight(1.2)
+        .arc(1.0, -kPi / 2)
+        .straight(2.6)
+        .arc(1.0, -kPi / 2)
+        .straight(2.4)
+        .arc(1.0, -kPi / 2)
+        .straight(2.6)
+        .arc(1.0, -kPi / 2)
+        .straight(1.2);
     sc.T_world_left = [path](double s) {
       const double d = s * path->length();
       Eigen::Vector3d p;
@@ -422,14 +440,17 @@ Scenario make_scenario(const std::string& name) {
     sc.T_left_board = [inner = sc.board_inner, square = sc.board_square_m](double s) {
       // Board centres across the view at 0.7 to 1.3 m, tilted up to ~30 deg.
       static const double poses[12][6] = {
-          {0.0, 0.0, 0.9, 0.0, 0.0, 0.0},     {-0.25, -0.15, 0.8, 0.3, 0.2, 0.1},  {0.25, -0.15, 0.85, -0.3, 0.25, -0.1},
-          {-0.25, 0.15, 0.9, 0.25, -0.3, 0.05}, {0.25, 0.15, 0.8, -0.2, -0.25, 0.15}, {0.0, -0.2, 1.1, 0.0, 0.45, 0.0},
-          {0.0, 0.2, 1.1, 0.0, -0.45, 0.2},   {-0.35, 0.0, 1.2, 0.5, 0.0, -0.1},   {0.35, 0.0, 1.2, -0.5, 0.0, 0.1},
-          {0.0, 0.0, 1.3, 0.2, 0.2, 0.3},     {-0.15, 0.1, 0.7, -0.15, 0.3, -0.2}, {0.15, -0.1, 0.75, 0.35, -0.2, 0.25}};
+          {0.0, 0.0, 0.9, 0.0, 0.0, 0.0},        {-0.25, -0.15, 0.8, 0.3, 0.2, 0.1},
+          {0.25, -0.15, 0.85, -0.3, 0.25, -0.1}, {-0.25, 0.15, 0.9, 0.25, -0.3, 0.05},
+          {0.25, 0.15, 0.8, -0.2, -0.25, 0.15},  {0.0, -0.2, 1.1, 0.0, 0.45, 0.0},
+          {0.0, 0.2, 1.1, 0.0, -0.45, 0.2},      {-0.35, 0.0, 1.2, 0.5, 0.0, -0.1},
+          {0.35, 0.0, 1.2, -0.5, 0.0, 0.1},      {0.0, 0.0, 1.3, 0.2, 0.2, 0.3},
+          {-0.15, 0.1, 0.7, -0.15, 0.3, -0.2},   {0.15, -0.1, 0.75, 0.35, -0.2, 0.25}};
       auto pose_of = [&](int k) {
         const double* p = poses[k];
         Pose T = Pose::Identity();
-        T.linear() = (Eigen::AngleAxisd(p[3], Eigen::Vector3d::UnitY()) * Eigen::AngleAxisd(p[4], Eigen::Vector3d::UnitX()) *
+        T.linear() = (Eigen::AngleAxisd(p[3], Eigen::Vector3d::UnitY()) *
+                      Eigen::AngleAxisd(p[4], Eigen::Vector3d::UnitX()) *
                       Eigen::AngleAxisd(p[5], Eigen::Vector3d::UnitZ()))
                          .toRotationMatrix();
         const Eigen::Vector3d half(0.5 * (inner.width - 1) * square, 0.5 * (inner.height - 1) * square, 0.0);
@@ -530,8 +551,7 @@ cv::Mat Renderer::render_camera(const Pose& T_world_cam, bool right_camera, doub
   return out;
 }
 
-void Renderer::render(const Pose& T_world_left, std::int64_t frame, cv::Mat& left,
-                      cv::Mat& right) const {
+void Renderer::render(const Pose& T_world_left, std::int64_t frame, cv::Mat& left, cv::Mat& right) const {
   const double phase = static_cast<double>(seed_ % 1000);
   const double gain =
       1.0 + rig_.exposure_variation * std::sin(2 * kPi * static_cast<double>(frame) / 97.0 + phase);
@@ -694,8 +714,8 @@ SyntheticSource::SyntheticSource(const SynthOptions& options)
       frames_(options.frames > 0 ? options.frames : scenario_.default_frames) {}
 
 std::string SyntheticSource::describe() const {
-  return "synthetic:" + scenario_.name + " (" + scenario_.description + ", " +
-         std::to_string(frames_) + " frames)";
+  return "synthetic:" + scenario_.name + " (" + scenario_.description + ", " + std::to_string(frames_) +
+         " frames)";
 }
 
 std::int64_t SyntheticSource::t_ns(int frame) const {
@@ -758,8 +778,8 @@ void write_sequence(SyntheticSource& source, const std::string& out_dir,
   }
   times.flush();
   if (!times) throw SourceError(out_dir + "/times.txt: write failed");
-  save_stereo_calibration((fs::path(out_dir) / "stereoCalibration.yml").string(),
-                          source.calibration(), LengthUnit::mm);
+  save_stereo_calibration((fs::path(out_dir) / "stereoCalibration.yml").string(), source.calibration(),
+                          LengthUnit::mm);
   save_trajectory((fs::path(out_dir) / "groundtruth.txt").string(), *source.groundtruth(),
                   TrajectoryFormat::tum);
   source.rewind();

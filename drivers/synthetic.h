@@ -3,15 +3,14 @@
 // SPEC.md section 7, with exact ground truth and the true calibration.
 #pragma once
 
+#include <Eigen/Core>
 #include <array>
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <opencv2/core.hpp>
 
 #include "drivers/frame_source.h"
 
@@ -44,7 +43,7 @@ struct RigOptions {
   double hfov_deg = 79.0;  // the thesis' 4.5 mm lenses on a 1/2" sensor
   double baseline_m = 0.12;
   bool distortion = true;
-  double noise_sigma = 1.0;  // grey levels, at mid-grey
+  double noise_sigma = 1.0;          // grey levels, at mid-grey
   double exposure_variation = 0.03;  // relative, slow
 };
 
@@ -80,8 +79,8 @@ class Renderer {
   // 8-bit grey raw images of the left and right cameras; `frame` seeds the noise.
   void render(const Pose& T_world_left, std::int64_t frame, cv::Mat& left, cv::Mat& right) const;
   // Noise-free render of one camera with its own ray table (tests, depth checks).
-  cv::Mat render_camera(const Pose& T_world_cam, bool right_camera, double gain,
-                        std::uint64_t noise_seed, double noise_sigma) const;
+  cv::Mat render_camera(const Pose& T_world_cam, bool right_camera, double gain, std::uint64_t noise_seed,
+                        double noise_sigma) const;
   // A chessboard alone in front of the rig (for calibration): `inner` corners,
   // squares of `square_m`, a white margin of one square, a grey background.
   // Board frame: the plane z = 0, inner corner (c, r) at (c, r, 0) * square_m.
@@ -89,8 +88,8 @@ class Renderer {
                          cv::Mat& left, cv::Mat& right) const;
   // White matte spheres of radius `radius_m` in a dark room, centres given in
   // the raw left camera frame (for the odometer-to-scanner alignment).
-  void render_spheres(const std::vector<Eigen::Vector3d>& centres_left, double radius_m, std::uint64_t noise_seed,
-                      cv::Mat& left, cv::Mat& right) const;
+  void render_spheres(const std::vector<Eigen::Vector3d>& centres_left, double radius_m,
+                      std::uint64_t noise_seed, cv::Mat& left, cv::Mat& right) const;
   // Depth along z of the first surface seen through a raw pixel of the left camera.
   double depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const;
   // Depth (z of the rectified left camera) of the surface seen through a

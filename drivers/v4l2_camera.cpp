@@ -11,10 +11,9 @@
 #include <cmath>
 #include <cstring>
 #include <ctime>
-#include <sstream>
-
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <sstream>
 
 namespace vodom {
 
@@ -39,14 +38,8 @@ class RealIo final : public SysIo {
 };
 
 // Formats vodom reads, best first.
-constexpr std::uint32_t kPreferred[] = {V4L2_PIX_FMT_GREY, V4L2_PIX_FMT_Y16, V4L2_PIX_FMT_YUYV, V4L2_PIX_FMT_MJPEG};
-
-bool supported(std::uint32_t f) {
-  for (const std::uint32_t p : kPreferred) {
-    if (p == f) return true;
-  }
-  return false;
-}
+constexpr std::uint32_t kPreferred[] = {V4L2_PIX_FMT_GREY, V4L2_PIX_FMT_Y16, V4L2_PIX_FMT_YUYV,
+                                        V4L2_PIX_FMT_MJPEG};
 
 std::string errno_text(int error) { return std::strerror(error); }
 
@@ -62,7 +55,8 @@ std::vector<double> frame_rates(SysIo& io, int fd, std::uint32_t format, cv::Siz
     e.height = static_cast<std::uint32_t>(size.height);
     if (io.ioctl(fd, VIDIOC_ENUM_FRAMEINTERVALS, &e) != 0) break;
     if (e.type == V4L2_FRMIVAL_TYPE_DISCRETE) {
-      if (e.discrete.numerator > 0) rates.push_back(static_cast<double>(e.discrete.denominator) / e.discrete.numerator);
+      if (e.discrete.numerator > 0)
+        rates.push_back(static_cast<double>(e.discrete.denominator) / e.discrete.numerator);
     } else {
       // Continuous or stepwise: report the fastest and the slowest.
       if (e.stepwise.min.numerator > 0) {
@@ -116,7 +110,8 @@ std::string offers(const std::vector<FormatInfo>& formats) {
       first = false;
       if (!s.fps.empty()) {
         out << " @";
-        for (std::size_t i = 0; i < s.fps.size(); ++i) out << (i ? "/" : " ") << std::round(s.fps[i] * 10) / 10;
+        for (std::size_t i = 0; i < s.fps.size(); ++i)
+          out << (i ? "/" : " ") << std::round(s.fps[i] * 10) / 10;
         out << " fps";
       }
     }
@@ -227,7 +222,8 @@ void V4l2Camera::negotiate(const CameraSettings& settings) {
             if (!ok) {
               throw CameraConfigError(device_ + ": " + f.fourcc + " " + std::to_string(s.size.width) + "x" +
                                       std::to_string(s.size.height) + " does not run at " +
-                                      std::to_string(settings.fps) + " fps; the camera offers " + offers(formats));
+                                      std::to_string(settings.fps) + " fps; the camera offers " +
+                                      offers(formats));
             }
           }
           break;
@@ -253,7 +249,8 @@ void V4l2Camera::negotiate(const CameraSettings& settings) {
   fmt.fmt.pix.pixelformat = pixel_format_;
   fmt.fmt.pix.field = V4L2_FIELD_NONE;
   if (io_.ioctl(fd_, VIDIOC_S_FMT, &fmt) != 0) fail("VIDIOC_S_FMT", errno);
-  if (fmt.fmt.pix.pixelformat != pixel_format_ || static_cast<int>(fmt.fmt.pix.width) != settings.size.width ||
+  if (fmt.fmt.pix.pixelformat != pixel_format_ ||
+      static_cast<int>(fmt.fmt.pix.width) != settings.size.width ||
       static_cast<int>(fmt.fmt.pix.height) != settings.size.height) {
     throw CameraConfigError(device_ + ": asked for " + fourcc_text(pixel_format_) + " " +
                             std::to_string(settings.size.width) + "x" + std::to_string(settings.size.height) +
@@ -269,7 +266,8 @@ void V4l2Camera::negotiate(const CameraSettings& settings) {
   parm.parm.capture.timeperframe.numerator = 1000;
   parm.parm.capture.timeperframe.denominator = static_cast<std::uint32_t>(std::lround(settings.fps * 1000));
   if (io_.ioctl(fd_, VIDIOC_S_PARM, &parm) == 0 && parm.parm.capture.timeperframe.numerator > 0) {
-    fps_ = static_cast<double>(parm.parm.capture.timeperframe.denominator) / parm.parm.capture.timeperframe.numerator;
+    fps_ = static_cast<double>(parm.parm.capture.timeperframe.denominator) /
+           parm.parm.capture.timeperframe.numerator;
   } else {
     fps_ = settings.fps;  // the driver does not set rates (a triggered camera, say)
   }
@@ -284,8 +282,9 @@ void V4l2Camera::set_controls(const CameraSettings& settings) {
       throw CameraConfigError(device_ + ": the camera has no " + name + " control");
     }
     if (value < q.minimum || value > q.maximum) {
-      throw CameraConfigError(device_ + ": " + name + " " + std::to_string(value) + " is outside the camera's " +
-                              std::to_string(q.minimum) + ".." + std::to_string(q.maximum));
+      throw CameraConfigError(device_ + ": " + name + " " + std::to_string(value) +
+                              " is outside the camera's " + std::to_string(q.minimum) + ".." +
+                              std::to_string(q.maximum));
     }
     v4l2_control c{};
     c.id = id;
@@ -307,7 +306,8 @@ void V4l2Camera::start(int count) {
   req.type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
   req.memory = V4L2_MEMORY_MMAP;
   if (io_.ioctl(fd_, VIDIOC_REQBUFS, &req) != 0) fail("VIDIOC_REQBUFS", errno);
-  if (req.count < 2) throw std::runtime_error(device_ + ": the driver granted " + std::to_string(req.count) + " buffers");
+  if (req.count < 2)
+    throw std::runtime_error(device_ + ": the driver granted " + std::to_string(req.count) + " buffers");
   for (std::uint32_t i = 0; i < req.count; ++i) {
     v4l2_buffer b{};
     b.type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
@@ -378,7 +378,8 @@ cv::Mat V4l2Camera::convert(const Buffer& buffer, std::size_t used) const {
       if (out.size() != size_) return {};
       break;
     }
-    default: return {};
+    default:
+      return {};
   }
   if (flip_) cv::flip(out, out, -1);
   return out;
@@ -394,7 +395,8 @@ GrabResult V4l2Camera::grab(int timeout_ms) {
     fail("poll", errno);
   }
   if (n == 0) return result;
-  if (p.revents & (POLLERR | POLLHUP | POLLNVAL)) throw CameraGone(device_ + ": the device reports an error (unplugged?)");
+  if (p.revents & (POLLERR | POLLHUP | POLLNVAL))
+    throw CameraGone(device_ + ": the device reports an error (unplugged?)");
   v4l2_buffer b{};
   b.type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
   b.memory = V4L2_MEMORY_MMAP;
@@ -402,7 +404,8 @@ GrabResult V4l2Camera::grab(int timeout_ms) {
     if (errno == EAGAIN) return result;
     fail("VIDIOC_DQBUF", errno);
   }
-  if (b.index >= buffers_.size()) throw std::runtime_error(device_ + ": the driver returned buffer " + std::to_string(b.index));
+  if (b.index >= buffers_.size())
+    throw std::runtime_error(device_ + ": the driver returned buffer " + std::to_string(b.index));
   if (last_sequence_ && b.sequence > *last_sequence_ + 1) stats_.dropped += b.sequence - *last_sequence_ - 1;
   last_sequence_ = b.sequence;
   const bool monotonic = (b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) == V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC;

@@ -7,12 +7,11 @@
 #pragma once
 
 #include <cstdint>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "drivers/stereo_pairing.h"
 #include "drivers/sys_io.h"

@@ -12,6 +12,7 @@ VODOM_PACKAGES=(
   nlohmann-json3-dev
   libgtest-dev
   libsystemd-dev
+  libusb-1.0-0-dev  # camera identity and hotplug
   clang libclang-rt-14-dev  # the parser fuzzer
   systemd  # systemd-analyze verify of the unit
   opencv-doc  # real chessboard pairs for the calibration tests

@@ -3,7 +3,7 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-add_library(vodom_test_support STATIC support/test_support.cpp)
+add_library(vodom_test_support STATIC support/test_support.cpp support/fake_v4l2.cpp)
 target_include_directories(vodom_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vodom_test_support PUBLIC vodom_drivers GTest::gtest PRIVATE vodom_warnings)
 target_compile_definitions(vodom_test_support PRIVATE
@@ -28,7 +28,8 @@ vodom_test(test_core
 vodom_test(test_drivers
   drivers/test_recorded.cpp
   drivers/test_stereo_pairing.cpp
-  drivers/test_synthetic.cpp)
+  drivers/test_synthetic.cpp
+  drivers/test_v4l2.cpp)
 vodom_test(test_sequences sequences/test_seed_profile.cpp sequences/test_default_profile.cpp)
 vodom_test(test_cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp cli/test_align_cli.cpp)
 add_dependencies(test_cli vodom)
