@@ -99,7 +99,8 @@ void set_config_value(Config& c, const std::string& key, const std::string& valu
   } else if (key == "alignment") {
     c.alignment = value;
   } else if (key == "snapshot_units") {
-    if (value != "mm" && value != "m") throw ConfigError("key 'snapshot_units': expected mm or m, got '" + value + "'");
+    if (value != "mm" && value != "m")
+      throw ConfigError("key 'snapshot_units': expected mm or m, got '" + value + "'");
     c.snapshot_units = value;
   } else if (key == "loop") {
     c.loop = parse_bool(key, value);
@@ -124,6 +125,24 @@ void set_config_value(Config& c, const std::string& key, const std::string& valu
     c.stall_timeout_s = parse_number(key, value, 0.1, 3600);
   } else if (key == "view_max_bytes") {
     c.view_max_bytes = static_cast<std::size_t>(parse_number(key, value, 4096, 1 << 28));
+  } else if (key == "calibration") {
+    c.calibration = value;
+  } else if (key == "left_camera") {
+    c.left_camera = value;
+  } else if (key == "right_camera") {
+    c.right_camera = value;
+  } else if (key == "camera_size") {
+    c.camera_size = value;
+  } else if (key == "camera_fps") {
+    c.camera_fps = parse_number(key, value, 0.1, 1000);
+  } else if (key == "exposure_us") {
+    c.exposure_us = parse_number(key, value, 0, 1e7);
+  } else if (key == "gain") {
+    c.gain = static_cast<int>(parse_number(key, value, -1, 1e6));
+  } else if (key == "flip") {
+    c.flip = parse_bool(key, value);
+  } else if (key == "pairing_tolerance_ms") {
+    c.pairing_tolerance_ms = parse_number(key, value, 0, 1000);
   } else {
     throw ConfigError("unknown key '" + key + "'");
   }
@@ -173,6 +192,16 @@ std::string config_reference() {
 # max_output_bytes = 4194304    a client that stops reading is dropped past this backlog
 # stall_timeout_s = 5           no capture or odometry progress this long: watchdog stops
 # view_max_bytes = 1048576      size limit of the `view` JPEG
+# --- cameras (source = v4l2) ---
+# calibration = /etc/vodom/stereoCalibration.yml
+# left_camera =                 the left camera: its USB serial, VID:PID:SERIAL, or a /dev/v4l/by-id path
+# right_camera =                the right camera, the same way (`vodom cameras` lists what is connected)
+# camera_size = 1280x1024
+# camera_fps = 60
+# exposure_us = 0               manual exposure in microseconds; 0: the camera's automatic exposure
+# gain = -1                     manual gain; -1: the camera's own
+# flip = false                  cameras mounted upside down: images rotated by 180 degrees
+# pairing_tolerance_ms = 0      left/right stamps closer than this form a pair; 0: half a frame period
 )";
 }
 

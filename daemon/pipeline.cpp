@@ -23,12 +23,22 @@ std::int64_t wall_ns() {
 
 const char* to_string(PublicState state) {
   switch (state) {
-    case PublicState::initializing: return "initializing";
-    case PublicState::tracking: return "tracking";
-    case PublicState::lost: return "lost";
-    case PublicState::no_camera: return "no_camera";
+    case PublicState::initializing:
+      return "initializing";
+    case PublicState::tracking:
+      return "tracking";
+    case PublicState::lost:
+      return "lost";
+    case PublicState::no_camera:
+      return "no_camera";
   }
   return "unknown";
+}
+
+std::string public_state(const Latest& l, const PipelineStats& st, double stall_timeout_s) {
+  const bool no_camera =
+      !l.has_frame || !st.cameras_ok || (st.last_frame_age_s > stall_timeout_s && !st.source_ended);
+  return no_camera ? "no_camera" : to_string(l.state);
 }
 
 Pipeline::Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment,
@@ -90,6 +100,15 @@ void Pipeline::capture_loop() {
       frame.reset();
     }
     for (const std::string& w : source_->take_warnings()) note_error("source: " + w);
+    if (source_->live()) {
+      // The camera accounts, copied here: only this thread touches the source.
+      const bool ok = source_->cameras_ok();
+      std::vector<CameraStatus> cameras = source_->camera_status();
+      std::lock_guard lock(stats_mutex_);
+      stats_.cameras_ok = ok;
+      stats_.cameras = std::move(cameras);
+    }
+    if (!frame && source_->live()) continue;  // no frame now (a camera is missing); next() has waited
     if (!frame) {
       if (options_.loop && source_->rewind()) {
         pacing = false;
@@ -112,7 +131,8 @@ void Pipeline::capture_loop() {
       const std::int64_t due = pace_clock0 + (frame->t_ns - pace_source0);
       while (running_ && monotonic_ns() < due) {
         capture_heartbeat_ns_ = monotonic_ns();
-        std::this_thread::sleep_for(std::chrono::nanoseconds(std::min<std::int64_t>(due - monotonic_ns(), 50'000'000)));
+        std::this_thread::sleep_for(
+            std::chrono::nanoseconds(std::min<std::int64_t>(due - monotonic_ns(), 50'000'000)));
       }
     }
     Captured c{std::move(*frame), monotonic_ns(), wall_ns()};
@@ -122,7 +142,8 @@ void Pipeline::capture_loop() {
       stats_.skew_ms = 1e-6 * static_cast<double>(c.frame.t_ns_right - c.frame.t_ns);
       if (last_capture_ns_ > 0) {
         const double dt = 1e-9 * static_cast<double>(c.t_monotonic_ns - last_capture_ns_);
-        if (dt > 0) stats_.capture_fps = stats_.capture_fps == 0 ? 1 / dt : 0.9 * stats_.capture_fps + 0.1 / dt;
+        if (dt > 0)
+          stats_.capture_fps = stats_.capture_fps == 0 ? 1 / dt : 0.9 * stats_.capture_fps + 0.1 / dt;
       }
       last_capture_ns_ = c.t_monotonic_ns;
     }
@@ -152,7 +173,8 @@ void Pipeline::worker_loop() {
     std::optional<Captured> c;
     {
       std::unique_lock lock(queue_mutex_);
-      queue_cv_.wait_for(lock, std::chrono::milliseconds(100), [this] { return !queue_.empty() || !running_; });
+      queue_cv_.wait_for(lock, std::chrono::milliseconds(100),
+                         [this] { return !queue_.empty() || !running_; });
       if (!queue_.empty()) {
         c = std::move(queue_.front());
         queue_.pop_front();
@@ -201,7 +223,8 @@ void Pipeline::worker_loop() {
     ++stats_.frames_processed;
     if (last_processed_ns_ > 0) {
       const double dt = 1e-9 * static_cast<double>(done - last_processed_ns_);
-      if (dt > 0) stats_.pipeline_fps = stats_.pipeline_fps == 0 ? 1 / dt : 0.9 * stats_.pipeline_fps + 0.1 / dt;
+      if (dt > 0)
+        stats_.pipeline_fps = stats_.pipeline_fps == 0 ? 1 / dt : 0.9 * stats_.pipeline_fps + 0.1 / dt;
     }
     last_processed_ns_ = done;
     const double latency = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
@@ -222,7 +245,8 @@ Latest Pipeline::latest() const {
 PipelineStats Pipeline::stats() const {
   std::lock_guard lock(stats_mutex_);
   PipelineStats s = stats_;
-  if (last_capture_ns_ > 0) s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - last_capture_ns_);
+  if (last_capture_ns_ > 0)
+    s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - last_capture_ns_);
   std::vector<double> sorted = latencies_ms_;
   std::sort(sorted.begin(), sorted.end());
   if (!sorted.empty()) {
@@ -243,8 +267,12 @@ std::int64_t Pipeline::reset() {
   return epoch_;
 }
 
-double Pipeline::capture_idle_s() const { return 1e-9 * static_cast<double>(monotonic_ns() - capture_heartbeat_ns_); }
-double Pipeline::worker_idle_s() const { return 1e-9 * static_cast<double>(monotonic_ns() - worker_heartbeat_ns_); }
+double Pipeline::capture_idle_s() const {
+  return 1e-9 * static_cast<double>(monotonic_ns() - capture_heartbeat_ns_);
+}
+double Pipeline::worker_idle_s() const {
+  return 1e-9 * static_cast<double>(monotonic_ns() - worker_heartbeat_ns_);
+}
 
 std::vector<std::string> Pipeline::recent_errors() const {
   std::lock_guard lock(stats_mutex_);

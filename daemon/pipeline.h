@@ -47,7 +47,13 @@ struct PipelineStats {
   double skew_ms = 0;
   double latency_p50_ms = 0, latency_p99_ms = 0;
   bool source_ended = false;
+  bool cameras_ok = true;             // a live source with every camera delivering (always true for replays)
+  std::vector<CameraStatus> cameras;  // live sources only
 };
+
+// What a client is told: the odometer's state, or no_camera when no frame
+// has come, a camera is missing, or frames stopped for `stall_timeout_s`.
+std::string public_state(const Latest& latest, const PipelineStats& stats, double stall_timeout_s);
 
 struct PipelineOptions {
   bool loop = false;
@@ -57,8 +63,8 @@ struct PipelineOptions {
 
 class Pipeline {
  public:
-  Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment, PipelineOptions options,
-           std::int64_t first_epoch);
+  Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment,
+           PipelineOptions options, std::int64_t first_epoch);
   ~Pipeline();
 
   void start();

@@ -23,7 +23,10 @@ using json = nlohmann::ordered_json;
 class SessionBase : public std::enable_shared_from_this<SessionBase> {
  public:
   SessionBase(Server& server, bool trusted)
-      : server_(server), trusted_(trusted), idle_(server.io()), watch_timer_(server.io()),
+      : server_(server),
+        trusted_(trusted),
+        idle_(server.io()),
+        watch_timer_(server.io()),
         in_(server.config().max_line_bytes + 1) {}
   virtual ~SessionBase() = default;
   virtual void start() = 0;
@@ -73,7 +76,8 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
 
   void touch() {
     if (watching_) return;
-    idle_.expires_after(std::chrono::milliseconds(static_cast<std::int64_t>(1e3 * server_.config().idle_timeout_s)));
+    idle_.expires_after(
+        std::chrono::milliseconds(static_cast<std::int64_t>(1e3 * server_.config().idle_timeout_s)));
     idle_.async_wait([weak = weak_from_this()](const boost::system::error_code& ec) {
       auto self = weak.lock();
       if (ec || !self || self->watching_) return;
@@ -151,33 +155,37 @@ class Session : public SessionBase {
 
  private:
   void read_next() {
-    asio::async_read_until(socket_, in_, '\n', [self = std::static_pointer_cast<Session>(shared_from_this())](
-                                                  const boost::system::error_code& ec, std::size_t n) {
-      if (self->closed_) return;
-      if (ec == asio::error::not_found) {
-        self->send(proto::error_reply({"line_too_long",
-                                       "request line longer than " +
-                                           std::to_string(self->server_.config().max_line_bytes) + " bytes; closing",
-                                       nullptr}));
-        self->closing_after_write_ = true;
-        return;
-      }
-      if (ec) {
-        self->close();
-        return;
-      }
-      std::string line(asio::buffers_begin(self->in_.data()), asio::buffers_begin(self->in_.data()) + static_cast<std::ptrdiff_t>(n) - 1);
-      self->in_.consume(n);
-      self->touch();
-      self->server_.handle(self, line);
-      if (!self->closing_after_write_) self->read_next();
-    });
+    asio::async_read_until(
+        socket_, in_, '\n',
+        [self = std::static_pointer_cast<Session>(shared_from_this())](const boost::system::error_code& ec,
+                                                                       std::size_t n) {
+          if (self->closed_) return;
+          if (ec == asio::error::not_found) {
+            self->send(proto::error_reply({"line_too_long",
+                                           "request line longer than " +
+                                               std::to_string(self->server_.config().max_line_bytes) +
+                                               " bytes; closing",
+                                           nullptr}));
+            self->closing_after_write_ = true;
+            return;
+          }
+          if (ec) {
+            self->close();
+            return;
+          }
+          std::string line(asio::buffers_begin(self->in_.data()),
+                           asio::buffers_begin(self->in_.data()) + static_cast<std::ptrdiff_t>(n) - 1);
+          self->in_.consume(n);
+          self->touch();
+          self->server_.handle(self, line);
+          if (!self->closing_after_write_) self->read_next();
+        });
   }
 
   void write_next() override {
     asio::async_write(socket_, asio::buffer(out_.front()),
-                      [self = std::static_pointer_cast<Session>(shared_from_this())](const boost::system::error_code& ec,
-                                                                                      std::size_t) {
+                      [self = std::static_pointer_cast<Session>(shared_from_this())](
+                          const boost::system::error_code& ec, std::size_t) {
                         if (self->closed_) return;
                         if (ec) {
                           self->close();
@@ -208,7 +216,8 @@ json matrix_json(const Pose& T) {
 
 std::pair<std::string, int> split_host_port(const std::string& text) {
   const auto colon = text.rfind(':');
-  if (colon == std::string::npos) throw std::runtime_error("listen address '" + text + "' needs a port (HOST:PORT)");
+  if (colon == std::string::npos)
+    throw std::runtime_error("listen address '" + text + "' needs a port (HOST:PORT)");
   std::string host = text.substr(0, colon);
   if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
   int port = 0;
@@ -223,8 +232,13 @@ std::pair<std::string, int> split_host_port(const std::string& text) {
 
 }  // namespace
 
-Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal, std::string version)
-    : io_(io), config_(config), pipeline_(pipeline), journal_(journal), version_(std::move(version)),
+Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal,
+               std::string version)
+    : io_(io),
+      config_(config),
+      pipeline_(pipeline),
+      journal_(journal),
+      version_(std::move(version)),
       started_ns_(monotonic_ns()) {
   for (const std::string& a : config_.allow) allow_.push_back(parse_cidr(a));
 }
@@ -270,22 +284,24 @@ void Server::listen() {
 
 template <typename Protocol>
 void Server::accept(std::shared_ptr<typename Protocol::acceptor> acceptor, bool trusted) {
-  acceptor->async_accept([this, acceptor, trusted](const boost::system::error_code& ec, typename Protocol::socket socket) {
-    if (stopped_) return;
-    if (!ec) {
-      admit(std::make_shared<Session<Protocol>>(*this, std::move(socket), trusted));
-    } else if (ec != asio::error::operation_aborted) {
-      log::warning(std::string("accept failed: ") + ec.message());
-    }
-    if (acceptor->is_open()) accept<Protocol>(acceptor, trusted);
-  });
+  acceptor->async_accept(
+      [this, acceptor, trusted](const boost::system::error_code& ec, typename Protocol::socket socket) {
+        if (stopped_) return;
+        if (!ec) {
+          admit(std::make_shared<Session<Protocol>>(*this, std::move(socket), trusted));
+        } else if (ec != asio::error::operation_aborted) {
+          log::warning(std::string("accept failed: ") + ec.message());
+        }
+        if (acceptor->is_open()) accept<Protocol>(acceptor, trusted);
+      });
 }
 
 void Server::admit(const std::shared_ptr<SessionBase>& session) {
   sessions_.insert(session);
   session->start();
   if (static_cast<int>(sessions_.size()) > config_.max_clients) {
-    session->send(proto::error_reply({"busy", "too many clients (" + std::to_string(config_.max_clients) + "); try later", nullptr}));
+    session->send(proto::error_reply(
+        {"busy", "too many clients (" + std::to_string(config_.max_clients) + "); try later", nullptr}));
     // Give the line a moment to leave, then close.
     auto timer = std::make_shared<asio::steady_timer>(io_, std::chrono::milliseconds(50));
     timer->async_wait([session, timer](const boost::system::error_code&) { session->close(); });
@@ -319,11 +335,11 @@ bool Server::allowed(const SessionBase& session) const {
 json Server::pose_fields() const {
   const Latest l = pipeline_.latest();
   const PipelineStats st = pipeline_.stats();
-  const bool no_camera = !l.has_frame || (st.last_frame_age_s > config_.stall_timeout_s && !st.source_ended);
+
   const Eigen::Quaterniond q(l.T_scanner.linear());
   const Eigen::Vector3d p = l.T_scanner.translation();
   json j = {{"frame", l.frame},
-            {"state", no_camera && !l.has_frame ? "no_camera" : to_string(l.state)},
+            {"state", public_state(l, st, config_.stall_timeout_s)},
             {"epoch", l.epoch},
             {"t_source", seconds(l.t_source_ns)},
             {"t_monotonic", seconds(l.t_monotonic_ns)},
@@ -337,28 +353,45 @@ json Server::pose_fields() const {
             {"tracked", l.tracked},
             {"inliers", l.inliers},
             {"quality", l.quality}};
-  if (no_camera && l.has_frame) j["state"] = "no_camera";
   return j;
 }
 
 json Server::health_fields() const {
   const PipelineStats st = pipeline_.stats();
   const Latest l = pipeline_.latest();
-  json camera = {{"device", pipeline_.source_description()},
-                 {"serial", nullptr},
-                 {"fps", st.capture_fps},
-                 {"dropped", st.frames_dropped},
-                 {"last_frame_age_ms", st.last_frame_age_s < 0 ? -1.0 : 1e3 * st.last_frame_age_s}};
-  json left = camera, right = camera;
-  left["name"] = "left";
-  right["name"] = "right";
-  return {{"cameras", {left, right}},
+  const double age_ms = st.last_frame_age_s < 0 ? -1.0 : 1e3 * st.last_frame_age_s;
+  json cameras = json::array();
+  for (const CameraStatus& c : st.cameras) {
+    cameras.push_back({{"name", c.name},
+                       {"serial", c.identity},
+                       {"state", to_string(c.state)},
+                       {"device", c.device.empty() ? json(nullptr) : json(c.device)},
+                       {"format", c.format},
+                       {"fps", c.state == CameraState::streaming ? st.capture_fps : 0.0},
+                       {"frames", c.frames},
+                       {"dropped", c.dropped},
+                       {"opened", c.opens},
+                       {"last_error", c.last_error},
+                       {"last_frame_age_ms", age_ms}});
+  }
+  if (cameras.empty()) {  // a replay: one account for both
+    for (const char* name : {"left", "right"}) {
+      cameras.push_back({{"name", name},
+                         {"device", pipeline_.source_description()},
+                         {"serial", nullptr},
+                         {"fps", st.capture_fps},
+                         {"dropped", st.frames_dropped},
+                         {"last_frame_age_ms", age_ms}});
+    }
+  }
+  return {{"cameras", cameras},
           {"sync_skew_ms", st.skew_ms},
-          {"pipeline", {{"fps", st.pipeline_fps},
-                        {"latency_ms", {{"p50", st.latency_p50_ms}, {"p99", st.latency_p99_ms}}},
-                        {"frames_captured", st.frames_captured},
-                        {"frames_processed", st.frames_processed},
-                        {"source_ended", st.source_ended}}},
+          {"pipeline",
+           {{"fps", st.pipeline_fps},
+            {"latency_ms", {{"p50", st.latency_p50_ms}, {"p99", st.latency_p99_ms}}},
+            {"frames_captured", st.frames_captured},
+            {"frames_processed", st.frames_processed},
+            {"source_ended", st.source_ended}}},
           {"features", l.features},
           {"state", pose_fields()["state"]},
           {"uptime_s", 1e-9 * static_cast<double>(monotonic_ns() - started_ns_)},
@@ -393,9 +426,13 @@ json Server::view_fields(const json& id) const {
   if (jpeg.size() * 4 / 3 + 4 > config_.view_max_bytes) {
     return proto::error_reply({"too_large", "the image does not fit view_max_bytes", id});
   }
-  return proto::ok_reply("view", id, {{"frame", l.frame}, {"width", canvas.cols}, {"height", canvas.rows},
-                                      {"features", l.feature_views.size()}, {"format", "jpeg"},
-                                      {"data", proto::base64_encode(jpeg)}});
+  return proto::ok_reply("view", id,
+                         {{"frame", l.frame},
+                          {"width", canvas.cols},
+                          {"height", canvas.rows},
+                          {"features", l.feature_views.size()},
+                          {"format", "jpeg"},
+                          {"data", proto::base64_encode(jpeg)}});
 }
 
 void Server::handle(const std::shared_ptr<SessionBase>& session, const std::string& line) {
@@ -407,8 +444,9 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
   const proto::Request& r = std::get<proto::Request>(parsed);
   if (proto::is_control(r.command)) {
     if (!allowed(*session)) {
-      session->send(proto::error_reply({"forbidden", std::string(proto::to_string(r.command)) + " is not allowed from " +
-                                                         session->peer() + " (see 'allow' in the config)",
+      session->send(proto::error_reply({"forbidden",
+                                        std::string(proto::to_string(r.command)) + " is not allowed from " +
+                                            session->peer() + " (see 'allow' in the config)",
                                         r.id}));
       return;
     }
@@ -432,12 +470,15 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       session->send(proto::ok_reply("health", r.id, health_fields()));
       break;
     case proto::Command::version:
-      session->send(proto::ok_reply("version", r.id, {{"release", version_},
-                                                      {"protocol", {{"major", proto::kProtocolMajor}, {"minor", proto::kProtocolMinor}}}}));
+      session->send(proto::ok_reply(
+          "version", r.id,
+          {{"release", version_},
+           {"protocol", {{"major", proto::kProtocolMajor}, {"minor", proto::kProtocolMinor}}}}));
       break;
     case proto::Command::help: {
       json commands = json::array();
-      for (const auto& [name, text] : proto::command_help()) commands.push_back({{"cmd", name}, {"help", text}});
+      for (const auto& [name, text] : proto::command_help())
+        commands.push_back({{"cmd", name}, {"help", text}});
       session->send(proto::ok_reply("help", r.id, {{"commands", commands}}));
       break;
     }
@@ -451,21 +492,26 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       if (more) list.resize(static_cast<std::size_t>(r.limit));
       const std::int64_t last = list.empty() ? r.since.value_or(0) : list.back().seq;
       if (r.format == "text") {
-        session->send(proto::ok_reply("snapshots", r.id, {{"format", "text"}, {"units", config_.snapshot_units},
-                                                          {"more", more}, {"last_seq", last},
-                                                          {"text", scanner_pose_text(list, config_.snapshot_units == "mm")}}));
+        session->send(proto::ok_reply("snapshots", r.id,
+                                      {{"format", "text"},
+                                       {"units", config_.snapshot_units},
+                                       {"more", more},
+                                       {"last_seq", last},
+                                       {"text", scanner_pose_text(list, config_.snapshot_units == "mm")}}));
       } else {
         json items = json::array();
         for (const Snapshot& s : list) items.push_back(json(to_json(s)));
-        session->send(proto::ok_reply("snapshots", r.id, {{"more", more}, {"last_seq", last}, {"snapshots", items}}));
+        session->send(
+            proto::ok_reply("snapshots", r.id, {{"more", more}, {"last_seq", last}, {"snapshots", items}}));
       }
       break;
     }
     case proto::Command::snapshot: {
       const Latest l = pipeline_.latest();
       if (l.state != PublicState::tracking) {
-        session->send(proto::error_reply({"not_tracking", std::string("the odometer is ") + to_string(l.state) +
-                                                              "; no pose to store", r.id}));
+        session->send(proto::error_reply(
+            {"not_tracking", std::string("the odometer is ") + to_string(l.state) + "; no pose to store",
+             r.id}));
         break;
       }
       Snapshot s;

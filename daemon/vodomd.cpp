@@ -4,10 +4,10 @@
 // STOPPING) and stops cleanly on SIGTERM.
 #include <systemd/sd-daemon.h>
 
-#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
 #include <boost/asio.hpp>
 #include <boost/program_options.hpp>
 #include <iostream>
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
 
 #include "core/calibration.h"
 #include "daemon/config.h"
@@ -16,6 +16,7 @@
 #include "daemon/pipeline.h"
 #include "daemon/server.h"
 #include "drivers/source_spec.h"
+#include "drivers/stereo_cameras.h"
 
 #ifndef VODOM_VERSION
 #define VODOM_VERSION "unknown"
@@ -27,9 +28,35 @@ namespace asio = boost::asio;
 namespace vodom {
 namespace {
 
+std::unique_ptr<FrameSource> open_cameras(const Config& config) {
+  StereoCameraOptions o;
+  o.calibration = load_stereo_calibration(config.calibration);
+  const auto size = parse_image_size(config.camera_size);
+  if (!size) throw ConfigError("key 'camera_size': expected WIDTHxHEIGHT, got '" + config.camera_size + "'");
+  CameraSettings settings;
+  settings.size = *size;
+  settings.fps = config.camera_fps;
+  if (config.exposure_us > 0) settings.exposure_us = config.exposure_us;
+  if (config.gain >= 0) settings.gain = config.gain;
+  settings.flip = config.flip;
+  auto selector = [](const std::string& key, const std::string& text) {
+    try {
+      return parse_camera_selector(text);
+    } catch (const std::invalid_argument& e) {
+      throw ConfigError("key '" + key + "': " + e.what());
+    }
+  };
+  o.left = {"left", selector("left_camera", config.left_camera), settings};
+  o.right = {"right", selector("right_camera", config.right_camera), settings};
+  o.tolerance_ns = static_cast<std::int64_t>(config.pairing_tolerance_ms * 1e6);
+  return StereoCameraSource::open(std::move(o));
+}
+
 std::unique_ptr<FrameSource> open_source(const Config& config) {
+  if (config.source == "v4l2") return open_cameras(config);
   const auto size = parse_image_size(config.synthetic_size);
-  if (!size) throw ConfigError("key 'synthetic_size': expected WIDTHxHEIGHT, got '" + config.synthetic_size + "'");
+  if (!size)
+    throw ConfigError("key 'synthetic_size': expected WIDTHxHEIGHT, got '" + config.synthetic_size + "'");
   return open_source_spec(config.source, *size);
 }
 
@@ -40,16 +67,15 @@ int run(int argc, char** argv) {
   bool loop = false, realtime = false, print_config = false;
   std::vector<std::string> sets;
   po::options_description o("vodomd options");
-  o.add_options()("help,h", "this help")
-      ("config", po::value(&config_path), "config file (key = value)")
-      ("source", po::value(&source), "v4l2 | sequence folder | synthetic:SCENARIO")
-      ("listen", po::value(&listen), "TCP address(es), HOST:PORT[,HOST:PORT]")
-      ("unix-socket", po::value(&unix_socket), "Unix socket path ('' for none)")
-      ("state-dir", po::value(&state_dir), "where snapshots are kept")
-      ("loop", po::bool_switch(&loop), "replays start over at their end")
-      ("realtime", po::bool_switch(&realtime), "replays are paced at their own frame rate")
-      ("set", po::value(&sets)->composing(), "KEY=VALUE: any config key")
-      ("print-config", po::bool_switch(&print_config), "print the documented config keys and exit");
+  o.add_options()("help,h", "this help")("config", po::value(&config_path), "config file (key = value)")(
+      "source", po::value(&source), "v4l2 | sequence folder | synthetic:SCENARIO")(
+      "listen", po::value(&listen), "TCP address(es), HOST:PORT[,HOST:PORT]")(
+      "unix-socket", po::value(&unix_socket), "Unix socket path ('' for none)")(
+      "state-dir", po::value(&state_dir), "where snapshots are kept")("loop", po::bool_switch(&loop),
+                                                                      "replays start over at their end")(
+      "realtime", po::bool_switch(&realtime), "replays are paced at their own frame rate")(
+      "set", po::value(&sets)->composing(), "KEY=VALUE: any config key")(
+      "print-config", po::bool_switch(&print_config), "print the documented config keys and exit");
   po::variables_map vm;
   try {
     po::store(po::parse_command_line(argc, argv, o), vm);
@@ -59,7 +85,8 @@ int run(int argc, char** argv) {
     return 2;
   }
   if (vm.count("help")) {
-    std::cout << "vodomd --config FILE | [--source SPEC] [--listen ADDR:PORT] [--state-dir DIR]\n" << o << "\n";
+    std::cout << "vodomd --config FILE | [--source SPEC] [--listen ADDR:PORT] [--state-dir DIR]\n"
+              << o << "\n";
     return 0;
   }
   if (print_config) {
@@ -99,7 +126,7 @@ int run(int argc, char** argv) {
     PipelineOptions options;
     options.loop = config.loop;
     options.realtime = config.realtime;
-    options.live = false;
+    options.live = src->live();
     Pipeline pipeline(std::move(src), params, alignment, options, journal.last_epoch() + 1);
 
     asio::io_context io;
@@ -129,9 +156,10 @@ int run(int argc, char** argv) {
       const PipelineStats st = pipeline.stats();
       std::string status;
       if (!healthy) {
-        status = capture_idle >= config.stall_timeout_s ? "stalled: no progress from the source for " +
-                                                              std::to_string(static_cast<int>(capture_idle)) + " s"
-                                                        : "stalled: the odometry worker is stuck";
+        status = capture_idle >= config.stall_timeout_s
+                     ? "stalled: no progress from the source for " +
+                           std::to_string(static_cast<int>(capture_idle)) + " s"
+                     : "stalled: the odometry worker is stuck";
       } else if (st.source_ended) {
         status = "idle: the source has ended";
       } else {

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <stdexcept>
 
 namespace vodom {
 
@@ -35,6 +36,42 @@ std::string CameraSelector::describe() const {
   if (!by_id.empty()) return by_id;
   std::string s = "serial " + serial;
   if (vendor && product) s += " (" + usb_id_text(*vendor, *product) + ")";
+  return s;
+}
+
+CameraSelector parse_camera_selector(const std::string& text) {
+  CameraSelector s;
+  if (text.empty())
+    throw std::invalid_argument("no camera named (a serial, VID:PID:SERIAL or a /dev/v4l/by-id path)");
+  if (text.front() == '/') {
+    s.by_id = text;
+    return s;
+  }
+  const auto first = text.find(':');
+  if (first == std::string::npos) {
+    s.serial = text;
+    return s;
+  }
+  const auto second = text.find(':', first + 1);
+  auto hex = [&](const std::string& part) {
+    std::size_t used = 0;
+    unsigned long v = 0;
+    try {
+      v = std::stoul(part, &used, 16);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (part.empty() || used != part.size() || v > 0xffff) {
+      throw std::invalid_argument("'" + text + "': expected VID:PID:SERIAL with hexadecimal ids");
+    }
+    return static_cast<std::uint16_t>(v);
+  };
+  if (second == std::string::npos || second + 1 >= text.size()) {
+    throw std::invalid_argument("'" + text + "': expected VID:PID:SERIAL with hexadecimal ids");
+  }
+  s.vendor = hex(text.substr(0, first));
+  s.product = hex(text.substr(first + 1, second - first - 1));
+  s.serial = text.substr(second + 1);
   return s;
 }
 

@@ -39,6 +39,10 @@ class CameraDirectory {
   virtual bool wait_for_change(int timeout_ms) = 0;
 };
 
+// "SERIAL", "VID:PID:SERIAL" (hex ids) or a path ("/dev/v4l/by-id/..."); throws
+// std::invalid_argument on an empty or malformed text.
+CameraSelector parse_camera_selector(const std::string& text);
+
 // The video node `selector` names now, if its camera is connected.
 std::optional<std::string> resolve(CameraDirectory& directory, const CameraSelector& selector);
 

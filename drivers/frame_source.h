@@ -2,6 +2,7 @@
 // recorded sequences and the synthetic renderer all implement it.
 #pragma once
 
+#include <cstdint>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -17,6 +18,21 @@ namespace vodom {
 class SourceError : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
+};
+
+enum class CameraState { absent, streaming, gone };
+const char* to_string(CameraState state);
+
+// One camera of a live source, for health.
+struct CameraStatus {
+  std::string name;      // "left" / "right"
+  std::string identity;  // how the configuration names it (serial, by-id path)
+  CameraState state = CameraState::absent;
+  std::string device;  // the video node while streaming
+  std::string format;  // e.g. "GREY 1280x1024 @ 60 fps"
+  std::int64_t frames = 0, dropped = 0;
+  int opens = 0;
+  std::string last_error;
 };
 
 class FrameSource {
@@ -38,9 +54,10 @@ class FrameSource {
   virtual std::optional<Trajectory> groundtruth() const { return std::nullopt; }
   // A live source (cameras) never ends: an empty next() means "no frame now".
   virtual bool live() const { return false; }
-  // Whether every camera is delivering; a one-line account for health.
+  // Whether every camera is delivering, and each camera's account (empty for
+  // sources without cameras).
   virtual bool cameras_ok() const { return true; }
-  virtual std::string camera_summary() const { return {}; }
+  virtual std::vector<CameraStatus> camera_status() const { return {}; }
 
   // What the source skipped or noticed since the last call (frames without a
   // partner, unreadable files), one sentence each.

@@ -110,7 +110,14 @@ std::vector<CameraStatus> StereoCameraSource::status() const {
   return out;
 }
 
-std::string StereoCameraSource::camera_summary() const {
+std::unique_ptr<StereoCameraSource> StereoCameraSource::open(StereoCameraOptions options) {
+  auto directory = usb_camera_directory();
+  auto source = std::make_unique<StereoCameraSource>(std::move(options), system_io(), *directory);
+  source->owned_directory_ = std::move(directory);
+  return source;
+}
+
+std::string StereoCameraSource::summary() const {
   std::ostringstream out;
   for (const CameraStatus& s : status()) {
     out << s.name << " " << to_string(s.state) << (s.device.empty() ? "" : " " + s.device) << " (" << s.frames

@@ -39,20 +39,6 @@ struct StereoCameraOptions {
   int backoff_max_ms = 5000;
 };
 
-enum class CameraState { absent, streaming, gone };
-const char* to_string(CameraState state);
-
-struct CameraStatus {
-  std::string name;
-  std::string identity;  // the selector
-  CameraState state = CameraState::absent;
-  std::string device;  // the video node while streaming
-  std::string format;  // e.g. "GREY 1280x1024 @ 60 fps"
-  std::int64_t frames = 0, dropped = 0;
-  int opens = 0;
-  std::string last_error;
-};
-
 class StereoCameraSource final : public FrameSource {
  public:
   using Clock = std::function<std::int64_t()>;  // monotonic nanoseconds
@@ -60,6 +46,8 @@ class StereoCameraSource final : public FrameSource {
   // Opens what is connected. Throws CameraConfigError when a connected
   // camera cannot do its settings (naming what it offers).
   StereoCameraSource(StereoCameraOptions options, SysIo& io, CameraDirectory& directory, Clock clock = {});
+  // The real cameras: system calls and the libusb directory, owned.
+  static std::unique_ptr<StereoCameraSource> open(StereoCameraOptions options);
   ~StereoCameraSource() override;
 
   // Waits up to a few frame periods for a pair; empty when none came (a
@@ -67,7 +55,9 @@ class StereoCameraSource final : public FrameSource {
   std::optional<StereoFrame> next() override;
   bool live() const override { return true; }
   bool cameras_ok() const override;
-  std::string camera_summary() const override;
+  std::vector<CameraStatus> camera_status() const override { return status(); }
+  // One line for logs and the hardware check.
+  std::string summary() const;
 
   const StereoCalibration& calibration() const override { return options_.calibration; }
   std::string describe() const override;
@@ -91,6 +81,7 @@ class StereoCameraSource final : public FrameSource {
   void lose(Slot& slot, const std::string& why);
   void poll_cameras(int timeout_ms, std::vector<StereoPair>& out);
 
+  std::unique_ptr<CameraDirectory> owned_directory_;  // open(): declared first, destroyed last
   StereoCameraOptions options_;
   SysIo& io_;
   CameraDirectory& directory_;

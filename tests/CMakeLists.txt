@@ -35,7 +35,8 @@ vodom_test(test_cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp cli/test_al
 add_dependencies(test_cli vodom)
 target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)
 
-vodom_test(test_daemon daemon/daemon_harness.cpp daemon/test_vodomd.cpp daemon/test_journal.cpp daemon/test_packaging.cpp)
+vodom_test(test_daemon daemon/daemon_harness.cpp daemon/test_vodomd.cpp daemon/test_journal.cpp daemon/test_packaging.cpp
+  daemon/test_camera_pipeline.cpp)
 target_compile_definitions(test_daemon PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_dependencies(test_daemon vodomd)
 target_link_libraries(test_daemon PRIVATE vodom_daemon nlohmann_json::nlohmann_json)

@@ -99,7 +99,7 @@ int FakeV4l2::close(int fd) {
 }
 
 void FakeV4l2::fill(Device& d, std::size_t index, std::uint32_t& used) {
-  const cv::Mat p = pattern(d.size, d.sequence);
+  const cv::Mat p = d.spec.image ? d.spec.image(d.sequence) : pattern(d.size, d.sequence);
   std::vector<unsigned char>& b = d.buffers[index];
   const int w = d.size.width, h = d.size.height;
   switch (d.fourcc) {

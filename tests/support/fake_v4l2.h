@@ -6,6 +6,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -32,6 +33,8 @@ struct FakeCameraSpec {
   std::int64_t phase_ns = 0;  // time stamp offset of this camera's frames
   // Sequence numbers skipped after these frames (drops in the driver).
   std::set<std::int64_t> drop_after;
+  // The 8-bit image of frame `sequence` (GREY only); the test pattern when unset.
+  std::function<cv::Mat(std::int64_t)> image;
 };
 
 class FakeV4l2 final : public SysIo, public CameraDirectory {
