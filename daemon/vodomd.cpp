@@ -4,10 +4,11 @@
 // STOPPING) and stops cleanly on SIGTERM.
 #include <systemd/sd-daemon.h>
 
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
+
 #include <boost/asio.hpp>
 #include <boost/program_options.hpp>
 #include <iostream>
-#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
 
 #include "core/calibration.h"
 #include "daemon/config.h"
