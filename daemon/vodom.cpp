@@ -4,31 +4,32 @@
 
 #include <boost/program_options.hpp>
 #include <chrono>
+#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <functional>
 #include <iostream>
 #include <map>
 #include <memory>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <string>
 #include <vector>
 
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-
 #include "core/calibrate.h"
 #include "core/geometry_fit.h"
-#include "core/pointcloud.h"
-#include "core/precision.h"
 #include "core/image.h"
 #include "core/metrics.h"
 #include "core/odometer.h"
+#include "core/pointcloud.h"
+#include "core/precision.h"
 #include "core/trajectory.h"
 #include "daemon/bench.h"
 #include "daemon/client.h"
 #include "daemon/report.h"
 #include "drivers/recorded.h"
 #include "drivers/source_spec.h"
+#include "drivers/stereo_cameras.h"
 #include "drivers/synthetic.h"
 
 namespace po = boost::program_options;
@@ -74,16 +75,16 @@ int cmd_synth(const std::vector<std::string>& args) {
   double baseline = 0.12, noise = 1.0, hfov = 79.0;
   bool no_distortion = false;
   po::options_description o("vodom synth options");
-  o.add_options()("help,h", "this help")
-      ("scenario", po::value(&scenario)->required(), "line, turntable, promenade, static, stations, textureless")
-      ("out", po::value(&out)->required(), "output folder (a vodom sequence)")
-      ("size", po::value(&size), "image size WxH (default 1280x1024)")
-      ("frames", po::value(&frames), "number of frames (default: the scenario's)")
-      ("seed", po::value(&seed), "random seed for noise and exposure (default 1)")
-      ("baseline", po::value(&baseline), "stereo baseline in metres (default 0.12)")
-      ("hfov", po::value(&hfov), "horizontal field of view in degrees (default 79)")
-      ("noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1)")
-      ("no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
+  o.add_options()("help,h", "this help")("scenario", po::value(&scenario)->required(),
+                                         "line, turntable, promenade, static, stations, textureless")(
+      "out", po::value(&out)->required(), "output folder (a vodom sequence)")(
+      "size", po::value(&size), "image size WxH (default 1280x1024)")(
+      "frames", po::value(&frames), "number of frames (default: the scenario's)")(
+      "seed", po::value(&seed), "random seed for noise and exposure (default 1)")(
+      "baseline", po::value(&baseline), "stereo baseline in metres (default 0.12)")(
+      "hfov", po::value(&hfov), "horizontal field of view in degrees (default 79)")(
+      "noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1)")(
+      "no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
   parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
   synth::SynthOptions options;
   options.scenario = scenario;
@@ -140,16 +141,17 @@ int cmd_run(const std::vector<std::string>& args) {
   int max_frames = 0;
   bool quiet = false, no_eval = false;
   po::options_description o("vodom run options");
-  o.add_options()("help,h", "this help")
-      ("sequence", po::value(&sequence)->required(), "sequence folder (vodom, KITTI, EuRoC) or synthetic:SCENARIO")
-      ("profile", po::value(&profile), "odometer profile: default (the keyframe method) or seed (the thesis)")
-      ("trajectory", po::value(&trajectory_out), "write the trajectory here")
-      ("format", po::value(&format), "trajectory format: tum (default) or kitti")
-      ("groundtruth-out", po::value(&gt_out), "also write the sequence's ground truth (left rectified camera)")
-      ("max-frames", po::value(&max_frames), "stop after this many frames")
-      ("size", po::value(&size), "image size for synthetic:SCENARIO (default 640x512)")
-      ("no-eval", po::bool_switch(&no_eval), "do not print the accuracy against ground truth")
-      ("quiet,q", po::bool_switch(&quiet), "no progress display");
+  o.add_options()("help,h", "this help")("sequence", po::value(&sequence)->required(),
+                                         "sequence folder (vodom, KITTI, EuRoC) or synthetic:SCENARIO")(
+      "profile", po::value(&profile), "odometer profile: default (the keyframe method) or seed (the thesis)")(
+      "trajectory", po::value(&trajectory_out), "write the trajectory here")(
+      "format", po::value(&format), "trajectory format: tum (default) or kitti")(
+      "groundtruth-out", po::value(&gt_out),
+      "also write the sequence's ground truth (left rectified camera)")("max-frames", po::value(&max_frames),
+                                                                        "stop after this many frames")(
+      "size", po::value(&size), "image size for synthetic:SCENARIO (default 640x512)")(
+      "no-eval", po::bool_switch(&no_eval), "do not print the accuracy against ground truth")(
+      "quiet,q", po::bool_switch(&quiet), "no progress display");
   parse(args, o, "vodom run --sequence DIR [--profile seed|default] [--trajectory OUT] [--format tum|kitti]");
   TrajectoryFormat fmt;
   Params params;
@@ -215,18 +217,19 @@ int cmd_eval(const std::vector<std::string>& args) {
   double max_gap_ms = 20.0;
   bool json = false;
   po::options_description o("vodom eval options");
-  o.add_options()("help,h", "this help")
-      ("groundtruth", po::value(&gt_path), "ground truth trajectory file")
-      ("sequence", po::value(&sequence), "take the ground truth from this sequence instead")
-      ("trajectory", po::value(&trajectory_path)->required(), "estimated trajectory file")
-      ("format", po::value(&format), "format of the files: tum (default) or kitti")
-      ("groundtruth-format", po::value(&gt_format), "format of the ground truth file if it differs")
-      ("lengths", po::value(&lengths_text), "segment lengths in metres, e.g. 1,2,4 (default: by path length)")
-      ("max-gap-ms", po::value(&max_gap_ms), "largest time gap for ground truth interpolation (default 20)")
-      ("json", po::bool_switch(&json), "print one JSON object")
-      ("plot", po::value(&plot), "write a PNG of both trajectories");
-  parse(args, o, "vodom eval --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]");
-  if (gt_path.empty() == sequence.empty()) throw UsageError("give exactly one of --groundtruth and --sequence");
+  o.add_options()("help,h", "this help")("groundtruth", po::value(&gt_path), "ground truth trajectory file")(
+      "sequence", po::value(&sequence), "take the ground truth from this sequence instead")(
+      "trajectory", po::value(&trajectory_path)->required(), "estimated trajectory file")(
+      "format", po::value(&format), "format of the files: tum (default) or kitti")(
+      "groundtruth-format", po::value(&gt_format), "format of the ground truth file if it differs")(
+      "lengths", po::value(&lengths_text), "segment lengths in metres, e.g. 1,2,4 (default: by path length)")(
+      "max-gap-ms", po::value(&max_gap_ms), "largest time gap for ground truth interpolation (default 20)")(
+      "json", po::bool_switch(&json), "print one JSON object")("plot", po::value(&plot),
+                                                               "write a PNG of both trajectories");
+  parse(args, o,
+        "vodom eval --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]");
+  if (gt_path.empty() == sequence.empty())
+    throw UsageError("give exactly one of --groundtruth and --sequence");
   TrajectoryFormat fmt, gt_fmt;
   try {
     fmt = parse_trajectory_format(format);
@@ -262,7 +265,8 @@ int cmd_eval(const std::vector<std::string>& args) {
     print_evaluation(std::cout, ev);
   }
   if (!plot.empty()) {
-    plot_trajectories(plot, a.groundtruth, a.estimate, std::filesystem::path(trajectory_path).filename().string());
+    plot_trajectories(plot, a.groundtruth, a.estimate,
+                      std::filesystem::path(trajectory_path).filename().string());
     if (!json) std::printf("plot written to %s\n", plot.c_str());
   }
   return 0;
@@ -280,8 +284,8 @@ std::vector<std::pair<std::string, std::string>> chessboard_pairs(const std::str
       const std::string stem = e.path().stem().string();
       std::string ext = e.path().extension().string();
       for (auto& ch : ext) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
-      if (ext != ".png" && ext != ".jpg" && ext != ".jpeg" && ext != ".pgm" && ext != ".bmp" && ext != ".tif" &&
-          ext != ".tiff") {
+      if (ext != ".png" && ext != ".jpg" && ext != ".jpeg" && ext != ".pgm" && ext != ".bmp" &&
+          ext != ".tif" && ext != ".tiff") {
         continue;
       }
       if (stem.rfind(prefix, 0) == 0) out[stem.substr(prefix.size())] = e.path().string();
@@ -290,7 +294,8 @@ std::vector<std::pair<std::string, std::string>> chessboard_pairs(const std::str
   };
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw SourceError(dir + ": folder not found");
-  const bool sub = fs::is_directory(fs::path(dir) / "left", ec) && fs::is_directory(fs::path(dir) / "right", ec);
+  const bool sub =
+      fs::is_directory(fs::path(dir) / "left", ec) && fs::is_directory(fs::path(dir) / "right", ec);
   const auto left = sub ? images(fs::path(dir) / "left", "") : images(dir, "left");
   const auto right = sub ? images(fs::path(dir) / "right", "") : images(dir, "right");
   std::vector<std::pair<std::string, std::string>> pairs;
@@ -303,7 +308,8 @@ std::vector<std::pair<std::string, std::string>> chessboard_pairs(const std::str
     }
   }
   if (pairs.empty()) {
-    throw SourceError(dir + ": no image pairs (expected left/ and right/ with matching names, or leftNN / rightNN files)");
+    throw SourceError(
+        dir + ": no image pairs (expected left/ and right/ with matching names, or leftNN / rightNN files)");
   }
   return pairs;
 }
@@ -322,8 +328,9 @@ void write_rectified_preview(const std::string& path, const StereoCalibration& c
 
 // Live capture for calibration: a pair is taken when the board has been seen
 // still by both cameras for a few frames and differs from every pair taken.
-std::vector<ChessboardView> capture_views(FrameSource& source, cv::Size inner, int wanted, const std::string& save_dir,
-                                          cv::Size& size, std::vector<std::pair<cv::Mat, cv::Mat>>& images) {
+std::vector<ChessboardView> capture_views(FrameSource& source, cv::Size inner, int wanted,
+                                          const std::string& save_dir, cv::Size& size,
+                                          std::vector<std::pair<cv::Mat, cv::Mat>>& images) {
   std::vector<ChessboardView> views;
   std::vector<cv::Point2f> previous;
   int still = 0;
@@ -377,8 +384,9 @@ std::vector<ChessboardView> capture_views(FrameSource& source, cv::Size inner, i
       cv::imwrite(save_dir + name, frame->right);
     }
     std::printf("view %2zu taken at frame %lld: coverage %d of %d image cells%s\n", views.size(),
-                static_cast<long long>(frame->index), static_cast<int>(std::count(covered.begin(), covered.end(), true)),
-                kCells * kCells, views.size() < 8 ? " (keep moving the board: tilt it, reach the corners)" : "");
+                static_cast<long long>(frame->index),
+                static_cast<int>(std::count(covered.begin(), covered.end(), true)), kCells * kCells,
+                views.size() < 8 ? " (keep moving the board: tilt it, reach the corners)" : "");
     std::fflush(stdout);
     still = 0;
   }
@@ -390,18 +398,20 @@ int cmd_calibrate(const std::vector<std::string>& args) {
   double square_mm = 0;
   int wanted = 15;
   po::options_description o("vodom calibrate options");
-  o.add_options()("help,h", "this help")
-      ("images", po::value(&images), "folder of chessboard pairs (left/ right/, or leftNN/rightNN files)")
-      ("source", po::value(&source_spec), "capture live from a source (v4l2, a sequence, synthetic:chessboard)")
-      ("views", po::value(&wanted), "live: pairs to take (default 15)")
-      ("save", po::value(&save_dir), "live: also save the pairs taken into this folder")
-      ("size", po::value(&size_text), "image size for synthetic:SCENARIO (default 640x512)")
-      ("board", po::value(&board), "inner corners, columns x rows (default 9x6)")
-      ("square", po::value(&square_mm)->required(), "side of one square in millimetres")
-      ("out", po::value(&out)->required(), "stereoCalibration.yml to write")
-      ("units", po::value(&units), "lengths in the file: mm (default, as the thesis) or m")
-      ("preview", po::value(&preview), "write a PNG of a rectified pair with row lines");
-  parse(args, o, "vodom calibrate (--images DIR | --source SPEC) --board 9x6 --square MM --out stereoCalibration.yml");
+  o.add_options()("help,h", "this help")(
+      "images", po::value(&images), "folder of chessboard pairs (left/ right/, or leftNN/rightNN files)")(
+      "source", po::value(&source_spec),
+      "capture live from a source (v4l2, a sequence, synthetic:chessboard)")(
+      "views", po::value(&wanted), "live: pairs to take (default 15)")(
+      "save", po::value(&save_dir), "live: also save the pairs taken into this folder")(
+      "size", po::value(&size_text), "image size for synthetic:SCENARIO (default 640x512)")(
+      "board", po::value(&board), "inner corners, columns x rows (default 9x6)")(
+      "square", po::value(&square_mm)->required(), "side of one square in millimetres")(
+      "out", po::value(&out)->required(), "stereoCalibration.yml to write")(
+      "units", po::value(&units), "lengths in the file: mm (default, as the thesis) or m")(
+      "preview", po::value(&preview), "write a PNG of a rectified pair with row lines");
+  parse(args, o,
+        "vodom calibrate (--images DIR | --source SPEC) --board 9x6 --square MM --out stereoCalibration.yml");
   int cols = 0, rows = 0;
   char x = 0;
   if (std::sscanf(board.c_str(), "%d%c%d", &cols, &x, &rows) != 3 || x != 'x' || cols < 2 || rows < 2) {
@@ -419,7 +429,8 @@ int cmd_calibrate(const std::vector<std::string>& args) {
     std::unique_ptr<FrameSource> source = open_source_spec(source_spec, parse_size(size_text));
     std::printf("capturing from %s: hold the board still in varied poses\n", source->describe().c_str());
     views = capture_views(*source, {cols, rows}, wanted, save_dir, size, preview_pairs);
-    if (views.empty()) throw SourceError(source_spec + ": the " + board + " board was never seen still by both cameras");
+    if (views.empty())
+      throw SourceError(source_spec + ": the " + board + " board was never seen still by both cameras");
   } else {
     const auto pairs = chessboard_pairs(images);
     for (const auto& [lp, rp] : pairs) {
@@ -428,8 +439,8 @@ int cmd_calibrate(const std::vector<std::string>& args) {
       if (size.area() == 0) size = l.size();
       if (l.size() != size || r.size() != size) {
         throw SourceError((l.size() != size ? lp : rp) + ": image size " + std::to_string(l.cols) + "x" +
-                          std::to_string(l.rows) + " differs from the first image's " + std::to_string(size.width) +
-                          "x" + std::to_string(size.height));
+                          std::to_string(l.rows) + " differs from the first image's " +
+                          std::to_string(size.width) + "x" + std::to_string(size.height));
       }
       ChessboardView v;
       v.name = std::filesystem::path(lp).filename().string();
@@ -437,12 +448,15 @@ int cmd_calibrate(const std::vector<std::string>& args) {
       if (auto c = find_chessboard(r, {cols, rows})) v.right = *c;
       const bool both = !v.left.empty() && !v.right.empty();
       std::printf("%-28s board %s\n", v.name.c_str(),
-                  both ? "found in both" : v.left.empty() && v.right.empty() ? "not found" :
-                  v.left.empty() ? "not found in the left image" : "not found in the right image");
+                  both                                ? "found in both"
+                  : v.left.empty() && v.right.empty() ? "not found"
+                  : v.left.empty()                    ? "not found in the left image"
+                                                      : "not found in the right image");
       if (both && preview_pairs.empty()) preview_pairs.emplace_back(l, r);
       views.push_back(std::move(v));
     }
-    if (preview_pairs.empty()) throw SourceError(images + ": the " + board + " board was not found in any pair");
+    if (preview_pairs.empty())
+      throw SourceError(images + ": the " + board + " board was not found in any pair");
   }
 
   CalibrateParams params;
@@ -477,7 +491,8 @@ int cmd_calibrate(const std::vector<std::string>& args) {
 // Reads a raw stereo pair and rectifies it with `calibration`.
 std::pair<cv::Mat, cv::Mat> rectified_pair(const StereoCalibration& calibration, const std::string& left_path,
                                            const std::string& right_path) {
-  const cv::Mat left = cv::imread(left_path, cv::IMREAD_UNCHANGED), right = cv::imread(right_path, cv::IMREAD_UNCHANGED);
+  const cv::Mat left = cv::imread(left_path, cv::IMREAD_UNCHANGED),
+                right = cv::imread(right_path, cv::IMREAD_UNCHANGED);
   if (left.empty()) throw SourceError(left_path + ": cannot read the image");
   if (right.empty()) throw SourceError(right_path + ": cannot read the image");
   if (left.size() != right.size()) throw SourceError(right_path + ": size differs from " + left_path);
@@ -489,33 +504,38 @@ std::pair<cv::Mat, cv::Mat> rectified_pair(const StereoCalibration& calibration,
 }
 
 int cmd_align(const std::vector<std::string>& args) {
-  std::string calibration_path, left, right, points_path, cloud_path, seeds_path, out = "stereoAlign.yml",
-      units = "m", file_units = "mm";
+  std::string calibration_path, left, right, points_path, cloud_path, seeds_path,
+      out = "stereoAlign.yml", units = "m", file_units = "mm";
   double radius_mm = 0, min_area = 100;
   bool ordered = false;
   po::options_description o("vodom align options");
-  o.add_options()("help,h", "this help")
-      ("calibration", po::value(&calibration_path)->required(), "stereoCalibration.yml of the rig")
-      ("left", po::value(&left)->required(), "left image of the spheres")
-      ("right", po::value(&right)->required(), "right image of the spheres")
-      ("scanner-points", po::value(&points_path), "sphere centres in the scanner frame, one 'x y z' per line")
-      ("scanner-cloud", po::value(&cloud_path), "the scan as a PLY cloud: vodom finds the spheres itself")
-      ("scanner-units", po::value(&units), "units of the scanner files: m (default) or mm")
-      ("radius", po::value(&radius_mm), "sphere radius in millimetres (needed with --scanner-cloud)")
-      ("seeds", po::value(&seeds_path), "rough sphere centres in the scan ('x y z' per line) instead of a search")
-      ("ordered", po::bool_switch(&ordered), "the scanner points are in the same order as the image spheres")
-      ("min-area", po::value(&min_area), "smallest sphere image in pixels (default 100)")
-      ("units", po::value(&file_units), "lengths in stereoAlign.yml: mm (default) or m")
-      ("out", po::value(&out), "stereoAlign.yml to write");
-  parse(args, o, "vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply --radius MM)");
-  if (points_path.empty() == cloud_path.empty()) throw UsageError("give exactly one of --scanner-points and --scanner-cloud");
+  o.add_options()("help,h", "this help")("calibration", po::value(&calibration_path)->required(),
+                                         "stereoCalibration.yml of the rig")(
+      "left", po::value(&left)->required(), "left image of the spheres")(
+      "right", po::value(&right)->required(), "right image of the spheres")(
+      "scanner-points", po::value(&points_path), "sphere centres in the scanner frame, one 'x y z' per line")(
+      "scanner-cloud", po::value(&cloud_path), "the scan as a PLY cloud: vodom finds the spheres itself")(
+      "scanner-units", po::value(&units), "units of the scanner files: m (default) or mm")(
+      "radius", po::value(&radius_mm), "sphere radius in millimetres (needed with --scanner-cloud)")(
+      "seeds", po::value(&seeds_path),
+      "rough sphere centres in the scan ('x y z' per line) instead of a search")(
+      "ordered", po::bool_switch(&ordered), "the scanner points are in the same order as the image spheres")(
+      "min-area", po::value(&min_area), "smallest sphere image in pixels (default 100)")(
+      "units", po::value(&file_units), "lengths in stereoAlign.yml: mm (default) or m")(
+      "out", po::value(&out), "stereoAlign.yml to write");
+  parse(args, o,
+        "vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply "
+        "--radius MM)");
+  if (points_path.empty() == cloud_path.empty())
+    throw UsageError("give exactly one of --scanner-points and --scanner-cloud");
   if (units != "m" && units != "mm") throw UsageError("--scanner-units should be m or mm");
   if (file_units != "m" && file_units != "mm") throw UsageError("--units should be m or mm");
   const double scale = units == "mm" ? 1e-3 : 1.0;
 
   const StereoCalibration calibration = load_stereo_calibration(calibration_path);
   const auto [left_rect, right_rect] = rectified_pair(calibration, left, right);
-  const std::vector<Eigen::Vector3d> odometer = stereo_sphere_centres(left_rect, right_rect, calibration, min_area);
+  const std::vector<Eigen::Vector3d> odometer =
+      stereo_sphere_centres(left_rect, right_rect, calibration, min_area);
   std::printf("odometer side: %zu spheres seen by both cameras\n", odometer.size());
 
   std::vector<Eigen::Vector3d> scanner;
@@ -530,23 +550,25 @@ int cmd_align(const std::vector<std::string>& args) {
     if (!seeds_path.empty()) {
       for (const auto& seed : load_point_list(seeds_path)) {
         const auto f = fit_sphere_near(cloud, seed * scale, r, tolerance);
-        if (!f) throw SourceError(seeds_path + ": no sphere of radius " + std::to_string(radius_mm) + " mm near seed " +
-                                  std::to_string(seed.x()) + " " + std::to_string(seed.y()) + " " + std::to_string(seed.z()));
+        if (!f)
+          throw SourceError(seeds_path + ": no sphere of radius " + std::to_string(radius_mm) +
+                            " mm near seed " + std::to_string(seed.x()) + " " + std::to_string(seed.y()) +
+                            " " + std::to_string(seed.z()));
         fits.push_back(*f);
       }
     } else {
       fits = find_spheres(cloud, r, tolerance, 50, 12);
     }
     for (const SphereFit& f : fits) {
-      std::printf("  sphere in the scan at %.4f %.4f %.4f m: %d points, fit RMS %.2f mm\n", f.centre.x(), f.centre.y(),
-                  f.centre.z(), f.inliers, 1e3 * f.rms_m);
+      std::printf("  sphere in the scan at %.4f %.4f %.4f m: %d points, fit RMS %.2f mm\n", f.centre.x(),
+                  f.centre.y(), f.centre.z(), f.inliers, 1e3 * f.rms_m);
       scanner.push_back(f.centre);
     }
   }
   std::printf("scanner side: %zu spheres\n", scanner.size());
   if (scanner.size() < 3 || odometer.size() < 3) {
-    throw SourceError("at least 3 spheres are needed on each side (odometer " + std::to_string(odometer.size()) +
-                      ", scanner " + std::to_string(scanner.size()) +
+    throw SourceError("at least 3 spheres are needed on each side (odometer " +
+                      std::to_string(odometer.size()) + ", scanner " + std::to_string(scanner.size()) +
                       "): fewer points do not fix a rigid transform; place more spheres in view");
   }
   const Alignment a = align_point_sets(scanner, odometer, ordered);
@@ -558,11 +580,14 @@ int cmd_align(const std::vector<std::string>& args) {
   const double expected = mean_z * mean_z * 0.1 / (calibration.focal_px() * calibration.baseline_m());
   std::printf("\n  scanner sphere -> odometer sphere   residual\n");
   for (std::size_t i = 0; i < scanner.size(); ++i) {
-    std::printf("  %2zu -> %2d                           %.2f mm\n", i + 1, a.match[i] + 1, 1e3 * a.residuals_m[i]);
+    std::printf("  %2zu -> %2d                           %.2f mm\n", i + 1, a.match[i] + 1,
+                1e3 * a.residuals_m[i]);
   }
   std::printf("residual RMS %.2f mm, standard deviation %.2f mm\n", 1e3 * a.rms_m, 1e3 * a.std_m);
-  std::printf("stereo precision expected at %.2f m: %.2f mm (0.1 px of disparity): %s\n", mean_z, 1e3 * expected,
-              a.rms_m < 3 * expected ? "the fit agrees with it" : "the residual is larger: check the scan and the spheres");
+  std::printf("stereo precision expected at %.2f m: %.2f mm (0.1 px of disparity): %s\n", mean_z,
+              1e3 * expected,
+              a.rms_m < 3 * expected ? "the fit agrees with it"
+                                     : "the residual is larger: check the scan and the spheres");
   StereoAlignment alignment;
   alignment.T_odometer_scanner = a.T_to_from;
   alignment.T_scanner_odometer = a.T_to_from.inverse();
@@ -575,17 +600,19 @@ int cmd_precision(const std::vector<std::string>& args) {
   std::string calibration_path, region_text;
   std::vector<std::string> images;
   po::options_description o("vodom precision options");
-  o.add_options()("help,h", "this help")
-      ("calibration", po::value(&calibration_path)->required(), "stereoCalibration.yml of the rig")
-      ("rect", po::value(&region_text)->required(), "X,Y,W,H: the panel in the rectified left image")
-      ("images", po::value(&images)->multitoken()->required(), "LEFT RIGHT [LEFT RIGHT ...], one pair per distance");
+  o.add_options()("help,h", "this help")("calibration", po::value(&calibration_path)->required(),
+                                         "stereoCalibration.yml of the rig")(
+      "rect", po::value(&region_text)->required(), "X,Y,W,H: the panel in the rectified left image")(
+      "images", po::value(&images)->multitoken()->required(),
+      "LEFT RIGHT [LEFT RIGHT ...], one pair per distance");
   po::positional_options_description positional;
   positional.add("images", -1);
   po::variables_map vm;
   try {
     po::store(po::command_line_parser(args).options(o).positional(positional).run(), vm);
     if (vm.count("help")) {
-      std::cout << "vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n" << o << "\n";
+      std::cout << "vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n"
+                << o << "\n";
       return 0;
     }
     po::notify(vm);
@@ -594,7 +621,8 @@ int cmd_precision(const std::vector<std::string>& args) {
   }
   if (images.size() % 2 != 0) throw UsageError("images come in LEFT RIGHT pairs");
   cv::Rect region;
-  if (std::sscanf(region_text.c_str(), "%d,%d,%d,%d", &region.x, &region.y, &region.width, &region.height) != 4 ||
+  if (std::sscanf(region_text.c_str(), "%d,%d,%d,%d", &region.x, &region.y, &region.width, &region.height) !=
+          4 ||
       region.width <= 0 || region.height <= 0) {
     throw UsageError("--rect should be X,Y,W,H in pixels");
   }
@@ -608,15 +636,16 @@ int cmd_precision(const std::vector<std::string>& args) {
       std::printf("%-28s too few points on the panel\n", std::filesystem::path(images[i]).filename().c_str());
       continue;
     }
-    std::printf("%-28s %7d %9.3f %12.3f %10.3f\n", std::filesystem::path(images[i]).filename().c_str(), p->points,
-                p->mean_depth_m, 1e3 * p->mean_abs_m, 1e3 * p->std_m);
+    std::printf("%-28s %7d %9.3f %12.3f %10.3f\n", std::filesystem::path(images[i]).filename().c_str(),
+                p->points, p->mean_depth_m, 1e3 * p->mean_abs_m, 1e3 * p->std_m);
     samples.emplace_back(p->mean_depth_m, p->std_m);
   }
   if (samples.size() >= 2) {
     const double a = fit_depth_squared(samples);
-    std::printf("\nsigma(z) = a z^2 with a = %.4g /m (disparity precision %.3f px for f = %.1f px, b = %.1f mm)\n", a,
-                a * calibration.focal_px() * calibration.baseline_m(), calibration.focal_px(),
-                1e3 * calibration.baseline_m());
+    std::printf(
+        "\nsigma(z) = a z^2 with a = %.4g /m (disparity precision %.3f px for f = %.1f px, b = %.1f mm)\n", a,
+        a * calibration.focal_px() * calibration.baseline_m(), calibration.focal_px(),
+        1e3 * calibration.baseline_m());
     std::printf("predicted:");
     for (double z : {1.0, 2.0, 3.0, 5.0, 7.0, 9.0}) std::printf("  %g m: %.2f mm", z, 1e3 * a * z * z);
     std::printf("\n");
@@ -624,19 +653,98 @@ int cmd_precision(const std::vector<std::string>& args) {
   return samples.empty() ? 1 : 0;
 }
 
+int cmd_cameras(const std::vector<std::string>& args) {
+  po::options_description o("vodom cameras options");
+  o.add_options()("help,h", "this help");
+  parse(args, o, "vodom cameras");
+  auto directory = usb_camera_directory();
+  std::cout << camera_report(system_io(), *directory);
+  return 0;
+}
+
+volatile std::sig_atomic_t g_stop_recording = 0;
+
+int cmd_record(const std::vector<std::string>& args) {
+  std::string out, left, right, calibration, size = "1280x1024";
+  double fps = 60, seconds = 10, exposure_us = 0, tolerance_ms = 0;
+  int frames = 0, gain = -1;
+  bool flip = false;
+  po::options_description o("vodom record options");
+  o.add_options()("help,h", "this help")("out", po::value(&out)->required(),
+                                         "output folder (a vodom sequence)")(
+      "left", po::value(&left)->required(), "left camera: serial, VID:PID:SERIAL or /dev/v4l/by-id path")(
+      "right", po::value(&right)->required(), "right camera, the same way")(
+      "calibration", po::value(&calibration)->required(), "stereoCalibration.yml of the rig (copied in)")(
+      "size", po::value(&size), "image size (default 1280x1024)")(
+      "fps", po::value(&fps), "frame rate (default 60)")("seconds", po::value(&seconds),
+                                                         "record this long (default 10)")(
+      "frames", po::value(&frames), "or this many stereo pairs")("exposure-us", po::value(&exposure_us),
+                                                                 "manual exposure in microseconds")(
+      "gain", po::value(&gain), "manual gain")("flip", po::bool_switch(&flip),
+                                               "rotate the images by 180 degrees")(
+      "tolerance-ms", po::value(&tolerance_ms), "pairing tolerance (default half a frame period)");
+  parse(args, o,
+        "vodom record --out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]");
+  StereoCameraOptions options;
+  options.calibration = load_stereo_calibration(calibration);
+  CameraSettings settings;
+  settings.size = parse_size(size);
+  settings.fps = fps;
+  if (exposure_us > 0) settings.exposure_us = exposure_us;
+  if (gain >= 0) settings.gain = gain;
+  settings.flip = flip;
+  try {
+    options.left = {"left", parse_camera_selector(left), settings};
+    options.right = {"right", parse_camera_selector(right), settings};
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+  options.tolerance_ns = static_cast<std::int64_t>(tolerance_ms * 1e6);
+  auto source = StereoCameraSource::open(options);
+  print_warnings(*source);
+  if (!source->cameras_ok()) throw SourceError("both cameras are needed to record: " + source->summary());
+
+  SequenceWriter writer(out);
+  std::signal(SIGINT, [](int) { g_stop_recording = 1; });
+  std::signal(SIGTERM, [](int) { g_stop_recording = 1; });
+  const bool tty = isatty(STDERR_FILENO);
+  const auto start = std::chrono::steady_clock::now();
+  auto elapsed = [&] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  };
+  int gaps = 0;
+  while (!g_stop_recording && (frames > 0 ? writer.frames() < frames : elapsed() < seconds)) {
+    const auto frame = source->next();
+    print_warnings(*source);
+    if (!frame) continue;
+    gaps += frame->discontinuity && writer.frames() > 0;
+    writer.write(*frame);
+    if (tty) std::fprintf(stderr, "\rrecording: %d pairs, %.1f s", writer.frames(), elapsed());
+  }
+  if (tty) std::fprintf(stderr, "\n");
+  writer.finish(options.calibration);
+  std::printf("wrote %s: %d stereo pairs in %.1f s (%.1f pairs/s)%s\n%s\n", out.c_str(), writer.frames(),
+              elapsed(), writer.frames() / std::max(1e-9, elapsed()),
+              gaps ? (", " + std::to_string(gaps) + " gaps where a camera was missing").c_str() : "",
+              source->summary().c_str());
+  return writer.frames() > 0 ? 0 : 1;
+}
+
 int cmd_bench(const std::vector<std::string>& args) {
   std::string sequence, scenario = "line", size = "1280x1024", profiles_text = "seed,default";
   int frames = 150;
   bool json = false;
   po::options_description o("vodom bench options");
-  o.add_options()("help,h", "this help")
-      ("sequence", po::value(&sequence), "a recorded sequence folder (vodom, KITTI, EuRoC) instead of a rendered one")
-      ("scenario", po::value(&scenario), "synthetic scenario to render (default line)")
-      ("size", po::value(&size), "rendered image size (default 1280x1024)")
-      ("frames", po::value(&frames), "frames to run: the first N of the sequence (default 150)")
-      ("profile", po::value(&profiles_text), "profiles, comma separated (default seed,default)")
-      ("json", po::bool_switch(&json), "print one JSON line");
-  parse(args, o, "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]");
+  o.add_options()("help,h", "this help")(
+      "sequence", po::value(&sequence),
+      "a recorded sequence folder (vodom, KITTI, EuRoC) instead of a rendered one")(
+      "scenario", po::value(&scenario), "synthetic scenario to render (default line)")(
+      "size", po::value(&size), "rendered image size (default 1280x1024)")(
+      "frames", po::value(&frames), "frames to run: the first N of the sequence (default 150)")(
+      "profile", po::value(&profiles_text), "profiles, comma separated (default seed,default)")(
+      "json", po::bool_switch(&json), "print one JSON line");
+  parse(args, o,
+        "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]");
   if (frames < 2) throw UsageError("--frames must be at least 2");
   std::vector<std::string> profiles;
   for (std::size_t pos = 0; pos <= profiles_text.size();) {
@@ -682,9 +790,10 @@ int cmd_bench(const std::vector<std::string>& args) {
     std::printf("%s\n", bench_json(figures, image_size).dump().c_str());
     return 0;
   }
-  std::printf("%s\n%zu frames %dx%d; odometry only (decoding and rendering excluded), one process per profile,\n"
-              "%d threads; the first frame (rectification maps) is left out of the figures\n\n",
-              source->describe().c_str(), loaded.size(), image_size.width, image_size.height, cv::getNumThreads());
+  std::printf(
+      "%s\n%zu frames %dx%d; odometry only (decoding and rendering excluded), one process per profile,\n"
+      "%d threads; the first frame (rectification maps) is left out of the figures\n\n",
+      source->describe().c_str(), loaded.size(), image_size.width, image_size.height, cv::getNumThreads());
   std::printf("%-10s %9s %9s %9s %9s %10s %9s %9s %6s\n", "profile", "fps", "p50_ms", "p99_ms", "max_ms",
               "first_ms", "rss_mb", "features", "lost");
   for (const ProfileFigures& f : figures) {
@@ -698,17 +807,22 @@ int cmd_bench(const std::vector<std::string>& args) {
 }
 
 void print_help() {
-  std::cout << "vodom: stereo visual odometry for indoor laser scanners\n\n"
-               "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
-               "  vodom run   --sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]\n"
-               "  vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]\n"
-               "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
-               "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]\n"
-               "  vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply --radius MM)\n"
-               "  vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n"
-               "  vodom pose | watch | snapshot [LABEL] | snapshots | reset | health | view --out F.jpg\n"
-               "        [--host H] [--port P] [--unix PATH] [--json]   (talk to a running vodomd)\n\n"
-               "'vodom COMMAND --help' lists a command's options.\n";
+  std::cout
+      << "vodom: stereo visual odometry for indoor laser scanners\n\n"
+         "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
+         "  vodom run   --sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]\n"
+         "  vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]\n"
+         "  vodom cameras   (the connected cameras: serial, node, formats, controls)\n"
+         "  vodom record --out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]\n"
+         "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
+         "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview "
+         "PNG]\n"
+         "  vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply "
+         "--radius MM)\n"
+         "  vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n"
+         "  vodom pose | watch | snapshot [LABEL] | snapshots | reset | health | view --out F.jpg\n"
+         "        [--host H] [--port P] [--unix PATH] [--json]   (talk to a running vodomd)\n\n"
+         "'vodom COMMAND --help' lists a command's options.\n";
 }
 
 }  // namespace
@@ -724,8 +838,9 @@ int main(int argc, char** argv) {
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
   static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
-      {"synth", cmd_synth}, {"run", cmd_run}, {"eval", cmd_eval}, {"calibrate", cmd_calibrate},
-      {"align", cmd_align}, {"precision", cmd_precision}, {"bench", cmd_bench}};
+      {"synth", cmd_synth},         {"run", cmd_run},         {"eval", cmd_eval},
+      {"calibrate", cmd_calibrate}, {"align", cmd_align},     {"precision", cmd_precision},
+      {"bench", cmd_bench},         {"cameras", cmd_cameras}, {"record", cmd_record}};
   if (is_client_command(command)) return client_command(command, args);
   const auto it = commands.find(command);
   if (it == commands.end()) {

@@ -450,4 +450,40 @@ std::unique_ptr<RecordedSequence> open_sequence(const std::string& dir) {
   throw SourceError(dir + ": unknown layout");
 }
 
+SequenceWriter::SequenceWriter(std::string out_dir) : dir_(std::move(out_dir)) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::create_directories(fs::path(dir_) / "left", ec);
+  if (!ec) fs::create_directories(fs::path(dir_) / "right", ec);
+  if (ec) throw SourceError(dir_ + ": cannot create the sequence folders: " + ec.message());
+  times_.open(fs::path(dir_) / "times.txt", std::ios::trunc);
+  if (!times_) throw SourceError(dir_ + "/times.txt: cannot open for writing");
+}
+
+void SequenceWriter::write(const StereoFrame& frame) {
+  namespace fs = std::filesystem;
+  char name[32];
+  std::snprintf(name, sizeof name, "%06d.png", frames_);
+  const fs::path left = fs::path(dir_) / "left" / name;
+  const fs::path right = fs::path(dir_) / "right" / name;
+  const std::vector<int> png = {cv::IMWRITE_PNG_COMPRESSION, 1};
+  if (!cv::imwrite(left.string(), frame.left, png))
+    throw SourceError(left.string() + ": cannot write the image");
+  if (!cv::imwrite(right.string(), frame.right, png))
+    throw SourceError(right.string() + ": cannot write the image");
+  times_ << format_seconds(frame.t_ns) << '\n' << std::flush;
+  if (!times_) throw SourceError(dir_ + "/times.txt: write failed");
+  ++frames_;
+}
+
+void SequenceWriter::finish(const StereoCalibration& calibration,
+                            const std::optional<Trajectory>& groundtruth) {
+  namespace fs = std::filesystem;
+  times_.close();
+  if (!times_) throw SourceError(dir_ + "/times.txt: write failed");
+  save_stereo_calibration((fs::path(dir_) / "stereoCalibration.yml").string(), calibration, LengthUnit::mm);
+  if (groundtruth)
+    save_trajectory((fs::path(dir_) / "groundtruth.txt").string(), *groundtruth, TrajectoryFormat::tum);
+}
+
 }  // namespace vodom

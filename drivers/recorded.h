@@ -2,7 +2,9 @@
 // odometry and EuRoC MAV, each read unchanged.
 #pragma once
 
+#include <fstream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -53,5 +55,23 @@ std::unique_ptr<RecordedSequence> open_kitti_sequence(const std::string& dir);
 std::unique_ptr<RecordedSequence> open_euroc_sequence(const std::string& dir);
 // Any of the three, by detect_layout.
 std::unique_ptr<RecordedSequence> open_sequence(const std::string& dir);
+
+// Writes a vodom sequence (SPEC.md section 6) frame by frame: left/ and
+// right/ PNGs numbered from 000000, times.txt flushed with every frame (a
+// recording cut short keeps what it wrote), the calibration at the end.
+class SequenceWriter {
+ public:
+  // Creates the folders; throws SourceError when it cannot.
+  explicit SequenceWriter(std::string out_dir);
+  void write(const StereoFrame& frame);
+  void finish(const StereoCalibration& calibration,
+              const std::optional<Trajectory>& groundtruth = std::nullopt);
+  int frames() const { return frames_; }
+
+ private:
+  std::string dir_;
+  std::ofstream times_;
+  int frames_ = 0;
+};
 
 }  // namespace vodom

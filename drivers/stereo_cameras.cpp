@@ -252,4 +252,39 @@ std::optional<StereoFrame> StereoCameraSource::next() {
   return frame;
 }
 
+std::string camera_report(SysIo& io, CameraDirectory& directory) {
+  std::ostringstream out;
+  const auto cameras = directory.list();
+  if (cameras.empty()) return "no USB camera with a video node is connected\n";
+  for (const ConnectedCamera& c : cameras) {
+    out << "camera serial " << (c.serial.empty() ? "(none)" : c.serial) << "  id "
+        << usb_id_text(c.vendor, c.product) << "  usb " << c.usb_path << "  " << c.video_node << "\n";
+    out << "  config: "
+        << (c.serial.empty() ? c.video_node : usb_id_text(c.vendor, c.product) + ":" + c.serial) << "\n";
+    try {
+      const CameraInfo info = query_camera(io, c.video_node);
+      out << "  " << info.card << " (" << info.driver << ", " << info.bus_info << ")\n";
+      for (const FormatInfo& f : info.formats) {
+        out << "  " << f.fourcc << " (" << f.description << "):";
+        for (const FormatInfo::Size& s : f.sizes) {
+          out << " " << s.size.width << "x" << s.size.height;
+          if (!s.fps.empty()) {
+            out << "@";
+            for (std::size_t i = 0; i < s.fps.size(); ++i)
+              out << (i ? "/" : "") << std::round(s.fps[i] * 10) / 10;
+          }
+        }
+        out << "\n";
+      }
+      for (const ControlInfo& k : info.controls) {
+        out << "  control " << k.name << " = " << k.value << " (" << k.minimum << ".." << k.maximum
+            << ", default " << k.default_value << ")\n";
+      }
+    } catch (const std::exception& e) {
+      out << "  cannot query: " << e.what() << "\n";
+    }
+  }
+  return out.str();
+}
+
 }  // namespace vodom

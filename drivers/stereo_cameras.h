@@ -93,4 +93,8 @@ class StereoCameraSource final : public FrameSource {
   std::int64_t index_ = 0;
 };
 
+// What `vodom cameras` prints: every connected camera with its identity,
+// video node, formats, sizes and rates, and current controls.
+std::string camera_report(SysIo& io, CameraDirectory& directory);
+
 }  // namespace vodom

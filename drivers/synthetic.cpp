@@ -15,6 +15,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <stdexcept>
 
+#include "drivers/recorded.h"
+
 namespace vodom::synth {
 namespace {
 
@@ -753,35 +755,14 @@ std::optional<Trajectory> SyntheticSource::groundtruth() const {
 
 void write_sequence(SyntheticSource& source, const std::string& out_dir,
                     const std::function<void(int, int)>& progress) {
-  namespace fs = std::filesystem;
-  std::error_code ec;
-  fs::create_directories(fs::path(out_dir) / "left", ec);
-  if (!ec) fs::create_directories(fs::path(out_dir) / "right", ec);
-  if (ec) throw SourceError(out_dir + ": cannot create the sequence folders: " + ec.message());
-
+  SequenceWriter writer(out_dir);
   source.rewind();
   const int total = static_cast<int>(source.size());
-  std::ofstream times(fs::path(out_dir) / "times.txt", std::ios::trunc);
-  if (!times) throw SourceError(out_dir + "/times.txt: cannot open for writing");
-  const std::vector<int> png = {cv::IMWRITE_PNG_COMPRESSION, 1};
-  int done = 0;
   while (auto frame = source.next()) {
-    char name[32];
-    std::snprintf(name, sizeof name, "%06lld.png", static_cast<long long>(frame->index));
-    const fs::path left = fs::path(out_dir) / "left" / name;
-    const fs::path right = fs::path(out_dir) / "right" / name;
-    if (!cv::imwrite(left.string(), frame->left, png) || !cv::imwrite(right.string(), frame->right, png)) {
-      throw SourceError(left.string() + ": cannot write the image");
-    }
-    times << format_seconds(frame->t_ns) << '\n';
-    if (progress) progress(++done, total);
+    writer.write(*frame);
+    if (progress) progress(writer.frames(), total);
   }
-  times.flush();
-  if (!times) throw SourceError(out_dir + "/times.txt: write failed");
-  save_stereo_calibration((fs::path(out_dir) / "stereoCalibration.yml").string(), source.calibration(),
-                          LengthUnit::mm);
-  save_trajectory((fs::path(out_dir) / "groundtruth.txt").string(), *source.groundtruth(),
-                  TrajectoryFormat::tum);
+  writer.finish(source.calibration(), source.groundtruth());
   source.rewind();
 }
 

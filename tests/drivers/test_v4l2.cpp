@@ -287,5 +287,37 @@ TEST(StereoCameras, AMissingCameraIsNamedWithWhatIsConnected) {
   EXPECT_EQ(small.mapped_buffers(), 0);
 }
 
+TEST(StereoCameras, ReportListsIdentityNodeFormatsAndControls) {
+  FakeV4l2 fake;
+  fake.plug("/dev/video2", camera("A7"));
+  const std::string r = camera_report(fake, fake);
+  EXPECT_NE(r.find("camera serial A7  id 2bdf:0001"), std::string::npos) << r;
+  EXPECT_NE(r.find("/dev/video2"), std::string::npos) << r;
+  EXPECT_NE(r.find("config: 2bdf:0001:A7"), std::string::npos) << r;
+  EXPECT_NE(r.find("GREY (fake format): 64x48@60/30 128x96"), std::string::npos) << r;
+  EXPECT_NE(r.find("control Gain = 0 (0..48"), std::string::npos) << r;
+  EXPECT_EQ(fake.open_descriptors(), 0);
+  FakeV4l2 none;
+  EXPECT_NE(camera_report(none, none).find("no USB camera"), std::string::npos);
+}
+
+TEST(CameraSelector, SerialIdsAndPaths) {
+  const CameraSelector a = parse_camera_selector("SN123");
+  EXPECT_EQ(a.serial, "SN123");
+  EXPECT_FALSE(a.vendor);
+  const CameraSelector b = parse_camera_selector("2bdf:0001:SN9");
+  EXPECT_EQ(*b.vendor, 0x2bdf);
+  EXPECT_EQ(*b.product, 0x0001);
+  EXPECT_EQ(b.serial, "SN9");
+  EXPECT_TRUE(b.matches({0x2bdf, 0x0001, "SN9", "1-2", "/dev/video0"}));
+  EXPECT_FALSE(b.matches({0x2bdf, 0x0002, "SN9", "1-2", "/dev/video0"}));
+  EXPECT_FALSE(b.matches({0x2bdf, 0x0001, "SN90", "1-2", "/dev/video0"}));
+  EXPECT_EQ(parse_camera_selector("/dev/v4l/by-id/usb-x-video-index0").by_id,
+            "/dev/v4l/by-id/usb-x-video-index0");
+  EXPECT_THROW(parse_camera_selector(""), std::invalid_argument);
+  EXPECT_THROW(parse_camera_selector("zz:01:S"), std::invalid_argument);
+  EXPECT_THROW(parse_camera_selector("2bdf:0001:"), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace vodom
