@@ -12,31 +12,7 @@ using Matrix6 = Eigen::Matrix<double, 6, 6>;
 using Matrix63 = Eigen::Matrix<double, 6, 3>;
 using Vector6 = Eigen::Matrix<double, 6, 1>;
 
-Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
-  Eigen::Matrix3d m;
-  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
-  return m;
-}
-
-Eigen::Matrix3d projection_jacobian(const RectifiedRig& rig, const Eigen::Vector3d& p) {
-  const double iz = 1.0 / p.z(), iz2 = iz * iz;
-  Eigen::Matrix3d J;
-  J << rig.fx * iz, 0, -rig.fx * p.x() * iz2,  //
-      0, rig.fy * iz, -rig.fy * p.y() * iz2,   //
-      rig.fx * iz, 0, -rig.fx * (p.x() - rig.baseline_m) * iz2;
-  return J;
-}
-
 double huber_cost(double e, double k) { return e <= k ? e * e : 2.0 * k * e - k * k; }
-
-Pose step(const Vector6& delta) {
-  Pose T = Pose::Identity();
-  const Eigen::Vector3d w = delta.tail<3>();
-  const double angle = w.norm();
-  if (angle > 0) T.linear() = Eigen::AngleAxisd(angle, w / angle).toRotationMatrix();
-  T.translation() = delta.head<3>();
-  return T;
-}
 
 struct State {
   std::vector<Pose> T_kf_origin;
@@ -114,7 +90,7 @@ BundleReport bundle_adjust(const RectifiedRig& rig, BundleProblem& problem, int 
       const Eigen::Vector3d r = o.observation - rig.project(q);
       const double e = r.norm();
       const double w = e <= huber_px ? 1.0 : huber_px / e;
-      const Eigen::Matrix3d Jp = projection_jacobian(rig, q);
+      const Eigen::Matrix3d Jp = rig.project_jacobian(q);
       Eigen::Matrix<double, 3, 6> Jpose;
       Jpose << Jp, -Jp * skew(q);
       const Eigen::Matrix3d Jx = Jp * T.rotation();
@@ -168,7 +144,7 @@ BundleReport bundle_adjust(const RectifiedRig& rig, BundleProblem& problem, int 
     for (int i = problem.fixed; i < poses; ++i) {
       const Vector6 d = dp.segment<6>(6 * (i - problem.fixed));
       Pose& T = trial.T_kf_origin[static_cast<std::size_t>(i)];
-      T = step(d) * T;
+      T = se3_step(d) * T;
       T.linear() = Eigen::Quaterniond(T.rotation()).normalized().toRotationMatrix();
     }
     for (std::size_t j = 0; j < n_points; ++j) {

@@ -33,11 +33,14 @@ bool RectifiedRig::triangulate(const StereoObservation& o, Eigen::Vector3d& poin
   return point.allFinite();
 }
 
-namespace {
-
-using Matrix36 = Eigen::Matrix<double, 3, 6>;
-using Matrix6 = Eigen::Matrix<double, 6, 6>;
-using Vector6 = Eigen::Matrix<double, 6, 1>;
+Eigen::Matrix3d RectifiedRig::project_jacobian(const Eigen::Vector3d& p) const {
+  const double iz = 1.0 / p.z(), iz2 = iz * iz;
+  Eigen::Matrix3d J;
+  J << fx * iz, 0, -fx * p.x() * iz2,  //
+      0, fy * iz, -fy * p.y() * iz2,   //
+      fx * iz, 0, -fx * (p.x() - baseline_m) * iz2;
+  return J;
+}
 
 Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
   Eigen::Matrix3d m;
@@ -45,15 +48,20 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
   return m;
 }
 
-// d(u_left, v, u_right) / d(x, y, z).
-Eigen::Matrix3d projection_jacobian(const RectifiedRig& rig, const Eigen::Vector3d& p) {
-  const double iz = 1.0 / p.z(), iz2 = iz * iz;
-  Eigen::Matrix3d J;
-  J << rig.fx * iz, 0, -rig.fx * p.x() * iz2,  //
-      0, rig.fy * iz, -rig.fy * p.y() * iz2,   //
-      rig.fx * iz, 0, -rig.fx * (p.x() - rig.baseline_m) * iz2;
-  return J;
+Pose se3_step(const Eigen::Matrix<double, 6, 1>& delta) {
+  Pose step = Pose::Identity();
+  const Eigen::Vector3d w = delta.tail<3>();
+  const double angle = w.norm();
+  if (angle > 0) step.linear() = Eigen::AngleAxisd(angle, w / angle).toRotationMatrix();
+  step.translation() = delta.head<3>();
+  return step;
 }
+
+namespace {
+
+using Matrix36 = Eigen::Matrix<double, 3, 6>;
+using Matrix6 = Eigen::Matrix<double, 6, 6>;
+using Vector6 = Eigen::Matrix<double, 6, 1>;
 
 // Both residuals of one correspondence under T_cur_ref; false when a point
 // falls behind a camera.
@@ -74,15 +82,9 @@ bool residuals(const RectifiedRig& rig, const StereoCorrespondence& c, const Pos
 
 double error_px(const Residuals& r) { return std::max(r.cur.norm(), r.ref.norm()); }
 
-// T <- exp(delta) T with delta = (translation, rotation vector).
+// T <- step(delta) T, kept orthonormal over many updates.
 Pose apply(const Vector6& delta, const Pose& T) {
-  Pose step = Pose::Identity();
-  const Eigen::Vector3d w = delta.tail<3>();
-  const double angle = w.norm();
-  if (angle > 0) step.linear() = Eigen::AngleAxisd(angle, w / angle).toRotationMatrix();
-  step.translation() = delta.head<3>();
-  Pose out = step * T;
-  // Keep the rotation orthonormal over many updates.
+  Pose out = se3_step(delta) * T;
   out.linear() = Eigen::Quaterniond(out.rotation()).normalized().toRotationMatrix();
   return out;
 }
@@ -109,8 +111,8 @@ Refinement refine(const RectifiedRig& rig, const std::vector<StereoCorrespondenc
       dq << Eigen::Matrix3d::Identity(), -skew(r.q);
       Matrix36 ds;  // d s / d delta
       ds << -Rt, Rt * skew(cs[i].point_cur);
-      const Matrix36 Jc = projection_jacobian(rig, r.q) * dq;
-      const Matrix36 Jr = projection_jacobian(rig, r.s) * ds;
+      const Matrix36 Jc = rig.project_jacobian(r.q) * dq;
+      const Matrix36 Jr = rig.project_jacobian(r.s) * ds;
       const double ec = r.cur.norm(), er = r.ref.norm();
       const double wc = ec <= params.huber_px ? 1.0 : params.huber_px / ec;
       const double wr = er <= params.huber_px ? 1.0 : params.huber_px / er;

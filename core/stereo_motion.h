@@ -32,9 +32,17 @@ struct RectifiedRig {
   double disparity(const StereoObservation& o) const { return o.x() - o.z() - (cx - cx_right); }
   double disparity_at_depth(double z_m) const { return fx * baseline_m / z_m; }
   StereoObservation project(const Eigen::Vector3d& p) const;
+  // d(u_left, v, u_right) / d(x, y, z) at p.
+  Eigen::Matrix3d project_jacobian(const Eigen::Vector3d& p) const;
   // False when the disparity is not positive.
   bool triangulate(const StereoObservation& o, Eigen::Vector3d& point) const;
 };
+
+// The cross-product matrix: skew(a) * b = a x b.
+Eigen::Matrix3d skew(const Eigen::Vector3d& v);
+// The rigid motion of a small increment (translation, rotation vector), as
+// the Gauss-Newton steps here apply it: T <- se3_step(delta) * T.
+Pose se3_step(const Eigen::Matrix<double, 6, 1>& delta);
 
 // One feature seen in the reference frame and in the current frame.
 struct StereoCorrespondence {

@@ -308,21 +308,22 @@ void V4l2Camera::start(int count) {
   if (io_.ioctl(fd_, VIDIOC_REQBUFS, &req) != 0) fail("VIDIOC_REQBUFS", errno);
   if (req.count < 2)
     throw std::runtime_error(device_ + ": the driver granted " + std::to_string(req.count) + " buffers");
-  for (std::uint32_t i = 0; i < req.count; ++i) {
+  auto buffer = [](std::uint32_t index) {
     v4l2_buffer b{};
     b.type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
     b.memory = V4L2_MEMORY_MMAP;
-    b.index = i;
+    b.index = index;
+    return b;
+  };
+  for (std::uint32_t i = 0; i < req.count; ++i) {
+    v4l2_buffer b = buffer(i);
     if (io_.ioctl(fd_, VIDIOC_QUERYBUF, &b) != 0) fail("VIDIOC_QUERYBUF", errno);
     void* data = io_.mmap(nullptr, b.length, PROT_READ | PROT_WRITE, MAP_SHARED, fd_, b.m.offset);
     if (data == MAP_FAILED) fail("mmap", errno);
     buffers_.push_back({data, b.length});
   }
   for (std::uint32_t i = 0; i < req.count; ++i) {
-    v4l2_buffer b{};
-    b.type = V4L2_BUF_TYPE_VIDEO_CAPTURE;
-    b.memory = V4L2_MEMORY_MMAP;
-    b.index = i;
+    v4l2_buffer b = buffer(i);
     if (io_.ioctl(fd_, VIDIOC_QBUF, &b) != 0) fail("VIDIOC_QBUF", errno);
   }
   int type = V4L2_BUF_TYPE_VIDEO_CAPTURE;

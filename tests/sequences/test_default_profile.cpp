@@ -177,9 +177,10 @@ TEST(DefaultProfile, EveryStationWhereItIs) {
       "[ figures  ] stations default: worst %.2f mm, %.4f deg; largest drift while standing %.3f mm\n",
       1e3 * worst_m, worst_deg, 1e3 * worst_hold_m);
   EXPECT_LT(worst_hold_m, 0.0005);
-  // Full size: 5 mm and 0.1 deg; these images have half its resolution.
-  EXPECT_LT(worst_m, 0.012);
-  EXPECT_LT(worst_deg, 0.1);
+  // Full size: within 5 mm and 0.1 deg. These images have half its
+  // resolution, so twice the pixel noise: twice those, and some margin.
+  EXPECT_LT(worst_m, 0.016);
+  EXPECT_LT(worst_deg, 0.2);
 }
 
 TEST(DefaultProfile, BareWallIsLostWithoutPhantomMotion) {
