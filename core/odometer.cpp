@@ -126,11 +126,12 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
                          ? std::max(params_.temporal.window_px, params_.stereo.window_px) + 1
                          : 0;
   for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey_left.size(), margin);
-  for (int i = 0; i < 2; ++i) rectify_into(maps_, i == 1, i == 0 ? grey_left : grey_right, rectified[i]);
   result.rectified_left = rectified[0];
   ++frames_;
-  if (params_.reference == Reference::keyframe)
-    return process_keyframe(std::move(result), rectified[0], rectified[1]);
+  const cv::Mat grey[2] = {grey_left, grey_right};
+  // The keyframe method rectifies each image where it builds its pyramid.
+  if (params_.reference == Reference::keyframe) return process_keyframe(std::move(result), grey, rectified);
+  for (int i = 0; i < 2; ++i) rectify_into(maps_, i == 1, grey[i], rectified[i]);
   return process_previous_frame(std::move(result), rectified[0], rectified[1]);
 }
 
@@ -299,17 +300,19 @@ double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
 
 }  // namespace
 
-OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& left, const cv::Mat& right) {
-  // Brightness matched to the keyframe's before the pyramids: Lucas-Kanade
-  // assumes constant brightness, and an exposure change of a few per cent
-  // otherwise shifts every track by a fraction of a pixel.
+OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat grey[2],
+                                          cv::Mat rectified[2]) {
+  // Per camera, side by side: rectification, brightness matched to the
+  // keyframe's (Lucas-Kanade assumes constant brightness, and an exposure
+  // change of a few per cent otherwise shifts every track by a fraction of a
+  // pixel), then the pyramid, while the image is still in the cache.
   Pyramid pyramids[2];
   double brightness[2] = {0, 0};
-  const cv::Mat images[2] = {left, right};
   const cv::Mat* masks[2] = {&valid_left_, &valid_right_};
   cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
     for (int i = range.start; i < range.end; ++i) {
-      cv::Mat image = images[i];
+      cv::Mat& image = rectified[i];
+      rectify_into(maps_, i == 1, grey[i], image);
       brightness[i] = cv::mean(image, *masks[i])[0];
       if (have_keyframe_ && brightness[i] > 1.0) {
         const double gain = keyframe_.brightness[i] / brightness[i];
@@ -349,7 +352,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat& 
   const std::size_t n = kf.tracks.size();
   std::vector<cv::Point2f> from[2], guess[2];
   for (int side = 0; side < 2; ++side) from[side].reserve(n), guess[side].reserve(n);
-  const cv::Size size = left.size();
+  const cv::Size size = rectified[0].size();
   auto in_image = [&](double x, double y) { return x >= 0 && y >= 0 && x < size.width && y < size.height; };
   for (const Track& t : kf.tracks) {
     from[0].emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));

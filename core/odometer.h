@@ -7,13 +7,12 @@
 // one, and T_origin_cam(k) = T_origin_cam(k-1) * T_prev_cur(k).
 #pragma once
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <deque>
+#include <opencv2/core.hpp>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Core>
-#include <opencv2/core.hpp>
 
 #include "core/calibration.h"
 #include "core/features.h"
@@ -43,9 +42,9 @@ struct OdometryResult {
   MotionStatus motion = MotionStatus::too_few_points;
   Pose T_origin_cam = Pose::Identity();
   Pose T_prev_cur = Pose::Identity();
-  int tracked = 0;      // features carried over from the previous frame with a new 3D point
-  int inliers = 0;      // of those, used by the final motion estimate
-  int features = 0;     // features with a 3D point after replenishment, for the next frame
+  int tracked = 0;              // features carried over from the previous frame with a new 3D point
+  int inliers = 0;              // of those, used by the final motion estimate
+  int features = 0;             // features with a 3D point after replenishment, for the next frame
   double residual_rms_m = 0.0;  // previous_frame method: 3D residual of the inliers
   double residual_px = 0.0;     // keyframe method: reprojection error of the inliers
   double sigma_m = 0.0;         // keyframe method: estimated 1-sigma of the position, this frame
@@ -76,10 +75,10 @@ class Odometer {
  private:
   // The keyframe method's reference: its rectified pyramids and features.
   struct Track {
-    std::uint64_t landmark;    // the same scene point across keyframes
-    StereoObservation ref;     // in the keyframe
-    Eigen::Vector3d point;     // in the keyframe's camera frame
-    StereoObservation last;    // where it was last seen
+    std::uint64_t landmark;  // the same scene point across keyframes
+    StereoObservation ref;   // in the keyframe
+    Eigen::Vector3d point;   // in the keyframe's camera frame
+    StereoObservation last;  // where it was last seen
   };
   struct Keyframe {
     Pyramid left, right;
@@ -90,7 +89,7 @@ class Odometer {
   };
 
   OdometryResult process_previous_frame(OdometryResult result, const cv::Mat& left, const cv::Mat& right);
-  OdometryResult process_keyframe(OdometryResult result, const cv::Mat& left, const cv::Mat& right);
+  OdometryResult process_keyframe(OdometryResult result, const cv::Mat grey[2], cv::Mat rectified[2]);
   using Sighting = std::pair<std::uint64_t, StereoObservation>;  // landmark, where seen
   // The last keyframes with what they saw, for the windowed bundle adjustment.
   struct WindowEntry {
@@ -101,8 +100,8 @@ class Odometer {
   // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
   // (observed in this frame) and adding grid detections in the empty cells;
   // `connected` says whether it shares landmarks with the keyframes before.
-  void make_keyframe(Pyramid left, Pyramid right, const double brightness[2], const std::vector<Sighting>& carried,
-                     bool connected);
+  void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
+                     const std::vector<Sighting>& carried, bool connected);
   // Refines the window's keyframes and the current keyframe's points; moves
   // the current pose with the newest keyframe.
   void adjust_window();
@@ -114,8 +113,7 @@ class Odometer {
 
   void ensure_maps(cv::Size size);
   // Stereo-matches and triangulates candidates, appending the good ones to features_.
-  void add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left,
-                    const cv::Mat& right);
+  void add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left, const cv::Mat& right);
   void detect_all(const cv::Mat& left, const cv::Mat& right);
   void replenish(const cv::Mat& left, const cv::Mat& right);
 
@@ -134,9 +132,9 @@ class Odometer {
   Pyramid spare_[2];    // buffers for the next frame's pyramids
   ImagePool pools_[2];  // rectified images, left and right
   bool have_keyframe_ = false;
-  Pose T_kf_last_ = Pose::Identity();    // the last good estimate
-  Pose T_last_cur_ = Pose::Identity();   // constant-velocity prediction of the next step
-  std::uint64_t frames_ = 0;             // seeds the RANSAC sampling
+  Pose T_kf_last_ = Pose::Identity();   // the last good estimate
+  Pose T_last_cur_ = Pose::Identity();  // constant-velocity prediction of the next step
+  std::uint64_t frames_ = 0;            // seeds the RANSAC sampling
   std::uint64_t next_landmark_ = 0;
   std::deque<WindowEntry> window_;
 };

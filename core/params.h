@@ -92,7 +92,7 @@ struct KeyframeParams {
   // Windowed bundle adjustment at every new keyframe over this many keyframes
   // (the oldest held fixed); fewer than 2 turns it off.
   int window = 5;
-  int bundle_iterations = 6;
+  int bundle_iterations = 4;
 };
 
 struct Params {
