@@ -42,8 +42,8 @@ Association associate_by_time(const Trajectory& groundtruth, const Trajectory& e
     } else if (upper != gt.end() && upper != gt.begin()) {
       const auto lower = std::prev(upper);
       if (e.t_ns - lower->t_ns <= max_gap_ns && upper->t_ns - e.t_ns <= max_gap_ns) {
-        const double s = static_cast<double>(e.t_ns - lower->t_ns) /
-                         static_cast<double>(upper->t_ns - lower->t_ns);
+        const double s =
+            static_cast<double>(e.t_ns - lower->t_ns) / static_cast<double>(upper->t_ns - lower->t_ns);
         match = interpolate(lower->T, upper->T, s);
       }
     }
@@ -144,8 +144,8 @@ Evaluation evaluate(const std::vector<Pose>& groundtruth_in, const std::vector<P
     seg.length_m = length;
     for (std::size_t first = 0; first < n; first += step) {
       // The first pose at least `length` further along (rounding forgiven).
-      const auto it = std::lower_bound(distance.begin() + static_cast<std::ptrdiff_t>(first),
-                                       distance.end(), distance[first] + length - 1e-9);
+      const auto it = std::lower_bound(distance.begin() + static_cast<std::ptrdiff_t>(first), distance.end(),
+                                       distance[first] + length - 1e-9);
       if (it == distance.end()) break;
       const std::size_t last = static_cast<std::size_t>(it - distance.begin());
       const Pose delta_gt = gt[first].inverse() * gt[last];
@@ -172,6 +172,14 @@ Evaluation evaluate(const std::vector<Pose>& groundtruth_in, const std::vector<P
   ev.end_error_pct = ev.path_length_m > 1e-3 ? 100.0 * ev.end_error_m / ev.path_length_m : 0.0;
   ev.end_rotation_deg = rotation_angle_deg(gt.back().linear().transpose() * est.back().linear());
   return ev;
+}
+
+double percentile(std::vector<double> values, double q) {
+  if (values.empty()) return 0.0;
+  const double rank = std::ceil(std::clamp(q, 0.0, 1.0) * static_cast<double>(values.size()));
+  const auto i = static_cast<std::size_t>(std::max(1.0, rank)) - 1;
+  std::nth_element(values.begin(), values.begin() + static_cast<std::ptrdiff_t>(i), values.end());
+  return values[i];
 }
 
 }  // namespace vodom

@@ -55,4 +55,7 @@ Evaluation evaluate(const std::vector<Pose>& groundtruth, const std::vector<Pose
 
 double rotation_angle_deg(const Eigen::Matrix3d& R);
 
+// The q-quantile (0..1) of `values` by the nearest-rank rule; 0 when empty.
+double percentile(std::vector<double> values, double q);
+
 }  // namespace vodom

@@ -13,6 +13,7 @@
 #include <fstream>
 #include <stdexcept>
 
+#include "core/metrics.h"
 #include "core/odometer.h"
 
 namespace vodom {
@@ -26,13 +27,6 @@ double status_mb(const std::string& key) {
     if (line.rfind(key, 0) == 0) return std::stod(line.substr(key.size())) / 1024.0;
   }
   return 0.0;
-}
-
-double percentile(std::vector<double> v, double p) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  const auto i = static_cast<std::size_t>(std::min<double>(v.size() - 1, std::ceil(p * v.size()) - 1));
-  return v[i];
 }
 
 nlohmann::json figures_json(const ProfileFigures& f) {

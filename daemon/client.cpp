@@ -2,18 +2,19 @@
 // reply printed readably or as JSON.
 #include "daemon/client.h"
 
-#include <utility>  // before Asio: Boost 1.74 with C++20 needs it
-#include <boost/asio.hpp>
-#include <boost/program_options.hpp>
 #include <algorithm>
 #include <atomic>
+#include <boost/asio.hpp>
+#include <boost/program_options.hpp>
 #include <chrono>
 #include <cstdio>
-#include <thread>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <thread>
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it
 
+#include "core/metrics.h"
 #include "proto/base64.h"
 
 namespace vodom {
@@ -41,12 +42,15 @@ struct Connection {
   }
   void send(const json& request) {
     const std::string line = request.dump() + "\n";
-    if (tcp) asio::write(*tcp, asio::buffer(line));
-    else asio::write(*local, asio::buffer(line));
+    if (tcp)
+      asio::write(*tcp, asio::buffer(line));
+    else
+      asio::write(*local, asio::buffer(line));
   }
   json receive() {
     const std::size_t n = tcp ? asio::read_until(*tcp, buffer, '\n') : asio::read_until(*local, buffer, '\n');
-    std::string line(asio::buffers_begin(buffer.data()), asio::buffers_begin(buffer.data()) + static_cast<std::ptrdiff_t>(n));
+    std::string line(asio::buffers_begin(buffer.data()),
+                     asio::buffers_begin(buffer.data()) + static_cast<std::ptrdiff_t>(n));
     buffer.consume(n);
     return json::parse(line);
   }
@@ -54,14 +58,16 @@ struct Connection {
 
 std::string vec3(const json& v) {
   char text[96];
-  std::snprintf(text, sizeof text, "%.4f %.4f %.4f", v[0].get<double>(), v[1].get<double>(), v[2].get<double>());
+  std::snprintf(text, sizeof text, "%.4f %.4f %.4f", v[0].get<double>(), v[1].get<double>(),
+                v[2].get<double>());
   return text;
 }
 
 void print_pose(const json& j) {
   std::printf("frame %-7lld %-12s position %s m  quality %.2f  features %d  age %.0f ms  epoch %lld\n",
               j.value("frame", -1LL), j.value("state", "?").c_str(), vec3(j["position"]).c_str(),
-              j.value("quality", 0.0), j.value("features", 0), j.value("age_ms", -1.0), j.value("epoch", 0LL));
+              j.value("quality", 0.0), j.value("features", 0), j.value("age_ms", -1.0),
+              j.value("epoch", 0LL));
 }
 
 }  // namespace
@@ -73,10 +79,10 @@ int load_command(const std::vector<std::string>& args) {
   int port = 7460, clients = 1;
   double seconds = 5, rate = 0;
   po::options_description o("vodom load options");
-  o.add_options()("help,h", "this help")("host", po::value(&host), "vodomd host")("port", po::value(&port), "port")
-      ("clients", po::value(&clients), "concurrent clients (default 1)")
-      ("seconds", po::value(&seconds), "how long (default 5)")
-      ("rate", po::value(&rate), "requests per second per client (default: each as fast as replies come)");
+  o.add_options()("help,h", "this help")("host", po::value(&host), "vodomd host")(
+      "port", po::value(&port), "port")("clients", po::value(&clients), "concurrent clients (default 1)")(
+      "seconds", po::value(&seconds), "how long (default 5)")(
+      "rate", po::value(&rate), "requests per second per client (default: each as fast as replies come)");
   po::variables_map vm;
   try {
     po::store(po::command_line_parser(args).options(o).run(), vm);
@@ -115,7 +121,8 @@ int load_command(const std::vector<std::string>& args) {
           auto next = std::chrono::steady_clock::now();
           while (std::chrono::steady_clock::now() < end) {
             if (rate > 0) {
-              next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(1.0 / rate));
+              next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                  std::chrono::duration<double>(1.0 / rate));
               std::this_thread::sleep_until(next);
             }
             const auto t0 = std::chrono::steady_clock::now();
@@ -123,7 +130,8 @@ int load_command(const std::vector<std::string>& args) {
             const json r = c.receive();
             const auto t1 = std::chrono::steady_clock::now();
             if (!r.value("ok", false)) ++failures;
-            latencies[static_cast<std::size_t>(i)].push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+            latencies[static_cast<std::size_t>(i)].push_back(
+                std::chrono::duration<double, std::milli>(t1 - t0).count());
           }
         } catch (const std::exception&) {
           ++failures;
@@ -135,15 +143,17 @@ int load_command(const std::vector<std::string>& args) {
     const auto [frames_after, fps_after] = frames();
     std::vector<double> all;
     for (const auto& v : latencies) all.insert(all.end(), v.begin(), v.end());
-    std::sort(all.begin(), all.end());
     if (all.empty()) {
       std::cerr << "vodom load: no reply at all\n";
       return 1;
     }
-    auto pct = [&](double q) { return all[std::min(all.size() - 1, static_cast<std::size_t>(q * static_cast<double>(all.size())))]; };
-    std::printf("clients %d%s, %.1f s: %zu requests (%.0f per second), %d failures\n", clients, rate > 0 ? (" at " + std::to_string(static_cast<int>(rate)) + " Hz each").c_str() : " flat out", elapsed, all.size(),
-                static_cast<double>(all.size()) / elapsed, failures.load());
-    std::printf("pose round trip: p50 %.3f ms, p99 %.3f ms, max %.3f ms\n", pct(0.5), pct(0.99), all.back());
+    auto pct = [&](double q) { return percentile(all, q); };
+    std::printf(
+        "clients %d%s, %.1f s: %zu requests (%.0f per second), %d failures\n", clients,
+        rate > 0 ? (" at " + std::to_string(static_cast<int>(rate)) + " Hz each").c_str() : " flat out",
+        elapsed, all.size(), static_cast<double>(all.size()) / elapsed, failures.load());
+    std::printf("pose round trip: p50 %.3f ms, p99 %.3f ms, max %.3f ms\n", pct(0.5), pct(0.99),
+                *std::max_element(all.begin(), all.end()));
     std::printf("worker: %.1f frames/s during the load (reported fps %.1f before, %.1f after)\n",
                 static_cast<double>(frames_after - frames_before) / elapsed, fps_before, fps_after);
     return failures > 0 ? 1 : 0;
@@ -154,8 +164,8 @@ int load_command(const std::vector<std::string>& args) {
 }
 
 bool is_client_command(const std::string& c) {
-  return c == "load" || c == "pose" || c == "watch" || c == "snapshot" || c == "snapshots" || c == "reset" || c == "health" ||
-         c == "view";
+  return c == "load" || c == "pose" || c == "watch" || c == "snapshot" || c == "snapshots" || c == "reset" ||
+         c == "health" || c == "view";
 }
 
 int client_command(const std::string& command, const std::vector<std::string>& args) {
@@ -166,14 +176,15 @@ int client_command(const std::string& command, const std::vector<std::string>& a
   long long since = 0;
   double rate = 10;
   po::options_description o("vodom " + command + " options");
-  o.add_options()("help,h", "this help")("host", po::value(&host), "vodomd host (default 127.0.0.1)")
-      ("port", po::value(&port), "vodomd port (default 7460)")("unix", po::value(&unix_path), "use this Unix socket")
-      ("json", po::bool_switch(&as_json), "print the replies as JSON lines")
-      ("token", po::value(&token), "token for snapshot/reset");
+  o.add_options()("help,h", "this help")("host", po::value(&host), "vodomd host (default 127.0.0.1)")(
+      "port", po::value(&port), "vodomd port (default 7460)")("unix", po::value(&unix_path),
+                                                              "use this Unix socket")(
+      "json", po::bool_switch(&as_json), "print the replies as JSON lines")("token", po::value(&token),
+                                                                            "token for snapshot/reset");
   if (command == "snapshot") o.add_options()("label", po::value(&label), "scan label");
   if (command == "snapshots") {
-    o.add_options()("since", po::value(&since), "only snapshots after this sequence number")
-        ("text", po::bool_switch(&text), "ScannerPose.txt format");
+    o.add_options()("since", po::value(&since), "only snapshots after this sequence number")(
+        "text", po::bool_switch(&text), "ScannerPose.txt format");
   }
   if (command == "watch") o.add_options()("rate", po::value(&rate), "reports per second (default 10)");
   if (command == "view") o.add_options()("out", po::value(&out)->required(), "JPEG file to write");
@@ -213,7 +224,8 @@ int client_command(const std::string& command, const std::vector<std::string>& a
       if (as_json) std::cout << reply.dump() << std::endl;
       if (!reply.value("ok", false)) {
         const json e = reply.value("error", json::object());
-        std::cerr << "vodom " << command << ": " << e.value("message", "failed") << " (" << e.value("code", "?") << ")\n";
+        std::cerr << "vodom " << command << ": " << e.value("message", "failed") << " ("
+                  << e.value("code", "?") << ")\n";
         return 1;
       }
       const std::string cls = reply.value("class", "");
@@ -225,8 +237,9 @@ int client_command(const std::string& command, const std::vector<std::string>& a
       if (cls == "pose") {
         print_pose(reply);
       } else if (cls == "snapshot") {
-        std::printf("snapshot %lld stored (scan '%s', epoch %lld, frame %lld)\n", reply["seq"].get<long long>(),
-                    reply.value("scan", "").c_str(), reply["epoch"].get<long long>(), reply["frame"].get<long long>());
+        std::printf("snapshot %lld stored (scan '%s', epoch %lld, frame %lld)\n",
+                    reply["seq"].get<long long>(), reply.value("scan", "").c_str(),
+                    reply["epoch"].get<long long>(), reply["frame"].get<long long>());
       } else if (cls == "snapshots") {
         if (reply.value("more", false)) {
           // Print this page, then ask for the next.
@@ -238,8 +251,8 @@ int client_command(const std::string& command, const std::vector<std::string>& a
           for (const auto& s : reply["snapshots"]) {
             const auto& T = s["T_scanner"];
             std::printf("%5lld  epoch %-3lld %-16s position %.4f %.4f %.4f m\n", s["seq"].get<long long>(),
-                        s["epoch"].get<long long>(), s["scan"].get<std::string>().c_str(), T[0][3].get<double>(),
-                        T[1][3].get<double>(), T[2][3].get<double>());
+                        s["epoch"].get<long long>(), s["scan"].get<std::string>().c_str(),
+                        T[0][3].get<double>(), T[1][3].get<double>(), T[2][3].get<double>());
           }
         }
         if (reply.value("more", false)) {
@@ -255,8 +268,8 @@ int client_command(const std::string& command, const std::vector<std::string>& a
         f.write(reinterpret_cast<const char*>(bytes->data()), static_cast<std::streamsize>(bytes->size()));
         if (!f) throw std::runtime_error(out + ": cannot write");
         std::printf("frame %lld, %dx%d, %zu features: written to %s\n", reply["frame"].get<long long>(),
-                    reply["width"].get<int>(), reply["height"].get<int>(), reply["features"].get<std::size_t>(),
-                    out.c_str());
+                    reply["width"].get<int>(), reply["height"].get<int>(),
+                    reply["features"].get<std::size_t>(), out.c_str());
       } else {
         std::cout << reply.dump(2) << "\n";
       }
@@ -264,7 +277,8 @@ int client_command(const std::string& command, const std::vector<std::string>& a
     }
   } catch (const std::exception& e) {
     std::cerr << "vodom " << command << ": cannot talk to vodomd at "
-              << (unix_path.empty() ? host + ":" + std::to_string(port) : unix_path) << ": " << e.what() << "\n";
+              << (unix_path.empty() ? host + ":" + std::to_string(port) : unix_path) << ": " << e.what()
+              << "\n";
     return 1;
   }
 }

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <ctime>
 
+#include "core/metrics.h"
 #include "daemon/log.h"
 
 namespace vodom {
@@ -247,12 +248,8 @@ PipelineStats Pipeline::stats() const {
   PipelineStats s = stats_;
   if (last_capture_ns_ > 0)
     s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - last_capture_ns_);
-  std::vector<double> sorted = latencies_ms_;
-  std::sort(sorted.begin(), sorted.end());
-  if (!sorted.empty()) {
-    s.latency_p50_ms = sorted[sorted.size() / 2];
-    s.latency_p99_ms = sorted[std::min(sorted.size() - 1, sorted.size() * 99 / 100)];
-  }
+  s.latency_p50_ms = percentile(latencies_ms_, 0.50);
+  s.latency_p99_ms = percentile(latencies_ms_, 0.99);
   return s;
 }
 

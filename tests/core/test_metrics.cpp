@@ -89,13 +89,31 @@ TEST(Associate, InterpolatesGroundTruthBetweenStamps) {
   Trajectory gt = {{0, test::make_pose({0, 0, 0}, {0, 0, 0})},
                    {100, test::make_pose({0, 0.2, 0}, {1, 0, 0})},
                    {1000, test::make_pose({0, 0, 0}, {2, 0, 0})}};
-  Trajectory est = {{25, Pose::Identity()}, {100, Pose::Identity()}, {600, Pose::Identity()}, {2000, Pose::Identity()}};
+  Trajectory est = {
+      {25, Pose::Identity()}, {100, Pose::Identity()}, {600, Pose::Identity()}, {2000, Pose::Identity()}};
   const Association a = associate_by_time(gt, est, 200);
   ASSERT_EQ(a.groundtruth.size(), 2u);  // 600 lies 500 from its neighbours; 2000 beyond the end
   EXPECT_EQ(a.dropped, 2);
   EXPECT_NEAR(a.groundtruth[0].translation().x(), 0.25, 1e-12);
   EXPECT_NEAR(rotation_angle_deg(a.groundtruth[0].linear()), 0.05 * 180 / M_PI, 1e-9);
   EXPECT_NEAR(a.groundtruth[1].translation().x(), 1.0, 1e-12);
+}
+
+}  // namespace
+}  // namespace vodom
+
+namespace vodom {
+namespace {
+
+TEST(Percentile, NearestRank) {
+  std::vector<double> v;
+  for (int i = 100; i >= 1; --i) v.push_back(i);  // 1..100, reversed
+  EXPECT_EQ(percentile(v, 0.5), 50.0);
+  EXPECT_EQ(percentile(v, 0.99), 99.0);
+  EXPECT_EQ(percentile(v, 1.0), 100.0);
+  EXPECT_EQ(percentile(v, 0.0), 1.0);
+  EXPECT_EQ(percentile({7.0}, 0.99), 7.0);
+  EXPECT_EQ(percentile({}, 0.5), 0.0);
 }
 
 }  // namespace
