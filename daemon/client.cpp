@@ -2,6 +2,8 @@
 // reply printed readably or as JSON.
 #include "daemon/client.h"
 
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it
+
 #include <algorithm>
 #include <atomic>
 #include <boost/asio.hpp>
@@ -12,7 +14,6 @@
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <thread>
-#include <utility>  // before Asio: Boost 1.74 with C++20 needs it
 
 #include "core/metrics.h"
 #include "proto/base64.h"
