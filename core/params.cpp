@@ -12,7 +12,7 @@ Params Params::standard() {
   p.profile = "default";
   p.reference = Reference::keyframe;
   // One pyramid per image, shared by every step: its depth is the temporal one.
-  p.temporal = LkParams{3, 11, 10, 0.03, 1e9, 1e-4};
+  p.temporal = LkParams{3, 11, 10, 0.01, 1e9, 1e-4};
   // Stereo refinement starts from the disparity search, so few levels suffice.
   p.stereo = LkParams{1, 11, 15, 0.02, 1e9, 1e-4};
   return p;
