@@ -71,9 +71,15 @@ struct Residuals {
   Eigen::Vector3d s;  // point_cur in the reference frame
 };
 
-bool residuals(const RectifiedRig& rig, const StereoCorrespondence& c, const Pose& T_cur_ref, Residuals& r) {
-  r.q = T_cur_ref * c.point_ref;
-  r.s = T_cur_ref.inverse(Eigen::Isometry) * c.point_cur;
+// A motion and its inverse, so that scoring many correspondences inverts once.
+struct Motion {
+  explicit Motion(const Pose& T) : T_cur_ref(T), T_ref_cur(T.inverse(Eigen::Isometry)) {}
+  Pose T_cur_ref, T_ref_cur;
+};
+
+bool residuals(const RectifiedRig& rig, const StereoCorrespondence& c, const Motion& m, Residuals& r) {
+  r.q = m.T_cur_ref * c.point_ref;
+  r.s = m.T_ref_cur * c.point_cur;
   if (!(r.q.z() > 1e-6 && r.s.z() > 1e-6)) return false;
   r.cur = c.cur - rig.project(r.q);
   r.ref = c.ref - rig.project(r.s);
@@ -103,10 +109,11 @@ Refinement refine(const RectifiedRig& rig, const std::vector<StereoCorrespondenc
     Matrix6 H = Matrix6::Zero(), H_plain = Matrix6::Zero();
     Vector6 g = Vector6::Zero();
     const Eigen::Matrix3d Rt = T.rotation().transpose();
+    const Motion m(T);
     for (std::size_t i = 0; i < cs.size(); ++i) {
       if (!use[i]) continue;
       Residuals r;
-      if (!residuals(rig, cs[i], T, r)) continue;
+      if (!residuals(rig, cs[i], m, r)) continue;
       Matrix36 dq;  // d q / d delta
       dq << Eigen::Matrix3d::Identity(), -skew(r.q);
       Matrix36 ds;  // d s / d delta
@@ -150,9 +157,10 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
     double total = 0.0;
     inliers = 0;
     Residuals r;
+    const Motion m(T_cur_ref);
     for (const StereoCorrespondence& c : cs) {
       double e2 = threshold2;
-      if (residuals(rig, c, T_cur_ref, r)) e2 = std::min(threshold2, std::pow(error_px(r), 2));
+      if (residuals(rig, c, m, r)) e2 = std::min(threshold2, std::pow(error_px(r), 2));
       inliers += e2 < threshold2;
       total += e2;
     }
@@ -203,8 +211,9 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
     std::vector<unsigned char> use(cs.size(), 0);
     int count = 0;
     Residuals r;
+    const Motion m(T);
     for (std::size_t i = 0; i < cs.size(); ++i) {
-      use[i] = residuals(rig, cs[i], T, r) && error_px(r) < params.inlier_px;
+      use[i] = residuals(rig, cs[i], m, r) && error_px(r) < params.inlier_px;
       count += use[i];
     }
     if (count < std::max(3, params.min_inliers)) return out;
@@ -218,8 +227,9 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
 
   double sum2 = 0.0;
   Residuals r;
+  const Motion final_motion(T);
   for (std::size_t i = 0; i < cs.size(); ++i) {
-    if (residuals(rig, cs[i], T, r) && error_px(r) < params.inlier_px) {
+    if (residuals(rig, cs[i], final_motion, r) && error_px(r) < params.inlier_px) {
       out.inlier[i] = 1;
       ++out.inliers;
       sum2 += r.cur.squaredNorm() + r.ref.squaredNorm();

@@ -59,13 +59,14 @@ StereoCameraSource::StereoCameraSource(StereoCameraOptions options, SysIo& io, C
     slot.status.name = slot.spec.name;
     slot.status.identity = slot.spec.selector.describe();
     slot.backoff_ms = options_.backoff_initial_ms;
-    if (!resolve(directory_, slot.spec.selector)) {
+    const std::optional<std::string> found = resolve(directory_, slot.spec.selector);
+    if (!found) {
       warn(slot.spec.name + " camera (" + slot.status.identity + ") is not connected; " +
            connected_text(directory_) + "; waiting for it");
       continue;
     }
     // At start a camera that cannot do its settings is a configuration error.
-    const std::string node = *resolve(directory_, slot.spec.selector);
+    const std::string node = *found;
     try {
       slot.camera = std::make_unique<V4l2Camera>(io_, node, slot.spec.settings);
     } catch (const CameraConfigError& e) {
