@@ -4,9 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <iomanip>
-#include <sstream>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
+#include <sstream>
 
 #include "core/image.h"
 
@@ -55,7 +55,8 @@ Mono calibrate_one(const std::vector<std::vector<cv::Point3f>>& object,
   std::vector<cv::Mat> rvecs, tvecs;
   cv::Mat std_intrinsics, std_extrinsics, per_view;
   m.D = cv::Mat::zeros(1, 5, CV_64F);
-  m.rms = cv::calibrateCamera(object, image, size, m.K, m.D, rvecs, tvecs, std_intrinsics, std_extrinsics, per_view);
+  m.rms = cv::calibrateCamera(object, image, size, m.K, m.D, rvecs, tvecs, std_intrinsics, std_extrinsics,
+                              per_view);
   m.view_rms.assign(per_view.begin<double>(), per_view.end<double>());
   return m;
 }
@@ -68,7 +69,8 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
   std::vector<cv::Point3f> board;
   for (int r = 0; r < params.inner.height; ++r)
     for (int c = 0; c < params.inner.width; ++c)
-      board.emplace_back(static_cast<float>(c * params.square_m), static_cast<float>(r * params.square_m), 0.0f);
+      board.emplace_back(static_cast<float>(c * params.square_m), static_cast<float>(r * params.square_m),
+                         0.0f);
 
   // The detector may start a symmetric board from either end; both cameras
   // must agree on the corner order or the stereo solve is meaningless.
@@ -114,7 +116,8 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
     if (round == 1) break;
     // Exclude views far worse than the rest (a blurred or misdetected board).
     std::vector<double> worst;
-    for (std::size_t k = 0; k < used.size(); ++k) worst.push_back(std::max(left.view_rms[k], right.view_rms[k]));
+    for (std::size_t k = 0; k < used.size(); ++k)
+      worst.push_back(std::max(left.view_rms[k], right.view_rms[k]));
     const double limit = std::max(params.min_exclusion_px, params.exclusion_factor * median(worst));
     std::vector<int> kept;
     for (std::size_t k = 0; k < used.size(); ++k) {
@@ -136,9 +139,10 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
 
   select_used();
   cv::Mat R, T, E, F;
-  result.rms_px = cv::stereoCalibrate(
-      object, img_l, img_r, left.K, left.D, right.K, right.D, image_size, R, T, E, F, cv::CALIB_USE_INTRINSIC_GUESS,
-      cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-9));
+  result.rms_px =
+      cv::stereoCalibrate(object, img_l, img_r, left.K, left.D, right.K, right.D, image_size, R, T, E, F,
+                          cv::CALIB_USE_INTRINSIC_GUESS,
+                          cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 200, 1e-9));
   if (!std::isfinite(result.rms_px) || !cv::checkRange(R) || !cv::checkRange(T)) {
     result.error = "stereo calibration did not converge";
     return result;
@@ -155,7 +159,8 @@ CalibrateResult calibrate_stereo(const std::vector<ChessboardView>& views_in, cv
   for (std::size_t k = 0; k < img_l.size(); ++k) {
     std::vector<cv::Point2f> rl, rr;
     cv::undistortPoints(img_l[k], rl, cv::Mat(c.K_left), c.dist_left, cv::Mat(c.R_left), cv::Mat(c.P_left));
-    cv::undistortPoints(img_r[k], rr, cv::Mat(c.K_right), c.dist_right, cv::Mat(c.R_right), cv::Mat(c.P_right));
+    cv::undistortPoints(img_r[k], rr, cv::Mat(c.K_right), c.dist_right, cv::Mat(c.R_right),
+                        cv::Mat(c.P_right));
     for (std::size_t j = 0; j < rl.size(); ++j, ++n) sum += std::abs(rl[j].y - rr[j].y);
   }
   result.rectified_row_error_px = n ? sum / static_cast<double>(n) : 0.0;

@@ -3,11 +3,10 @@
 // exclusion of bad views (SPEC.md section 3).
 #pragma once
 
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "core/calibration.h"
 

@@ -24,8 +24,8 @@ cv::FileStorage open_for_reading(const std::string& path) {
 
 // Reads a matrix under `key`, converts it to double and checks its shape and
 // that every element is finite. `rows`/`cols` of -1 accept any size.
-cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& path, const std::string& key,
-                    int rows, int cols) {
+cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& path, const std::string& key, int rows,
+                    int cols) {
   const cv::FileNode node = fs[key];
   if (node.empty()) fail(path, "missing key '" + key + "'");
   cv::Mat m;
@@ -37,8 +37,8 @@ cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& path, const st
   if (m.empty()) fail(path, "key '" + key + "' is not a matrix");
   if (m.channels() != 1) fail(path, "key '" + key + "' has more than one channel");
   if ((rows >= 0 && m.rows != rows) || (cols >= 0 && m.cols != cols)) {
-    fail(path, "key '" + key + "' should be " + std::to_string(rows) + "x" + std::to_string(cols) +
-                   ", is " + std::to_string(m.rows) + "x" + std::to_string(m.cols));
+    fail(path, "key '" + key + "' should be " + std::to_string(rows) + "x" + std::to_string(cols) + ", is " +
+                   std::to_string(m.rows) + "x" + std::to_string(m.cols));
   }
   m.convertTo(m, CV_64F);
   if (!cv::checkRange(m)) fail(path, "key '" + key + "' holds a value that is not finite");
@@ -46,20 +46,17 @@ cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& path, const st
 }
 
 template <int R, int C>
-cv::Matx<double, R, C> read_matx(const cv::FileStorage& fs, const std::string& path,
-                                 const std::string& key) {
+cv::Matx<double, R, C> read_matx(const cv::FileStorage& fs, const std::string& path, const std::string& key) {
   return cv::Matx<double, R, C>(read_matrix(fs, path, key, R, C));
 }
 
-cv::Mat read_distortion(const cv::FileStorage& fs, const std::string& path,
-                        const std::string& key) {
+cv::Mat read_distortion(const cv::FileStorage& fs, const std::string& path, const std::string& key) {
   cv::Mat d = read_matrix(fs, path, key, -1, -1);
   if (d.rows != 1 && d.cols != 1) fail(path, "key '" + key + "' should be a vector");
   d = d.reshape(1, 1).clone();
   const int n = d.cols;
   if (n != 4 && n != 5 && n != 8 && n != 12 && n != 14) {
-    fail(path, "key '" + key + "' should have 5 coefficients (k1 k2 p1 p2 k3), has " +
-                   std::to_string(n));
+    fail(path, "key '" + key + "' should have 5 coefficients (k1 k2 p1 p2 k3), has " + std::to_string(n));
   }
   return d;
 }
@@ -156,8 +153,7 @@ double StereoCalibration::hfov_deg() const {
 
 StereoCalibration calibration_from_raw(const cv::Matx33d& K_left, const cv::Mat& dist_left,
                                        const cv::Matx33d& K_right, const cv::Mat& dist_right,
-                                       const cv::Matx33d& R, const cv::Vec3d& T,
-                                       cv::Size image_size) {
+                                       const cv::Matx33d& R, const cv::Vec3d& T, cv::Size image_size) {
   StereoCalibration c;
   c.image_size = image_size;
   c.K_left = K_left;
@@ -169,8 +165,8 @@ StereoCalibration calibration_from_raw(const cv::Matx33d& K_left, const cv::Mat&
   c.R = R;
   c.T = T;
   cv::Mat R1, R2, P1, P2, Q;
-  cv::stereoRectify(cv::Mat(K_left), c.dist_left, cv::Mat(K_right), c.dist_right, image_size,
-                    cv::Mat(R), cv::Mat(T), R1, R2, P1, P2, Q, cv::CALIB_ZERO_DISPARITY, 0.0);
+  cv::stereoRectify(cv::Mat(K_left), c.dist_left, cv::Mat(K_right), c.dist_right, image_size, cv::Mat(R),
+                    cv::Mat(T), R1, R2, P1, P2, Q, cv::CALIB_ZERO_DISPARITY, 0.0);
   c.R_left = cv::Matx33d(R1);
   c.R_right = cv::Matx33d(R2);
   c.P_left = cv::Matx34d(P1);
@@ -179,8 +175,8 @@ StereoCalibration calibration_from_raw(const cv::Matx33d& K_left, const cv::Mat&
   return c;
 }
 
-StereoCalibration calibration_from_rectified(const cv::Matx34d& P_left,
-                                             const cv::Matx34d& P_right, cv::Size image_size) {
+StereoCalibration calibration_from_rectified(const cv::Matx34d& P_left, const cv::Matx34d& P_right,
+                                             cv::Size image_size) {
   StereoCalibration c;
   c.image_size = image_size;
   c.rectified_input = true;
@@ -243,15 +239,13 @@ StereoCalibration load_stereo_calibration(const std::string& path) {
   return c;
 }
 
-void save_stereo_calibration(const std::string& path, const StereoCalibration& calibration,
-                             LengthUnit unit) {
+void save_stereo_calibration(const std::string& path, const StereoCalibration& calibration, LengthUnit unit) {
   StereoCalibration c = calibration;
   if (unit == LengthUnit::mm) scale_lengths(c, 1e3);
   cv::FileStorage fs = open_for_writing(path);
-  fs << "CameraMatrixL" << cv::Mat(c.K_left) << "DistCoeffsL" << c.dist_left << "RL"
-     << cv::Mat(c.R_left) << "PL" << cv::Mat(c.P_left) << "CameraMatrixR" << cv::Mat(c.K_right)
-     << "DistCoeffsR" << c.dist_right << "RR" << cv::Mat(c.R_right) << "PR" << cv::Mat(c.P_right)
-     << "Q" << cv::Mat(c.Q);
+  fs << "CameraMatrixL" << cv::Mat(c.K_left) << "DistCoeffsL" << c.dist_left << "RL" << cv::Mat(c.R_left)
+     << "PL" << cv::Mat(c.P_left) << "CameraMatrixR" << cv::Mat(c.K_right) << "DistCoeffsR" << c.dist_right
+     << "RR" << cv::Mat(c.R_right) << "PR" << cv::Mat(c.P_right) << "Q" << cv::Mat(c.Q);
   if (c.image_size.area() > 0) {
     fs << "imageWidth" << c.image_size.width << "imageHeight" << c.image_size.height;
   }
@@ -279,8 +273,7 @@ StereoAlignment load_stereo_alignment(const std::string& path) {
   return a;
 }
 
-void save_stereo_alignment(const std::string& path, const StereoAlignment& alignment,
-                           LengthUnit unit) {
+void save_stereo_alignment(const std::string& path, const StereoAlignment& alignment, LengthUnit unit) {
   Pose Tvl = alignment.T_odometer_scanner;
   Pose Tlv = alignment.T_scanner_odometer;
   if (unit == LengthUnit::mm) {

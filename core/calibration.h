@@ -4,11 +4,10 @@
 // in metres; files may be in millimetres (the thesis' unit) or metres.
 #pragma once
 
+#include <opencv2/core.hpp>
 #include <optional>
 #include <stdexcept>
 #include <string>
-
-#include <opencv2/core.hpp>
 
 #include "core/types.h"
 
@@ -26,7 +25,7 @@ struct StereoCalibration {
   cv::Size image_size;  // 0x0 when the file does not say: taken from the first frame
   cv::Matx33d K_left = cv::Matx33d::eye();
   cv::Matx33d K_right = cv::Matx33d::eye();
-  cv::Mat dist_left = cv::Mat::zeros(1, 5, CV_64F);   // k1 k2 p1 p2 k3 (or OpenCV's longer forms)
+  cv::Mat dist_left = cv::Mat::zeros(1, 5, CV_64F);  // k1 k2 p1 p2 k3 (or OpenCV's longer forms)
   cv::Mat dist_right = cv::Mat::zeros(1, 5, CV_64F);
   cv::Matx33d R_left = cv::Matx33d::eye();   // RL: raw left camera -> rectified left camera
   cv::Matx33d R_right = cv::Matx33d::eye();  // RR
@@ -50,12 +49,11 @@ struct StereoCalibration {
 // p_right = R * p_left + T, metres.
 StereoCalibration calibration_from_raw(const cv::Matx33d& K_left, const cv::Mat& dist_left,
                                        const cv::Matx33d& K_right, const cv::Mat& dist_right,
-                                       const cv::Matx33d& R, const cv::Vec3d& T,
-                                       cv::Size image_size);
+                                       const cv::Matx33d& R, const cv::Vec3d& T, cv::Size image_size);
 
 // For images that are already rectified (KITTI): projection matrices only.
-StereoCalibration calibration_from_rectified(const cv::Matx34d& P_left,
-                                             const cv::Matx34d& P_right, cv::Size image_size);
+StereoCalibration calibration_from_rectified(const cv::Matx34d& P_left, const cv::Matx34d& P_right,
+                                             cv::Size image_size);
 
 StereoCalibration load_stereo_calibration(const std::string& path);
 void save_stereo_calibration(const std::string& path, const StereoCalibration& calibration,

@@ -142,9 +142,14 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
 }
 
 std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
-                                     const std::vector<cv::Point2f>& existing, const GridParams& params) {
+                                     const std::vector<cv::Point2f>& existing, const GridParams& params,
+                                     cv::Range cell_rows) {
   std::vector<cv::Point2f> out;
   if (grey.empty() || params.cells_x <= 0 || params.cells_y <= 0) return out;
+  if (cell_rows == cv::Range::all()) cell_rows = cv::Range(0, params.cells_y);
+  cell_rows.start = std::max(cell_rows.start, 0);
+  cell_rows.end = std::min(cell_rows.end, params.cells_y);
+  if (cell_rows.empty()) return out;
   const double cell_w = static_cast<double>(grey.cols) / params.cells_x;
   const double cell_h = static_cast<double>(grey.rows) / params.cells_y;
   auto cell_of = [&](const cv::Point2f& p) {
@@ -155,11 +160,20 @@ std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
   std::vector<unsigned char> occupied(static_cast<std::size_t>(params.cells_x * params.cells_y), 0);
   for (const cv::Point2f& p : existing) occupied[static_cast<std::size_t>(cell_of(p))] = 1;
 
+  // FAST over the band of those cell rows only. The band is widened by four
+  // rows each side: a corner's score needs three rows around it and the
+  // non-maximum suppression its neighbours' scores, so the corners inside the
+  // band are exactly those a pass over the whole image would find there.
+  const int y0 = std::max(0, static_cast<int>(std::floor(cell_rows.start * cell_h)) - 4);
+  const int y1 = std::min(grey.rows, static_cast<int>(std::ceil(cell_rows.end * cell_h)) + 4);
   std::vector<cv::KeyPoint> corners;
-  cv::FAST(grey, corners, params.fast_threshold, true);
+  cv::FAST(grey.rowRange(y0, y1), corners, params.fast_threshold, true);
+  for (cv::KeyPoint& k : corners) k.pt.y += static_cast<float>(y0);
   std::vector<int> best(occupied.size(), -1);
   for (int i = 0; i < static_cast<int>(corners.size()); ++i) {
     const cv::Point2f& p = corners[static_cast<std::size_t>(i)].pt;
+    const int cell_row = std::clamp(static_cast<int>(p.y / cell_h), 0, params.cells_y - 1);
+    if (cell_row < cell_rows.start || cell_row >= cell_rows.end) continue;
     const auto cell = static_cast<std::size_t>(cell_of(p));
     if (occupied[cell] || !valid_at(valid, p)) continue;
     if (best[cell] < 0 || corners[static_cast<std::size_t>(i)].response >

@@ -61,9 +61,12 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
 
 // New corners in the grid cells that hold none of `existing`: the strongest
 // FAST corner of each such cell inside `valid` (255 = usable), if it is not flat.
-// The cost is one FAST pass over the image, whatever the scene.
+// The cost is one FAST pass over the image, whatever the scene. `cell_rows`
+// limits the work to those rows of cells (and the band of the image they
+// cover); bands that split the rows find together what one call finds.
 std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
-                                     const std::vector<cv::Point2f>& existing, const GridParams& params);
+                                     const std::vector<cv::Point2f>& existing, const GridParams& params,
+                                     cv::Range cell_rows = cv::Range::all());
 
 // Stereo matches of left points in a rectified pair: zero-mean NCC search
 // along the same row over [min_disparity, max_disparity] at a coarse level,

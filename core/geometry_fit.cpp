@@ -20,7 +20,8 @@ std::optional<PlaneFit> fit_plane(const std::vector<Eigen::Vector3d>& points) {
   Eigen::Matrix3d scatter = Eigen::Matrix3d::Zero();
   for (const auto& p : points) scatter += (p - fit.centroid) * (p - fit.centroid).transpose();
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(scatter);
-  if (solver.info() != Eigen::Success || !(solver.eigenvalues()(1) > 1e-12 * std::max(1.0, solver.eigenvalues()(2)))) {
+  if (solver.info() != Eigen::Success ||
+      !(solver.eigenvalues()(1) > 1e-12 * std::max(1.0, solver.eigenvalues()(2)))) {
     return std::nullopt;
   }
   fit.normal = solver.eigenvectors().col(0);
@@ -62,8 +63,9 @@ Eigen::Vector3d refine_centre(const std::vector<Eigen::Vector3d>& pts, Eigen::Ve
   return c;
 }
 
-SphereFit evaluate_sphere(const std::vector<Eigen::Vector3d>& cloud, const std::vector<std::size_t>& candidates,
-                          const Eigen::Vector3d& c, double r, double tol, std::vector<std::size_t>* inliers) {
+SphereFit evaluate_sphere(const std::vector<Eigen::Vector3d>& cloud,
+                          const std::vector<std::size_t>& candidates, const Eigen::Vector3d& c, double r,
+                          double tol, std::vector<std::size_t>* inliers) {
   SphereFit fit;
   fit.centre = c;
   double sum2 = 0;
@@ -87,7 +89,8 @@ int centres_through(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Ei
   const double n2 = n.squaredNorm();
   if (n2 < 1e-18) return 0;
   // Circumcentre of the triangle.
-  const Eigen::Vector3d cc = a + (ac.squaredNorm() * n.cross(ab) + ab.squaredNorm() * ac.cross(n)) / (2.0 * n2);
+  const Eigen::Vector3d cc =
+      a + (ac.squaredNorm() * n.cross(ab) + ab.squaredNorm() * ac.cross(n)) / (2.0 * n2);
   const double rho2 = (cc - a).squaredNorm();
   if (rho2 > r * r) return 0;
   const double h = std::sqrt(r * r - rho2);
@@ -99,8 +102,8 @@ int centres_through(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Ei
 
 }  // namespace
 
-std::optional<SphereFit> fit_sphere_near(const std::vector<Eigen::Vector3d>& cloud, const Eigen::Vector3d& seed,
-                                         double radius_m, double tolerance_m) {
+std::optional<SphereFit> fit_sphere_near(const std::vector<Eigen::Vector3d>& cloud,
+                                         const Eigen::Vector3d& seed, double radius_m, double tolerance_m) {
   std::vector<Eigen::Vector3d> near;
   for (const auto& p : cloud)
     if ((p - seed).norm() < 2.0 * radius_m) near.push_back(p);
@@ -116,18 +119,21 @@ std::optional<SphereFit> fit_sphere_near(const std::vector<Eigen::Vector3d>& clo
   return evaluate_sphere(cloud, all, c, radius_m, tolerance_m, nullptr);
 }
 
-std::vector<SphereFit> find_spheres(const std::vector<Eigen::Vector3d>& cloud, double radius_m, double tolerance_m,
-                                    int min_inliers, int max_spheres, std::uint32_t seed) {
+std::vector<SphereFit> find_spheres(const std::vector<Eigen::Vector3d>& cloud, double radius_m,
+                                    double tolerance_m, int min_inliers, int max_spheres,
+                                    std::uint32_t seed) {
   std::vector<SphereFit> spheres;
   std::vector<std::size_t> remaining(cloud.size());
   std::iota(remaining.begin(), remaining.end(), 0);
   std::mt19937 rng(seed);
   const double reach2 = 4.0 * radius_m * radius_m;
-  while (static_cast<int>(spheres.size()) < max_spheres && static_cast<int>(remaining.size()) >= min_inliers) {
+  while (static_cast<int>(spheres.size()) < max_spheres &&
+         static_cast<int>(remaining.size()) >= min_inliers) {
     SphereFit best;
     std::vector<std::size_t> best_near;
     for (int it = 0; it < 300; ++it) {
-      const std::size_t i = remaining[std::uniform_int_distribution<std::size_t>(0, remaining.size() - 1)(rng)];
+      const std::size_t i =
+          remaining[std::uniform_int_distribution<std::size_t>(0, remaining.size() - 1)(rng)];
       std::vector<std::size_t> near;
       for (std::size_t k : remaining)
         if ((cloud[k] - cloud[i]).squaredNorm() < reach2) near.push_back(k);
@@ -174,14 +180,16 @@ double sample(const cv::Mat& image, const cv::Point2d& p) {
   const double x = std::clamp(p.x, 0.0, image.cols - 1.001), y = std::clamp(p.y, 0.0, image.rows - 1.001);
   const int x0 = static_cast<int>(x), y0 = static_cast<int>(y);
   const double fx = x - x0, fy = y - y0;
-  return (1 - fx) * (1 - fy) * image.at<unsigned char>(y0, x0) + fx * (1 - fy) * image.at<unsigned char>(y0, x0 + 1) +
-         (1 - fx) * fy * image.at<unsigned char>(y0 + 1, x0) + fx * fy * image.at<unsigned char>(y0 + 1, x0 + 1);
+  return (1 - fx) * (1 - fy) * image.at<unsigned char>(y0, x0) +
+         fx * (1 - fy) * image.at<unsigned char>(y0, x0 + 1) +
+         (1 - fx) * fy * image.at<unsigned char>(y0 + 1, x0) +
+         fx * fy * image.at<unsigned char>(y0 + 1, x0 + 1);
 }
 
 }  // namespace
 
-std::vector<cv::Point2d> sphere_image_centres(const cv::Mat& rectified, const cv::Matx34d& P, double min_area_px,
-                                              double threshold) {
+std::vector<cv::Point2d> sphere_image_centres(const cv::Mat& rectified, const cv::Matx34d& P,
+                                              double min_area_px, double threshold) {
   cv::Mat mask;
   double otsu = 0;
   if (threshold < 0) {
@@ -196,7 +204,8 @@ std::vector<cv::Point2d> sphere_image_centres(const cv::Mat& rectified, const cv
   for (const auto& contour : contours) {
     if (contour.size() < 20 || cv::contourArea(contour) < min_area_px) continue;
     const cv::Rect box = cv::boundingRect(contour);
-    if (box.x <= 1 || box.y <= 1 || box.br().x >= rectified.cols - 1 || box.br().y >= rectified.rows - 1) continue;
+    if (box.x <= 1 || box.y <= 1 || box.br().x >= rectified.cols - 1 || box.br().y >= rectified.rows - 1)
+      continue;
     const cv::RotatedRect rough = cv::fitEllipse(contour);
     // Sub-pixel outline: where the intensity crosses the threshold along the
     // line from the rough centre through each outline pixel.
@@ -225,10 +234,12 @@ std::vector<cv::Point2d> sphere_image_centres(const cv::Mat& rectified, const cv
     if (minor < 0.6 * major) continue;  // not a sphere's outline
     const double angle = (e.size.width >= e.size.height ? e.angle : e.angle + 90.0) * CV_PI / 180.0;
     const cv::Point2d axis(std::cos(angle), std::sin(angle));
-    const cv::Point2d ends[2] = {cv::Point2d(e.center) + axis * (major / 2), cv::Point2d(e.center) - axis * (major / 2)};
+    const cv::Point2d ends[2] = {cv::Point2d(e.center) + axis * (major / 2),
+                                 cv::Point2d(e.center) - axis * (major / 2)};
     // The cone's axis bisects its two generators along the major axis.
     Eigen::Vector3d bisector = Eigen::Vector3d::Zero();
-    for (const cv::Point2d& p : ends) bisector += Eigen::Vector3d((p.x - cx) / fx, (p.y - cy) / fy, 1.0).normalized();
+    for (const cv::Point2d& p : ends)
+      bisector += Eigen::Vector3d((p.x - cx) / fx, (p.y - cy) / fy, 1.0).normalized();
     centres.emplace_back(cx + fx * bisector.x() / bisector.z(), cy + fy * bisector.y() / bisector.z());
   }
   return centres;
@@ -265,8 +276,8 @@ Alignment align_point_sets(const std::vector<Eigen::Vector3d>& from, const std::
   Alignment a;
   const std::size_t n = from.size();
   if (n < 3 || to.size() < 3) {
-    a.error = "at least 3 spheres are needed on each side (" + std::to_string(n) + " and " + std::to_string(to.size()) +
-              " given): fewer points do not fix a rigid transform";
+    a.error = "at least 3 spheres are needed on each side (" + std::to_string(n) + " and " +
+              std::to_string(to.size()) + " given): fewer points do not fix a rigid transform";
     return a;
   }
   if (to.size() != n) {
@@ -305,7 +316,8 @@ Alignment align_point_sets(const std::vector<Eigen::Vector3d>& from, const std::
     return a;
   }
   if (!ordered && second < 3.0 * best + 1e-4) {
-    a.error = "the sphere arrangement is nearly symmetric: two assignments fit about equally well; move a sphere";
+    a.error =
+        "the sphere arrangement is nearly symmetric: two assignments fit about equally well; move a sphere";
     return a;
   }
   a.ok = true;

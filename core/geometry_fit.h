@@ -4,13 +4,12 @@
 // between two small sets of centres.
 #pragma once
 
+#include <Eigen/Core>
 #include <cstdint>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <opencv2/core.hpp>
 
 #include "core/calibration.h"
 #include "core/types.h"
@@ -34,18 +33,19 @@ struct SphereFit {
 // Spheres of radius `radius_m` in a cloud: RANSAC on point triples, then a
 // least-squares refinement, repeated on what remains until no sphere has
 // `min_inliers` points within `tolerance_m` of its surface. Deterministic for a seed.
-std::vector<SphereFit> find_spheres(const std::vector<Eigen::Vector3d>& cloud, double radius_m, double tolerance_m,
-                                    int min_inliers, int max_spheres, std::uint32_t seed = 1);
+std::vector<SphereFit> find_spheres(const std::vector<Eigen::Vector3d>& cloud, double radius_m,
+                                    double tolerance_m, int min_inliers, int max_spheres,
+                                    std::uint32_t seed = 1);
 // Refines one sphere of known radius from a rough seed (points within 2 r).
-std::optional<SphereFit> fit_sphere_near(const std::vector<Eigen::Vector3d>& cloud, const Eigen::Vector3d& seed,
-                                         double radius_m, double tolerance_m);
+std::optional<SphereFit> fit_sphere_near(const std::vector<Eigen::Vector3d>& cloud,
+                                         const Eigen::Vector3d& seed, double radius_m, double tolerance_m);
 
 // Centres of bright round blobs in a rectified image, as the pixel where the
 // ray through the sphere's centre meets the image: the silhouette of a sphere
 // is a cone around that ray, whose trace is an ellipse with the ray on its
 // major axis, not at its centre.
-std::vector<cv::Point2d> sphere_image_centres(const cv::Mat& rectified, const cv::Matx34d& P, double min_area_px,
-                                              double threshold = -1);
+std::vector<cv::Point2d> sphere_image_centres(const cv::Mat& rectified, const cv::Matx34d& P,
+                                              double min_area_px, double threshold = -1);
 
 // Sphere centres in the left rectified camera from a rectified pair: blobs in
 // both images matched along rows, triangulated with Q.

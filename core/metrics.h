@@ -26,23 +26,23 @@ Association associate_by_index(const Trajectory& groundtruth, const Trajectory& 
 struct SegmentError {
   double length_m = 0;
   int count = 0;
-  double translation_pct = 0;      // mean |t_err| / length
-  double rotation_deg_per_m = 0;   // mean angle(R_err) / length
+  double translation_pct = 0;     // mean |t_err| / length
+  double rotation_deg_per_m = 0;  // mean angle(R_err) / length
 };
 
 struct Evaluation {
   int poses = 0;
-  double path_length_m = 0;  // of the ground truth
-  double ate_rmse_m = 0;     // after the best rigid (no scale) alignment, Umeyama
+  double path_length_m = 0;           // of the ground truth
+  double ate_rmse_m = 0;              // after the best rigid (no scale) alignment, Umeyama
   double rpe_translation_rmse_m = 0;  // frame-to-frame
   double rpe_rotation_rmse_deg = 0;
   std::vector<SegmentError> segments;  // per length; empty when the path is too short
   double translation_error_pct = 0;    // over all segments (KITTI's figure)
   double rotation_error_deg_per_m = 0;
-  double end_error_m = 0;     // both trajectories relative to their first pose
-  double end_error_pct = 0;   // of the path length (0 when the path is shorter than 1 mm)
+  double end_error_m = 0;    // both trajectories relative to their first pose
+  double end_error_pct = 0;  // of the path length (0 when the path is shorter than 1 mm)
   double end_rotation_deg = 0;
-  double max_drift_m = 0;     // largest position error along the way, relative frames
+  double max_drift_m = 0;  // largest position error along the way, relative frames
 };
 
 // KITTI's 100..800 m when the path allows, else eight lengths on a 1-2-5

@@ -27,8 +27,7 @@ bool collinear(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d
 
 }  // namespace
 
-std::optional<Pose> horn(const std::vector<Eigen::Vector3d>& from,
-                         const std::vector<Eigen::Vector3d>& to) {
+std::optional<Pose> horn(const std::vector<Eigen::Vector3d>& from, const std::vector<Eigen::Vector3d>& to) {
   if (from.size() != to.size() || from.size() < 3) return std::nullopt;
   const Eigen::Vector3d cf = centroid(from);
   const Eigen::Vector3d ct = centroid(to);
@@ -42,8 +41,8 @@ std::optional<Pose> horn(const std::vector<Eigen::Vector3d>& from,
   const double Szx = M(2, 0), Szy = M(2, 1), Szz = M(2, 2);
   Eigen::Matrix4d N;
   N << Sxx + Syy + Szz, Syz - Szy, Szx - Sxz, Sxy - Syx,  //
-      Syz - Szy, Sxx - Syy - Szz, Sxy + Syx, Szx + Sxz,    //
-      Szx - Sxz, Sxy + Syx, -Sxx + Syy - Szz, Syz + Szy,   //
+      Syz - Szy, Sxx - Syy - Szz, Sxy + Syx, Szx + Sxz,   //
+      Szx - Sxz, Sxy + Syx, -Sxx + Syy - Szz, Syz + Szy,  //
       Sxy - Syx, Szx + Sxz, Syz + Szy, -Sxx - Syy + Szz;
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix4d> solver(N);
   if (solver.info() != Eigen::Success) return std::nullopt;
@@ -55,8 +54,7 @@ std::optional<Pose> horn(const std::vector<Eigen::Vector3d>& from,
   return T;
 }
 
-Eigen::Vector3d weighted_translation(const Eigen::Matrix3d& R,
-                                     const std::vector<Eigen::Vector3d>& from,
+Eigen::Vector3d weighted_translation(const Eigen::Matrix3d& R, const std::vector<Eigen::Vector3d>& from,
                                      const std::vector<Eigen::Vector3d>& to,
                                      const std::vector<double>& weights) {
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
@@ -73,8 +71,7 @@ namespace {
 
 // One solve on the selected points: Horn for the rotation, then the
 // (optionally depth-weighted) translation.
-std::optional<Pose> solve(const std::vector<Eigen::Vector3d>& prev,
-                          const std::vector<Eigen::Vector3d>& cur,
+std::optional<Pose> solve(const std::vector<Eigen::Vector3d>& prev, const std::vector<Eigen::Vector3d>& cur,
                           const std::vector<unsigned char>& use, const MotionParams& params) {
   std::vector<Eigen::Vector3d> from, to;
   std::vector<double> weights;
@@ -93,8 +90,7 @@ std::optional<Pose> solve(const std::vector<Eigen::Vector3d>& prev,
 }  // namespace
 
 MotionEstimate estimate_motion(const std::vector<Eigen::Vector3d>& points_prev,
-                               const std::vector<Eigen::Vector3d>& points_cur,
-                               const MotionParams& params) {
+                               const std::vector<Eigen::Vector3d>& points_cur, const MotionParams& params) {
   MotionEstimate estimate;
   const std::size_t n = std::min(points_prev.size(), points_cur.size());
   estimate.inlier.assign(n, 1);
@@ -125,9 +121,9 @@ MotionEstimate estimate_motion(const std::vector<Eigen::Vector3d>& points_prev,
 
   Pose T = *first;
   if (kept < static_cast<int>(n)) {
-    std::optional<Pose> second =
-        kept >= std::max(3, params.min_points) ? solve(points_prev, points_cur, estimate.inlier, params)
-                                               : std::nullopt;
+    std::optional<Pose> second = kept >= std::max(3, params.min_points)
+                                     ? solve(points_prev, points_cur, estimate.inlier, params)
+                                     : std::nullopt;
     if (!second) {
       // The rejection left too little: keep the first estimate on all points.
       estimate.inlier.assign(n, 1);

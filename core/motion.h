@@ -2,10 +2,9 @@
 // the thesis' depth-weighted translation and its one-pass outlier rejection.
 #pragma once
 
+#include <Eigen/Core>
 #include <optional>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "core/params.h"
 #include "core/types.h"
@@ -15,13 +14,11 @@ namespace vodom {
 // The rigid transform T minimising sum |to_i - T * from_i|^2 (Horn 1987, unit
 // quaternions). Empty when there are fewer than 3 points or they are collinear
 // (or coincident): the rotation is then not determined.
-std::optional<Pose> horn(const std::vector<Eigen::Vector3d>& from,
-                         const std::vector<Eigen::Vector3d>& to);
+std::optional<Pose> horn(const std::vector<Eigen::Vector3d>& from, const std::vector<Eigen::Vector3d>& to);
 
 // Translation for a fixed rotation R: the mean of to_i - R from_i, weighted by
 // `weights` (all 1 when empty).
-Eigen::Vector3d weighted_translation(const Eigen::Matrix3d& R,
-                                     const std::vector<Eigen::Vector3d>& from,
+Eigen::Vector3d weighted_translation(const Eigen::Matrix3d& R, const std::vector<Eigen::Vector3d>& from,
                                      const std::vector<Eigen::Vector3d>& to,
                                      const std::vector<double>& weights);
 
@@ -46,7 +43,6 @@ inline Pose accumulate(const Pose& T_origin_prev, const Pose& T_prev_cur) {
 // translations; drop points whose squared residual exceeds outlier_factor times
 // the mean; solve again on the rest.
 MotionEstimate estimate_motion(const std::vector<Eigen::Vector3d>& points_prev,
-                               const std::vector<Eigen::Vector3d>& points_cur,
-                               const MotionParams& params);
+                               const std::vector<Eigen::Vector3d>& points_cur, const MotionParams& params);
 
 }  // namespace vodom

@@ -38,6 +38,9 @@ void Odometer::reset_origin() {
 
 void Odometer::ensure_maps(cv::Size size) {
   if (maps_.size == size) return;
+  // A keyframe of another image size is no reference for these images.
+  have_keyframe_ = false;
+  window_.clear();
   maps_ = make_rectification_maps(calibration_, size);
   // Pixels of the rectified images that see the scene, less a border where
   // tracking windows would reach outside.
@@ -51,6 +54,27 @@ void Odometer::ensure_maps(cv::Size size) {
   };
   valid_left_ = valid(rectify_left(maps_, all));
   valid_right_ = valid(rectify_right(maps_, all));
+  if (params_.reference != Reference::keyframe) return;
+  // The buffers the keyframe method cycles through (per camera: the
+  // keyframe's image and pyramid, the spare pyramid, the current image), made
+  // and written now. A fresh megapixel buffer costs page faults worth a
+  // frame's work; made here, they are paid once with the maps, and the
+  // frames that follow run at their steady cost from the first.
+  for (int i = 0; i < 2; ++i) {
+    cv::Mat held[3];
+    for (cv::Mat& image : held) image = pools_[i].acquire(size, image_margin());
+    build_pyramid(held[0], params_.temporal, spare_[i]);
+    build_pyramid(held[1], params_.temporal, i == 0 ? keyframe_.left : keyframe_.right);
+  }
+}
+
+int Odometer::image_margin() const {
+  // The keyframe method's pyramids use an image with this margin in place.
+  // The thesis' method reads its images through OpenCV's border rules (an
+  // image with a margin would expose the margin to its detector): none there.
+  return params_.reference == Reference::keyframe
+             ? std::max(params_.temporal.window_px, params_.stereo.window_px) + 1
+             : 0;
 }
 
 void Odometer::add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left,
@@ -120,12 +144,7 @@ OdometryResult Odometer::process(const StereoFrame& frame) {
   // Each image into a buffer with the margin the tracking pyramids need, so
   // that the pyramids use it in place (cv::remap spreads each over the cores).
   cv::Mat rectified[2];
-  // The thesis' method reads its images through OpenCV's border rules (an
-  // image with a margin would expose the margin to its detector): none there.
-  const int margin = params_.reference == Reference::keyframe
-                         ? std::max(params_.temporal.window_px, params_.stereo.window_px) + 1
-                         : 0;
-  for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey_left.size(), margin);
+  for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey_left.size(), image_margin());
   result.rectified_left = rectified[0];
   ++frames_;
   const cv::Mat grey[2] = {grey_left, grey_right};
@@ -211,25 +230,61 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
   kf.tracks.clear();
   std::vector<cv::Point2f> existing;
   existing.reserve(carried.size());
+  // The window gains this frame as its newest keyframe, with the landmarks it carries.
+  if (!connected) window_.clear();
+  WindowEntry entry{T_origin_cam_, {}};
+  entry.sightings.reserve(carried.size());
   for (const auto& [landmark, o] : carried) {
     Eigen::Vector3d point;
     if (!rig_.triangulate(o, point)) continue;
     kf.tracks.push_back({landmark, o, point, o});
+    entry.sightings.emplace_back(landmark, o);
     existing.emplace_back(static_cast<float>(o.x()), static_cast<float>(o.y()));
   }
-  const std::vector<cv::Point2f> candidates = detect_grid(left.image(0), valid_left_, existing, params_.grid);
+  window_.push_back(std::move(entry));
+  while (static_cast<int>(window_.size()) > std::max(1, params_.keyframe.window)) window_.pop_front();
+
   const double offset = rig_.cx - rig_.cx_right;  // pixel disparity of a point at infinity
   const double min_disparity = rig_.disparity_at_depth(params_.checks.max_depth_m) + offset;
   const double max_disparity =
       std::min(rig_.disparity_at_depth(params_.checks.min_depth_m) + offset, 0.5 * left.size.width);
-  const FlowResult match = match_stereo_rectified(left, right, candidates, min_disparity, max_disparity,
-                                                  params_.checks, params_.stereo, valid_right_);
-  for (std::size_t i = 0; i < candidates.size(); ++i) {
-    if (!match.ok[i]) continue;
-    const StereoObservation o(candidates[i].x, 0.5 * (candidates[i].y + match.points[i].y),
-                              match.points[i].x);
-    Eigen::Vector3d point;
-    if (rig_.triangulate(o, point)) kf.tracks.push_back({next_landmark_++, o, point, o});
+  // Two pieces of work that share nothing, side by side: the bundle
+  // adjustment of the window, and new features in the empty cells (detection
+  // and stereo search, in bands of cell rows). The new features are seen in
+  // this keyframe only, so they say nothing about the poses and the
+  // adjustment would leave them out anyway. The bands are joined in order,
+  // so the result does not depend on how the work was spread.
+  constexpr int kBands = 4;
+  std::vector<cv::Point2f> candidates[kBands];
+  FlowResult match[kBands];
+  WindowAdjustment adjustment;
+  const int cells_y = params_.grid.cells_y;
+  cv::parallel_for_(
+      cv::Range(0, kBands + 1),
+      [&](const cv::Range& range) {
+        for (int task = range.start; task < range.end; ++task) {
+          if (task == 0) {
+            if (window_.size() >= 2) adjustment = adjust_window();
+            continue;
+          }
+          const int band = task - 1;
+          const cv::Range rows(band * cells_y / kBands, (band + 1) * cells_y / kBands);
+          candidates[band] = detect_grid(left.image(0), valid_left_, existing, params_.grid, rows);
+          match[band] = match_stereo_rectified(left, right, candidates[band], min_disparity, max_disparity,
+                                               params_.checks, params_.stereo, valid_right_);
+        }
+      },
+      kBands + 1);
+  const std::size_t carried_tracks = kf.tracks.size();
+  for (int band = 0; band < kBands; ++band) {
+    for (std::size_t i = 0; i < candidates[band].size(); ++i) {
+      if (!match[band].ok[i]) continue;
+      const cv::Point2f& l = candidates[band][i];
+      const cv::Point2f& r = match[band].points[i];
+      const StereoObservation o(l.x, 0.5 * (l.y + r.y), r.x);
+      Eigen::Vector3d point;
+      if (rig_.triangulate(o, point)) kf.tracks.push_back({next_landmark_++, o, point, o});
+    }
   }
   kf.brightness[0] = brightness[0];
   kf.brightness[1] = brightness[1];
@@ -241,29 +296,28 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
   kf.initial_tracks = kf.tracks.size();
   T_kf_last_ = Pose::Identity();
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
-
-  if (!connected || !have_keyframe_) window_.clear();
-  if (!have_keyframe_) return;
-  WindowEntry entry{kf.T_origin_kf, {}};
-  entry.sightings.reserve(kf.tracks.size());
-  for (const Track& t : kf.tracks) entry.sightings.emplace_back(t.landmark, t.ref);
-  window_.push_back(std::move(entry));
-  while (static_cast<int>(window_.size()) > std::max(1, params_.keyframe.window)) window_.pop_front();
-  if (window_.size() >= 2) adjust_window();
+  if (!have_keyframe_) {
+    window_.clear();
+    return;
+  }
+  for (std::size_t i = carried_tracks; i < kf.tracks.size(); ++i) {
+    window_.back().sightings.emplace_back(kf.tracks[i].landmark, kf.tracks[i].ref);
+  }
+  if (adjustment.report.improved) apply_adjustment(adjustment);
 }
 
-void Odometer::adjust_window() {
-  BundleProblem problem;
-  std::unordered_map<std::uint64_t, int> index;  // landmark -> point
+Odometer::WindowAdjustment Odometer::adjust_window() const {
+  WindowAdjustment a;
+  BundleProblem& problem = a.problem;
   for (std::size_t k = 0; k < window_.size(); ++k) {
     problem.T_origin_kf.push_back(window_[k].T_origin_kf);
     for (const auto& [landmark, o] : window_[k].sightings) {
-      auto [it, added] = index.try_emplace(landmark, static_cast<int>(problem.points.size()));
+      auto [it, added] = a.index.try_emplace(landmark, static_cast<int>(problem.points.size()));
       if (added) {
         // First seen here: its stereo point in this keyframe, in the origin frame.
         Eigen::Vector3d point;
         if (!rig_.triangulate(o, point)) {
-          index.erase(it);
+          a.index.erase(it);
           continue;
         }
         problem.points.push_back(window_[k].T_origin_kf * point);
@@ -272,23 +326,36 @@ void Odometer::adjust_window() {
     }
   }
   problem.fixed = 1;
-  const BundleReport report =
-      bundle_adjust(rig_, problem, params_.keyframe.bundle_iterations, params_.robust.huber_px);
-  if (!report.improved) return;
-  for (std::size_t k = 0; k < window_.size(); ++k) window_[k].T_origin_kf = problem.T_origin_kf[k];
+  a.report = bundle_adjust(rig_, problem, params_.keyframe.bundle_iterations, params_.robust.huber_px);
+  return a;
+}
+
+void Odometer::apply_adjustment(const WindowAdjustment& a) {
+  for (std::size_t k = 0; k < window_.size(); ++k) window_[k].T_origin_kf = a.problem.T_origin_kf[k];
   // The current frame is the newest keyframe: its pose and points follow.
   keyframe_.T_origin_kf = window_.back().T_origin_kf;
   T_origin_cam_ = keyframe_.T_origin_kf;
   const Pose T_kf_origin = keyframe_.T_origin_kf.inverse(Eigen::Isometry);
   for (Track& t : keyframe_.tracks) {
-    const auto it = index.find(t.landmark);
-    if (it == index.end()) continue;
-    const Eigen::Vector3d point = T_kf_origin * problem.points[static_cast<std::size_t>(it->second)];
+    const auto it = a.index.find(t.landmark);
+    if (it == a.index.end()) continue;
+    const Eigen::Vector3d point = T_kf_origin * a.problem.points[static_cast<std::size_t>(it->second)];
     if (point.z() > 0.0) t.point = point;
   }
 }
 
 namespace {
+
+// Mean grey level of the valid pixels, over every fourth row: a third of a
+// million pixels of a megapixel image estimate an exposure change as well as
+// all of them, at a quarter of the memory traffic.
+double mean_brightness(const cv::Mat& image, const cv::Mat& valid) {
+  constexpr int kRowStep = 4;
+  const int rows = (image.rows + kRowStep - 1) / kRowStep;
+  const cv::Mat sampled(rows, image.cols, CV_8U, image.data, image.step * kRowStep);
+  const cv::Mat mask(rows, valid.cols, CV_8U, valid.data, valid.step * kRowStep);
+  return cv::mean(sampled, mask)[0];
+}
 
 double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
   if (e.inliers <= 0 || tracked <= 0) return 0.0;
@@ -313,7 +380,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
     for (int i = range.start; i < range.end; ++i) {
       cv::Mat& image = rectified[i];
       rectify_into(maps_, i == 1, grey[i], image);
-      brightness[i] = cv::mean(image, *masks[i])[0];
+      brightness[i] = mean_brightness(image, *masks[i]);
       if (have_keyframe_ && brightness[i] > 1.0) {
         const double gain = keyframe_.brightness[i] / brightness[i];
         if (std::abs(gain - 1.0) > 1e-3) {
@@ -422,22 +489,18 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
   // Only the inliers stay with the keyframe.
   std::vector<Track> kept;
   std::vector<Sighting> seen;
-  std::vector<double> depths;
   for (std::size_t k = 0; k < correspondences.size(); ++k) {
     if (!motion.inlier[k]) continue;
     Track t = kf.tracks[track_of[k]];
     t.last = correspondences[k].cur;
     kept.push_back(t);
     seen.emplace_back(t.landmark, t.last);
-    depths.push_back(t.point.z());
   }
   kf.tracks = std::move(kept);
 
   const KeyframeParams& kp = params_.keyframe;
   const double angle_deg = Eigen::AngleAxisd(T_kf_cur.rotation()).angle() * 180.0 / M_PI;
-  std::nth_element(depths.begin(), depths.begin() + static_cast<std::ptrdiff_t>(depths.size() / 2),
-                   depths.end());
-  const double median_depth = depths.empty() ? 1.0 : depths[depths.size() / 2];
+  const double median_depth = motion.median_depth_m;
   const bool view_changed = motion.inliers < kp.min_tracked_ratio * static_cast<double>(kf.initial_tracks) ||
                             motion.inliers < kp.min_tracked || angle_deg > kp.max_rotation_deg ||
                             T_kf_cur.translation().norm() > kp.max_translation_ratio * median_depth;

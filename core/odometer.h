@@ -11,9 +11,11 @@
 #include <cstdint>
 #include <deque>
 #include <opencv2/core.hpp>
+#include <unordered_map>
 #include <utility>
 #include <vector>
 
+#include "core/bundle_adjustment.h"
 #include "core/calibration.h"
 #include "core/features.h"
 #include "core/image.h"
@@ -102,16 +104,26 @@ class Odometer {
   // `connected` says whether it shares landmarks with the keyframes before.
   void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
                      const std::vector<Sighting>& carried, bool connected);
-  // Refines the window's keyframes and the current keyframe's points; moves
-  // the current pose with the newest keyframe.
-  void adjust_window();
+  // The bundle adjustment of the window, computed (adjust_window, which
+  // changes nothing) and then taken: the window's keyframes and the current
+  // keyframe's points are refined, and the current pose moves with the
+  // newest keyframe.
+  struct WindowAdjustment {
+    BundleProblem problem;
+    std::unordered_map<std::uint64_t, int> index;  // landmark -> point
+    BundleReport report;
+  };
+  WindowAdjustment adjust_window() const;
+  void apply_adjustment(const WindowAdjustment& adjustment);
 
   struct Feature {
     cv::Point2f pixel;      // rectified left image
     Eigen::Vector3d point;  // left rectified camera frame, metres
   };
 
+  // Rectification maps, valid masks and the working buffers for images of `size`.
   void ensure_maps(cv::Size size);
+  int image_margin() const;  // of the rectified images, on every side
   // Stereo-matches and triangulates candidates, appending the good ones to features_.
   void add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left, const cv::Mat& right);
   void detect_all(const cv::Mat& left, const cv::Mat& right);

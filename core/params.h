@@ -78,17 +78,19 @@ struct RobustParams {
   double inlier_px = 2.0;
   double huber_px = 1.0;
   int refine_iterations = 10;
-  int min_inliers = 40;                   // fewer: lost
-  double min_inlier_ratio = 0.35;         // of the tracked features; fewer: lost
-  double max_translation_sigma_m = 0.01;  // estimated 1-sigma; larger: lost
-  double pixel_sigma = 0.25;              // assumed matching noise, for the covariance
+  int min_inliers = 40;            // fewer: lost
+  double min_inlier_ratio = 0.25;  // of the tracked features; fewer: lost
+  // Estimated 1-sigma of the translation over the inliers' median depth;
+  // larger: lost (0.003 = 9 mm in a room 3 m deep, 6 cm at 20 m).
+  double max_sigma_depth_ratio = 0.003;
+  double pixel_sigma = 0.25;  // assumed matching noise, for the covariance
 };
 
 struct KeyframeParams {
-  double min_tracked_ratio = 0.6;       // keep the keyframe while this share of its features is an inlier
-  int min_tracked = 150;                // ... and at least this many
-  double max_rotation_deg = 10.0;       // or until the view turned this far
-  double max_translation_ratio = 0.2;   // or moved this share of the median scene depth
+  double min_tracked_ratio = 0.6;      // keep the keyframe while this share of its features is an inlier
+  int min_tracked = 150;               // ... and at least this many
+  double max_rotation_deg = 10.0;      // or until the view turned this far
+  double max_translation_ratio = 0.2;  // or moved this share of the median scene depth
   // Windowed bundle adjustment at every new keyframe over this many keyframes
   // (the oldest held fixed); fewer than 2 turns it off.
   int window = 5;

@@ -46,8 +46,10 @@ std::vector<Eigen::Vector3d> load_ply_points(const std::string& path) {
       long long count = 0;
       f >> name >> count;
       in_vertex = name == "vertex";
-      if (in_vertex) vertices = count;
-      else if (vertices < 0) throw PointFileError(path + ": elements before 'vertex' are not supported");
+      if (in_vertex)
+        vertices = count;
+      else if (vertices < 0)
+        throw PointFileError(path + ": elements before 'vertex' are not supported");
     } else if (word == "property" && in_vertex) {
       std::string type, name;
       f >> type;
@@ -72,7 +74,8 @@ std::vector<Eigen::Vector3d> load_ply_points(const std::string& path) {
   points.reserve(static_cast<std::size_t>(vertices));
   if (format == "ascii") {
     for (long long v = 0; v < vertices; ++v) {
-      if (!std::getline(in, line)) throw PointFileError(path + ": ends after " + std::to_string(v) + " vertices");
+      if (!std::getline(in, line))
+        throw PointFileError(path + ": ends after " + std::to_string(v) + " vertices");
       std::istringstream f(line);
       std::vector<double> values(properties.size());
       for (double& x : values) f >> x;
@@ -85,11 +88,15 @@ std::vector<Eigen::Vector3d> load_ply_points(const std::string& path) {
     for (const auto& p : properties) stride += p.size;
     std::vector<char> record(static_cast<std::size_t>(stride));
     for (long long v = 0; v < vertices; ++v) {
-      if (!in.read(record.data(), stride)) throw PointFileError(path + ": ends after " + std::to_string(v) + " vertices");
+      if (!in.read(record.data(), stride))
+        throw PointFileError(path + ": ends after " + std::to_string(v) + " vertices");
       double xyz[3] = {0, 0, 0};
       int offset = 0;
       for (std::size_t i = 0; i < properties.size(); ++i) {
-        const int which = static_cast<int>(i) == ix ? 0 : static_cast<int>(i) == iy ? 1 : static_cast<int>(i) == iz ? 2 : -1;
+        const int which = static_cast<int>(i) == ix   ? 0
+                          : static_cast<int>(i) == iy ? 1
+                          : static_cast<int>(i) == iz ? 2
+                                                      : -1;
         if (which >= 0) {
           if (properties[i].type == "float" || properties[i].type == "float32") {
             float x;
@@ -106,7 +113,8 @@ std::vector<Eigen::Vector3d> load_ply_points(const std::string& path) {
       points.emplace_back(xyz[0], xyz[1], xyz[2]);
     }
   } else {
-    throw PointFileError(path + ": PLY format '" + format + "' is not supported (ascii, binary_little_endian are)");
+    throw PointFileError(path + ": PLY format '" + format +
+                         "' is not supported (ascii, binary_little_endian are)");
   }
   for (const auto& p : points)
     if (!p.allFinite()) throw PointFileError(path + ": a vertex is not finite");
@@ -139,7 +147,8 @@ std::vector<Eigen::Vector3d> load_point_list(const std::string& path) {
     std::istringstream f(line);
     double x, y, z;
     std::string rest;
-    if (!(f >> x >> y >> z) || (f >> rest)) throw PointFileError(path + ":" + std::to_string(n) + ": expected 'x y z'");
+    if (!(f >> x >> y >> z) || (f >> rest))
+      throw PointFileError(path + ":" + std::to_string(n) + ": expected 'x y z'");
     points.emplace_back(x, y, z);
   }
   return points;

@@ -2,11 +2,10 @@
 // vertex x y z as float or double) and plain "x y z" text lists.
 #pragma once
 
+#include <Eigen/Core>
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace vodom {
 

@@ -3,10 +3,9 @@
 // the fit sigma(z) = a z^2 that stereo geometry predicts.
 #pragma once
 
+#include <opencv2/core.hpp>
 #include <optional>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "core/calibration.h"
 #include "core/params.h"

@@ -228,12 +228,20 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   double sum2 = 0.0;
   Residuals r;
   const Motion final_motion(T);
+  std::vector<double> depths;
+  depths.reserve(cs.size());
   for (std::size_t i = 0; i < cs.size(); ++i) {
     if (residuals(rig, cs[i], final_motion, r) && error_px(r) < params.inlier_px) {
       out.inlier[i] = 1;
       ++out.inliers;
       sum2 += r.cur.squaredNorm() + r.ref.squaredNorm();
+      depths.push_back(cs[i].point_ref.z());
     }
+  }
+  if (!depths.empty()) {
+    const auto middle = depths.begin() + static_cast<std::ptrdiff_t>(depths.size() / 2);
+    std::nth_element(depths.begin(), middle, depths.end());
+    out.median_depth_m = *middle;
   }
   out.T_ref_cur = T.inverse(Eigen::Isometry);
   out.rms_px = out.inliers > 0 ? std::sqrt(sum2 / (6.0 * out.inliers)) : 0.0;
@@ -249,8 +257,12 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   }
   out.translation_sigma_m = std::sqrt(covariance.topLeftCorner<3, 3>().trace());
   out.rotation_sigma_deg = std::sqrt(covariance.bottomRightCorner<3, 3>().trace()) * 180.0 / M_PI;
-  out.status =
-      out.translation_sigma_m <= params.max_translation_sigma_m ? MotionStatus::ok : MotionStatus::degenerate;
+  // Stereo's translation uncertainty grows with the square of the depth: the
+  // limit is relative to the scene's depth, so that a hall or a tunnel is not
+  // "lost" where a small room with the same evidence is not.
+  out.status = out.translation_sigma_m <= params.max_sigma_depth_ratio * out.median_depth_m
+                   ? MotionStatus::ok
+                   : MotionStatus::degenerate;
   return out;
 }
 

@@ -60,6 +60,7 @@ struct RobustMotionEstimate {
   // RobustParams::pixel_sigma per coordinate.
   double translation_sigma_m = 0.0;
   double rotation_sigma_deg = 0.0;
+  double median_depth_m = 0.0;  // of the inliers, in the reference frame
 };
 
 // `hypotheses` (e.g. the prediction, the identity) are scored alongside the

@@ -2,8 +2,8 @@
 #include "core/trajectory.h"
 
 #include <cmath>
-#include <iomanip>
 #include <fstream>
+#include <iomanip>
 #include <sstream>
 
 namespace vodom {
@@ -16,8 +16,8 @@ TrajectoryFormat parse_trajectory_format(const std::string& name) {
 
 std::string format_seconds(std::int64_t t_ns) {
   const bool negative = t_ns < 0;
-  const std::uint64_t magnitude = negative ? static_cast<std::uint64_t>(-(t_ns + 1)) + 1
-                                           : static_cast<std::uint64_t>(t_ns);
+  const std::uint64_t magnitude =
+      negative ? static_cast<std::uint64_t>(-(t_ns + 1)) + 1 : static_cast<std::uint64_t>(t_ns);
   std::string fraction = std::to_string(magnitude % 1000000000ULL);
   fraction.insert(0, 9 - fraction.size(), '0');
   return (negative ? "-" : "") + std::to_string(magnitude / 1000000000ULL) + "." + fraction;
@@ -72,8 +72,9 @@ std::string format_pose_line(const StampedPose& pose, TrajectoryFormat format) {
   }
   const Eigen::Quaterniond q(pose.T.linear());
   const Eigen::Vector3d t = pose.T.translation();
-  out << format_seconds(pose.t_ns) << std::fixed << std::setprecision(9) << ' ' << t.x() << ' ' << t.y() << ' '
-      << t.z() << std::setprecision(12) << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w();
+  out << format_seconds(pose.t_ns) << std::fixed << std::setprecision(9) << ' ' << t.x() << ' ' << t.y()
+      << ' ' << t.z() << std::setprecision(12) << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' '
+      << q.w();
   return out.str();
 }
 
@@ -118,8 +119,7 @@ Trajectory load_trajectory(const std::string& path, TrajectoryFormat format) {
   return trajectory;
 }
 
-void save_trajectory(const std::string& path, const Trajectory& trajectory,
-                     TrajectoryFormat format) {
+void save_trajectory(const std::string& path, const Trajectory& trajectory, TrajectoryFormat format) {
   std::ofstream out(path, std::ios::trunc);
   if (!out) throw TrajectoryError(path + ": cannot open for writing");
   if (format == TrajectoryFormat::tum) out << "# timestamp tx ty tz qx qy qz qw\n";

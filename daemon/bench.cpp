@@ -100,57 +100,80 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   return f;
 }
 
+ProfileFigures run_in_child(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
+                            const std::string& profile) {
+  int fds[2];
+  if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
+  const pid_t pid = fork();
+  if (pid < 0) throw std::runtime_error(std::string("fork: ") + std::strerror(errno));
+  if (pid == 0) {
+    close(fds[0]);
+    int code = 0;
+    std::string line;
+    try {
+      line = figures_json(run_profile(frames, calibration, profile)).dump() + "\n";
+    } catch (const std::exception& e) {
+      line = nlohmann::json{{"error", e.what()}}.dump() + "\n";
+      code = 1;
+    }
+    for (std::size_t done = 0; done < line.size();) {
+      const ssize_t n = write(fds[1], line.data() + done, line.size() - done);
+      if (n <= 0 && errno != EINTR) break;
+      if (n > 0) done += static_cast<std::size_t>(n);
+    }
+    _exit(code);
+  }
+  close(fds[1]);
+  std::string text;
+  char buffer[4096];
+  for (;;) {
+    const ssize_t n = read(fds[0], buffer, sizeof buffer);
+    if (n > 0)
+      text.append(buffer, static_cast<std::size_t>(n));
+    else if (n == 0 || errno != EINTR)
+      break;
+  }
+  close(fds[0]);
+  int status = 0;
+  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+  if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0 || j.contains("error")) {
+    const std::string why = j.is_object() && j.contains("error") ? j["error"].get<std::string>()
+                            : WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
+                                                  : "no result";
+    throw std::runtime_error("profile " + profile + ": " + why);
+  }
+  return figures_from(j);
+}
+
+double median(std::vector<double> values) {
+  std::sort(values.begin(), values.end());
+  return values.empty() ? 0.0 : values[(values.size() - 1) / 2];
+}
+
 }  // namespace
 
 std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
                                            const StereoCalibration& calibration,
-                                           const std::vector<std::string>& profiles) {
+                                           const std::vector<std::string>& profiles, int rounds) {
+  for (const std::string& profile : profiles) Params::from_profile(profile);  // unknown names fail here
+  std::vector<std::vector<ProfileFigures>> runs(profiles.size());
+  for (int round = 0; round < std::max(1, rounds); ++round) {
+    for (std::size_t p = 0; p < profiles.size(); ++p) {
+      runs[p].push_back(run_in_child(frames, calibration, profiles[p]));
+    }
+  }
   std::vector<ProfileFigures> out;
-  for (const std::string& profile : profiles) {
-    Params::from_profile(profile);  // an unknown name fails here, in the parent
-    int fds[2];
-    if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
-    const pid_t pid = fork();
-    if (pid < 0) throw std::runtime_error(std::string("fork: ") + std::strerror(errno));
-    if (pid == 0) {
-      close(fds[0]);
-      int code = 0;
-      std::string line;
-      try {
-        line = figures_json(run_profile(frames, calibration, profile)).dump() + "\n";
-      } catch (const std::exception& e) {
-        line = nlohmann::json{{"error", e.what()}}.dump() + "\n";
-        code = 1;
-      }
-      for (std::size_t done = 0; done < line.size();) {
-        const ssize_t n = write(fds[1], line.data() + done, line.size() - done);
-        if (n <= 0 && errno != EINTR) break;
-        if (n > 0) done += static_cast<std::size_t>(n);
-      }
-      _exit(code);
-    }
-    close(fds[1]);
-    std::string text;
-    char buffer[4096];
-    for (;;) {
-      const ssize_t n = read(fds[0], buffer, sizeof buffer);
-      if (n > 0)
-        text.append(buffer, static_cast<std::size_t>(n));
-      else if (n == 0 || errno != EINTR)
-        break;
-    }
-    close(fds[0]);
-    int status = 0;
-    while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
-    }
-    const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
-    if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0 || j.contains("error")) {
-      const std::string why = j.is_object() && j.contains("error") ? j["error"].get<std::string>()
-                              : WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
-                                                    : "no result";
-      throw std::runtime_error("profile " + profile + ": " + why);
-    }
-    out.push_back(figures_from(j));
+  for (std::vector<ProfileFigures>& run : runs) {
+    std::vector<double> fps;
+    for (const ProfileFigures& f : run) fps.push_back(f.fps);
+    std::vector<ProfileFigures> by_speed = run;
+    std::sort(by_speed.begin(), by_speed.end(),
+              [](const ProfileFigures& a, const ProfileFigures& b) { return a.fps < b.fps; });
+    ProfileFigures chosen = by_speed[(by_speed.size() - 1) / 2];
+    chosen.fps_rounds = fps;
+    out.push_back(std::move(chosen));
   }
   return out;
 }
@@ -159,6 +182,7 @@ nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv
   nlohmann::ordered_json j;
   j["frames"] = figures.empty() ? 0 : figures.front().frames;
   j["size"] = {size.width, size.height};
+  j["rounds"] = figures.empty() ? 0 : figures.front().fps_rounds.size();
   nlohmann::ordered_json profiles = nlohmann::ordered_json::object();
   const ProfileFigures* seed = nullptr;
   const ProfileFigures* standard = nullptr;
@@ -168,13 +192,21 @@ nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv
                            {"first_frame_ms", f.first_frame_ms},
                            {"peak_rss_mb", f.peak_rss_mb},
                            {"features", f.features},
-                           {"lost", f.lost}};
+                           {"lost", f.lost},
+                           {"fps_rounds", f.fps_rounds}};
     if (f.profile == "seed") seed = &f;
     if (f.profile == "default") standard = &f;
   }
   j["profiles"] = profiles;
-  j["ratio"] = seed && standard && seed->fps > 0 ? nlohmann::ordered_json(standard->fps / seed->fps)
-                                                 : nlohmann::ordered_json(nullptr);
+  // Round by round, the two profiles ran next to each other: the ratio of each
+  // round compares them under the same conditions.
+  std::vector<double> ratios;
+  if (seed && standard) {
+    for (std::size_t r = 0; r < seed->fps_rounds.size() && r < standard->fps_rounds.size(); ++r) {
+      if (seed->fps_rounds[r] > 0) ratios.push_back(standard->fps_rounds[r] / seed->fps_rounds[r]);
+    }
+  }
+  j["ratio"] = ratios.empty() ? nlohmann::ordered_json(nullptr) : nlohmann::ordered_json(median(ratios));
   return j;
 }
 

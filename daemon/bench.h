@@ -16,20 +16,24 @@ struct ProfileFigures {
   int frames = 0;
   double fps = 0;  // frames / total time in Odometer::process
   double p50_ms = 0, p99_ms = 0, max_ms = 0;
-  double first_frame_ms = 0;  // builds the rectification maps; not in the figures above
+  double first_frame_ms = 0;  // builds the rectification maps and buffers; not in the figures above
   double peak_rss_mb = 0;     // the odometer's peak resident memory, beyond the frames held
   double features = 0;        // mean features tracked into each frame
   int lost = 0;
+  std::vector<double> fps_rounds;  // fps of every round, in order; the figures above are the median round's
 };
 
 // Runs each profile in a child process of its own (so that its peak memory is
-// its own) over `frames`, already decoded. Throws std::runtime_error when a
-// child fails.
+// its own) over `frames`, already decoded, `rounds` times, the profiles taking
+// turns: a machine whose speed drifts (a shared host) then slows every profile
+// alike, and the median round of each is reported. Throws std::runtime_error
+// when a child fails.
 std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
                                            const StereoCalibration& calibration,
-                                           const std::vector<std::string>& profiles);
+                                           const std::vector<std::string>& profiles, int rounds = 1);
 
-// {"frames":N,"size":[W,H],"profiles":{NAME:{...}},"ratio":default/seed fps or null}
+// {"frames":N,"size":[W,H],"rounds":R,"profiles":{NAME:{...,"fps_rounds":[...]}},
+//  "ratio":default/seed fps (the median of the rounds' ratios) or null}
 nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv::Size size);
 
 }  // namespace vodom

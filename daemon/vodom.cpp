@@ -732,7 +732,7 @@ int cmd_record(const std::vector<std::string>& args) {
 
 int cmd_bench(const std::vector<std::string>& args) {
   std::string sequence, scenario = "line", size = "1280x1024", profiles_text = "seed,default";
-  int frames = 150;
+  int frames = 150, rounds = 3;
   bool json = false;
   po::options_description o("vodom bench options");
   o.add_options()("help,h", "this help")(
@@ -742,10 +742,14 @@ int cmd_bench(const std::vector<std::string>& args) {
       "size", po::value(&size), "rendered image size (default 1280x1024)")(
       "frames", po::value(&frames), "frames to run: the first N of the sequence (default 150)")(
       "profile", po::value(&profiles_text), "profiles, comma separated (default seed,default)")(
+      "rounds", po::value(&rounds),
+      "runs of every profile, taking turns; the median is reported (default 3)")(
       "json", po::bool_switch(&json), "print one JSON line");
   parse(args, o,
-        "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]");
+        "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] "
+        "[--json]");
   if (frames < 2) throw UsageError("--frames must be at least 2");
+  if (rounds < 1) throw UsageError("--rounds must be at least 1");
   std::vector<std::string> profiles;
   for (std::size_t pos = 0; pos <= profiles_text.size();) {
     const std::size_t comma = std::min(profiles_text.find(',', pos), profiles_text.size());
@@ -785,23 +789,33 @@ int cmd_bench(const std::vector<std::string>& args) {
   print_warnings(*source);
   if (loaded.size() < 2) throw SourceError(source->describe() + ": fewer than 2 frames");
   const cv::Size image_size = loaded.front().left.size();
-  const std::vector<ProfileFigures> figures = bench_profiles(loaded, source->calibration(), profiles);
+  const std::vector<ProfileFigures> figures = bench_profiles(loaded, source->calibration(), profiles, rounds);
   if (json) {
     std::printf("%s\n", bench_json(figures, image_size).dump().c_str());
     return 0;
   }
   std::printf(
-      "%s\n%zu frames %dx%d; odometry only (decoding and rendering excluded), one process per profile,\n"
-      "%d threads; the first frame (rectification maps) is left out of the figures\n\n",
-      source->describe().c_str(), loaded.size(), image_size.width, image_size.height, cv::getNumThreads());
+      "%s\n%zu frames %dx%d; odometry only (decoding and rendering excluded), one process per profile and\n"
+      "round, %d rounds taking turns, the median round shown; %d threads; the first frame (rectification\n"
+      "maps and working buffers) is left out of the figures\n\n",
+      source->describe().c_str(), loaded.size(), image_size.width, image_size.height, rounds,
+      cv::getNumThreads());
   std::printf("%-10s %9s %9s %9s %9s %10s %9s %9s %6s\n", "profile", "fps", "p50_ms", "p99_ms", "max_ms",
               "first_ms", "rss_mb", "features", "lost");
   for (const ProfileFigures& f : figures) {
     std::printf("%-10s %9.1f %9.2f %9.2f %9.2f %10.1f %9.1f %9.1f %6d\n", f.profile.c_str(), f.fps, f.p50_ms,
                 f.p99_ms, f.max_ms, f.first_frame_ms, f.peak_rss_mb, f.features, f.lost);
   }
+  std::printf("\nfps by round:");
+  for (const ProfileFigures& f : figures) {
+    std::printf("  %s", f.profile.c_str());
+    for (const double fps : f.fps_rounds) std::printf(" %.1f", fps);
+  }
+  std::printf("\n");
   const nlohmann::ordered_json j = bench_json(figures, image_size);
-  if (!j["ratio"].is_null()) std::printf("\nratio default/seed: %.2fx\n", j["ratio"].get<double>());
+  if (!j["ratio"].is_null()) {
+    std::printf("ratio default/seed: %.2fx (the median of the rounds' ratios)\n", j["ratio"].get<double>());
+  }
   std::printf("rss_mb: peak resident memory of the odometer beyond the frames held for the run\n");
   return 0;
 }
@@ -811,7 +825,8 @@ void print_help() {
       << "vodom: stereo visual odometry for indoor laser scanners\n\n"
          "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
          "  vodom run   --sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]\n"
-         "  vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--json]\n"
+         "  vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N]\n"
+         "              [--rounds N] [--json]\n"
          "  vodom cameras   (the connected cameras: serial, node, formats, controls)\n"
          "  vodom record --out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]\n"
          "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"

@@ -1,6 +1,7 @@
 // `vodom eval` and `vodom run` as a user calls them: the binary on real files.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -98,13 +99,21 @@ TEST(RunCli, SynthRunEvalChain) {
 TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
   std::string out;
   const std::string vodom = test::binary("vodom").string();
-  ASSERT_EQ(test::run_command(vodom + " bench --scenario line --size 320x256 --frames 12 --json", &out), 0)
+  ASSERT_EQ(
+      test::run_command(vodom + " bench --scenario line --size 320x256 --frames 12 --rounds 3 --json", &out),
+      0)
       << out;
   const auto j = nlohmann::json::parse(out);
   EXPECT_EQ(j["frames"].get<int>(), 12);
   EXPECT_EQ(j["size"], nlohmann::json::array({320, 256}));
+  EXPECT_EQ(j["rounds"].get<int>(), 3);
   for (const char* profile : {"seed", "default"}) {
     const auto& p = j["profiles"][profile];
+    // The figures are those of the median round.
+    std::vector<double> rounds = p["fps_rounds"].get<std::vector<double>>();
+    ASSERT_EQ(rounds.size(), 3u) << profile;
+    std::sort(rounds.begin(), rounds.end());
+    EXPECT_DOUBLE_EQ(p["fps"].get<double>(), rounds[1]) << profile;
     EXPECT_GT(p["fps"].get<double>(), 0.0) << profile;
     const double p50 = p["latency_ms"]["p50"].get<double>(), p99 = p["latency_ms"]["p99"].get<double>();
     EXPECT_GT(p50, 0.0) << profile;
@@ -113,9 +122,15 @@ TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
     EXPECT_GE(p["peak_rss_mb"].get<double>(), 0.0) << profile;
     EXPECT_GT(p["features"].get<double>(), 10.0) << profile;
   }
-  EXPECT_NEAR(j["ratio"].get<double>(),
-              j["profiles"]["default"]["fps"].get<double>() / j["profiles"]["seed"]["fps"].get<double>(),
-              1e-9);
+  // The ratio compares the profiles round by round (they ran next to each other), then takes the median.
+  const auto seed = j["profiles"]["seed"]["fps_rounds"].get<std::vector<double>>();
+  const auto standard = j["profiles"]["default"]["fps_rounds"].get<std::vector<double>>();
+  std::vector<double> ratios;
+  for (std::size_t r = 0; r < 3; ++r) ratios.push_back(standard[r] / seed[r]);
+  std::sort(ratios.begin(), ratios.end());
+  EXPECT_NEAR(j["ratio"].get<double>(), ratios[1], 1e-9);
+  EXPECT_EQ(test::run_command(vodom + " bench --scenario line --rounds 0 2>&1", &out), 2);
+  EXPECT_NE(out.find("--rounds must be at least 1"), std::string::npos) << out;
   EXPECT_EQ(test::run_command(vodom + " bench --scenario line --profile turbo 2>&1", &out), 2);
   EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
 }
