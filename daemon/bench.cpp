@@ -100,6 +100,36 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   return f;
 }
 
+// Everything the child writes to `fd` until it closes it.
+std::string read_all(int fd) {
+  std::string text;
+  char buffer[4096];
+  for (;;) {
+    const ssize_t n = read(fd, buffer, sizeof buffer);
+    if (n > 0)
+      text.append(buffer, static_cast<std::size_t>(n));
+    else if (n == 0 || errno != EINTR)
+      break;
+  }
+  close(fd);
+  return text;
+}
+
+void write_all(int fd, const std::string& text) {
+  for (std::size_t done = 0; done < text.size();) {
+    const ssize_t n = write(fd, text.data() + done, text.size() - done);
+    if (n <= 0 && errno != EINTR) break;
+    if (n > 0) done += static_cast<std::size_t>(n);
+  }
+}
+
+int wait_for(pid_t pid) {
+  int status = 0;
+  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  return status;
+}
+
 ProfileFigures run_in_child(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
                             const std::string& profile) {
   int fds[2];
@@ -116,27 +146,12 @@ ProfileFigures run_in_child(const std::vector<StereoFrame>& frames, const Stereo
       line = nlohmann::json{{"error", e.what()}}.dump() + "\n";
       code = 1;
     }
-    for (std::size_t done = 0; done < line.size();) {
-      const ssize_t n = write(fds[1], line.data() + done, line.size() - done);
-      if (n <= 0 && errno != EINTR) break;
-      if (n > 0) done += static_cast<std::size_t>(n);
-    }
+    write_all(fds[1], line);
     _exit(code);
   }
   close(fds[1]);
-  std::string text;
-  char buffer[4096];
-  for (;;) {
-    const ssize_t n = read(fds[0], buffer, sizeof buffer);
-    if (n > 0)
-      text.append(buffer, static_cast<std::size_t>(n));
-    else if (n == 0 || errno != EINTR)
-      break;
-  }
-  close(fds[0]);
-  int status = 0;
-  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
-  }
+  const std::string text = read_all(fds[0]);
+  const int status = wait_for(pid);
   const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
   if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0 || j.contains("error")) {
     const std::string why = j.is_object() && j.contains("error") ? j["error"].get<std::string>()
@@ -153,6 +168,34 @@ double median(std::vector<double> values) {
 }
 
 }  // namespace
+
+void render_in_child(const synth::SynthOptions& options, const std::string& out_dir) {
+  int fds[2];
+  if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
+  const pid_t pid = fork();
+  if (pid < 0) throw std::runtime_error(std::string("fork: ") + std::strerror(errno));
+  if (pid == 0) {
+    close(fds[0]);
+    std::string error;
+    try {
+      synth::SyntheticSource source(options);
+      synth::write_sequence(source, out_dir);
+    } catch (const std::exception& e) {
+      error = e.what();
+    }
+    write_all(fds[1], error);
+    _exit(error.empty() ? 0 : 1);
+  }
+  close(fds[1]);
+  const std::string error = read_all(fds[0]);
+  const int status = wait_for(pid);
+  if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
+    throw std::runtime_error("rendering " + options.scenario + ": " +
+                             (!error.empty()        ? error
+                              : WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
+                                                    : "failed"));
+  }
+}
 
 std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
                                            const StereoCalibration& calibration,

@@ -764,7 +764,17 @@ int cmd_bench(const std::vector<std::string>& args) {
   if (profiles.empty()) throw UsageError("--profile names no profile");
 
   // Every frame is decoded (or rendered) before any profile runs.
+  const bool tty = isatty(STDERR_FILENO);
   std::unique_ptr<FrameSource> source;
+  // A rendered sequence is rendered in a child process into a folder of its
+  // own and read back (see render_in_child); the folder goes with the bench.
+  struct RemoveOnExit {
+    std::filesystem::path path;
+    ~RemoveOnExit() {
+      std::error_code ignored;
+      if (!path.empty()) std::filesystem::remove_all(path, ignored);
+    }
+  } rendered;
   if (!sequence.empty()) {
     source = open_source_spec(sequence, parse_size(size));
   } else {
@@ -772,12 +782,20 @@ int cmd_bench(const std::vector<std::string>& args) {
     options.scenario = scenario;
     options.rig.size = parse_size(size);
     try {
-      source = std::make_unique<synth::SyntheticSource>(options);
+      options.frames = std::min(frames, synth::make_scenario(scenario).default_frames);
     } catch (const std::invalid_argument& e) {
       throw UsageError(e.what());
     }
+    rendered.path = std::filesystem::temp_directory_path() / ("vodom-bench-" + std::to_string(getpid()));
+    std::filesystem::remove_all(rendered.path);
+    if (tty) std::fprintf(stderr, "rendering %d frames of %s...\n", options.frames, scenario.c_str());
+    try {
+      render_in_child(options, rendered.path.string());
+    } catch (const std::runtime_error& e) {
+      throw SourceError(e.what());
+    }
+    source = open_sequence(rendered.path.string());
   }
-  const bool tty = isatty(STDERR_FILENO);
   std::vector<StereoFrame> loaded;
   while (static_cast<int>(loaded.size()) < frames) {
     auto frame = source->next();
