@@ -169,7 +169,7 @@ double median(std::vector<double> values) {
 
 }  // namespace
 
-void render_in_child(const synth::SynthOptions& options, const std::string& out_dir) {
+void render_in_child(const synth::SynthOptions& options, const std::string& out_dir, int frames) {
   int fds[2];
   if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
   const pid_t pid = fork();
@@ -179,7 +179,7 @@ void render_in_child(const synth::SynthOptions& options, const std::string& out_
     std::string error;
     try {
       synth::SyntheticSource source(options);
-      synth::write_sequence(source, out_dir);
+      synth::write_sequence(source, out_dir, {}, frames);
     } catch (const std::exception& e) {
       error = e.what();
     }

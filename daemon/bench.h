@@ -33,12 +33,13 @@ std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frame
                                            const StereoCalibration& calibration,
                                            const std::vector<std::string>& profiles, int rounds = 1);
 
-// Renders `options` into a vodom sequence at `out_dir` in a child process.
+// Renders the first `frames` frames of `options` into a vodom sequence at
+// `out_dir` in a child process.
 // OpenCV's thread pool, once started, is not there in a process forked after
 // it (its parallel loops run on one thread), so the bench, which forks a child
 // per profile, must not start it: the rendering, which does, runs in a child
 // of its own. Throws std::runtime_error with the child's message.
-void render_in_child(const synth::SynthOptions& options, const std::string& out_dir);
+void render_in_child(const synth::SynthOptions& options, const std::string& out_dir, int frames);
 
 // {"frames":N,"size":[W,H],"rounds":R,"profiles":{NAME:{...,"fps_rounds":[...]}},
 //  "ratio":default/seed fps (the median of the rounds' ratios) or null}

@@ -781,16 +781,17 @@ int cmd_bench(const std::vector<std::string>& args) {
     synth::SynthOptions options;
     options.scenario = scenario;
     options.rig.size = parse_size(size);
+    int render_frames = frames;
     try {
-      options.frames = std::min(frames, synth::make_scenario(scenario).default_frames);
+      render_frames = std::min(frames, synth::make_scenario(scenario).default_frames);
     } catch (const std::invalid_argument& e) {
       throw UsageError(e.what());
     }
     rendered.path = std::filesystem::temp_directory_path() / ("vodom-bench-" + std::to_string(getpid()));
     std::filesystem::remove_all(rendered.path);
-    if (tty) std::fprintf(stderr, "rendering %d frames of %s...\n", options.frames, scenario.c_str());
+    if (tty) std::fprintf(stderr, "rendering %d frames of %s...\n", render_frames, scenario.c_str());
     try {
-      render_in_child(options, rendered.path.string());
+      render_in_child(options, rendered.path.string(), render_frames);
     } catch (const std::runtime_error& e) {
       throw SourceError(e.what());
     }

@@ -754,15 +754,22 @@ std::optional<Trajectory> SyntheticSource::groundtruth() const {
 }
 
 void write_sequence(SyntheticSource& source, const std::string& out_dir,
-                    const std::function<void(int, int)>& progress) {
+                    const std::function<void(int, int)>& progress, int max_frames) {
   SequenceWriter writer(out_dir);
   source.rewind();
-  const int total = static_cast<int>(source.size());
-  while (auto frame = source.next()) {
+  const int size = static_cast<int>(source.size());
+  const int total = max_frames > 0 ? std::min(max_frames, size) : size;
+  while (writer.frames() < total) {
+    auto frame = source.next();
+    if (!frame) break;
     writer.write(*frame);
     if (progress) progress(writer.frames(), total);
   }
-  writer.finish(source.calibration(), source.groundtruth());
+  std::optional<Trajectory> groundtruth = source.groundtruth();
+  if (groundtruth && groundtruth->size() > static_cast<std::size_t>(writer.frames())) {
+    groundtruth->resize(static_cast<std::size_t>(writer.frames()));
+  }
+  writer.finish(source.calibration(), groundtruth);
   source.rewind();
 }
 

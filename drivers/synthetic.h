@@ -143,9 +143,10 @@ class SyntheticSource : public FrameSource {
   int next_ = 0;
 };
 
-// Writes a vodom sequence (SPEC.md section 6) to `out_dir`; `progress` is
-// called after each frame with (done, total). Throws SourceError on I/O failure.
+// Writes a vodom sequence (SPEC.md section 6) to `out_dir`, the first
+// `max_frames` frames when > 0 (the scenario's timing unchanged); `progress`
+// is called after each frame with (done, total). Throws SourceError on I/O failure.
 void write_sequence(SyntheticSource& source, const std::string& out_dir,
-                    const std::function<void(int, int)>& progress = {});
+                    const std::function<void(int, int)>& progress = {}, int max_frames = 0);
 
 }  // namespace vodom::synth
