@@ -11,6 +11,7 @@
 #include <chrono>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <stdexcept>
 
 #include "core/metrics.h"
@@ -100,7 +101,7 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   return f;
 }
 
-// Everything the child writes to `fd` until it closes it.
+// Everything written to `fd` until the other end closes it.
 std::string read_all(int fd) {
   std::string text;
   char buffer[4096];
@@ -123,15 +124,10 @@ void write_all(int fd, const std::string& text) {
   }
 }
 
-int wait_for(pid_t pid) {
-  int status = 0;
-  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
-  }
-  return status;
-}
-
-ProfileFigures run_in_child(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
-                            const std::string& profile) {
+// Runs `work` in a forked child and returns what it returned. Throws
+// std::runtime_error, starting with `what`, with the exception's message
+// when `work` threw, or the signal that ended the child.
+std::string in_child(const std::string& what, const std::function<std::string()>& work) {
   int fds[2];
   if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
   const pid_t pid = fork();
@@ -139,26 +135,34 @@ ProfileFigures run_in_child(const std::vector<StereoFrame>& frames, const Stereo
   if (pid == 0) {
     close(fds[0]);
     int code = 0;
-    std::string line;
+    std::string text;
     try {
-      line = figures_json(run_profile(frames, calibration, profile)).dump() + "\n";
+      text = work();
     } catch (const std::exception& e) {
-      line = nlohmann::json{{"error", e.what()}}.dump() + "\n";
+      text = e.what();
       code = 1;
     }
-    write_all(fds[1], line);
+    write_all(fds[1], text);
     _exit(code);
   }
   close(fds[1]);
   const std::string text = read_all(fds[0]);
-  const int status = wait_for(pid);
-  const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
-  if (j.is_discarded() || !WIFEXITED(status) || WEXITSTATUS(status) != 0 || j.contains("error")) {
-    const std::string why = j.is_object() && j.contains("error") ? j["error"].get<std::string>()
-                            : WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
-                                                  : "no result";
-    throw std::runtime_error("profile " + profile + ": " + why);
+  int status = 0;
+  while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {
   }
+  if (WIFEXITED(status) && WEXITSTATUS(status) == 0) return text;
+  throw std::runtime_error(what + ": " +
+                           (WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
+                            : text.empty()      ? std::string("failed")
+                                                : text));
+}
+
+ProfileFigures run_in_child(const std::vector<StereoFrame>& frames, const StereoCalibration& calibration,
+                            const std::string& profile) {
+  const std::string text = in_child(
+      "profile " + profile, [&] { return figures_json(run_profile(frames, calibration, profile)).dump(); });
+  const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+  if (j.is_discarded()) throw std::runtime_error("profile " + profile + ": no result");
   return figures_from(j);
 }
 
@@ -170,31 +174,11 @@ double median(std::vector<double> values) {
 }  // namespace
 
 void render_in_child(const synth::SynthOptions& options, const std::string& out_dir, int frames) {
-  int fds[2];
-  if (pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
-  const pid_t pid = fork();
-  if (pid < 0) throw std::runtime_error(std::string("fork: ") + std::strerror(errno));
-  if (pid == 0) {
-    close(fds[0]);
-    std::string error;
-    try {
-      synth::SyntheticSource source(options);
-      synth::write_sequence(source, out_dir, {}, frames);
-    } catch (const std::exception& e) {
-      error = e.what();
-    }
-    write_all(fds[1], error);
-    _exit(error.empty() ? 0 : 1);
-  }
-  close(fds[1]);
-  const std::string error = read_all(fds[0]);
-  const int status = wait_for(pid);
-  if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
-    throw std::runtime_error("rendering " + options.scenario + ": " +
-                             (!error.empty()        ? error
-                              : WIFSIGNALED(status) ? "killed by signal " + std::to_string(WTERMSIG(status))
-                                                    : "failed"));
-  }
+  in_child("rendering " + options.scenario, [&] {
+    synth::SyntheticSource source(options);
+    synth::write_sequence(source, out_dir, {}, frames);
+    return std::string();
+  });
 }
 
 std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
