@@ -396,9 +396,10 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
     r.T_origin_cam = T_origin_cam_;
     r.features = static_cast<int>(keyframe_.tracks.size());
     r.feature_views.reserve(keyframe_.tracks.size());
+    const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
     for (const Track& t : keyframe_.tracks) {
       r.feature_views.push_back({cv::Point2f(static_cast<float>(t.last.x()), static_cast<float>(t.last.y())),
-                                 (T_kf_last_.inverse(Eigen::Isometry) * t.point).z()});
+                                 (T_last_kf * t.point).z()});
     }
     return r;
   };

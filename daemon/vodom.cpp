@@ -3,9 +3,12 @@
 #include <unistd.h>
 
 #include <boost/program_options.hpp>
+#include <cerrno>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <functional>
 #include <iostream>
@@ -781,14 +784,18 @@ int cmd_bench(const std::vector<std::string>& args) {
     synth::SynthOptions options;
     options.scenario = scenario;
     options.rig.size = parse_size(size);
-    int render_frames = frames;
+    int scenario_frames = 0;
     try {
-      render_frames = std::min(frames, synth::make_scenario(scenario).default_frames);
+      scenario_frames = synth::make_scenario(scenario).default_frames;
     } catch (const std::invalid_argument& e) {
       throw UsageError(e.what());
     }
-    rendered.path = std::filesystem::temp_directory_path() / ("vodom-bench-" + std::to_string(getpid()));
-    std::filesystem::remove_all(rendered.path);
+    const int render_frames = std::min(frames, scenario_frames);
+    std::string folder = (std::filesystem::temp_directory_path() / "vodom-bench.XXXXXX").string();
+    if (mkdtemp(folder.data()) == nullptr) {
+      throw SourceError(folder + ": cannot create a folder for the rendered frames: " + std::strerror(errno));
+    }
+    rendered.path = folder;
     if (tty) std::fprintf(stderr, "rendering %d frames of %s...\n", render_frames, scenario.c_str());
     try {
       render_in_child(options, rendered.path.string(), render_frames);
