@@ -11,6 +11,7 @@ add_library(vodom_core
   motion.cpp
   odometer.cpp
   params.cpp
+  remap.cpp
   pointcloud.cpp
   precision.cpp
   stereo_motion.cpp

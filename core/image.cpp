@@ -44,7 +44,7 @@ namespace {
 cv::Mat remap_with(const cv::Mat& grey, const cv::Mat& mx, const cv::Mat& my, bool identity) {
   if (identity) return grey;
   cv::Mat out;
-  cv::remap(grey, out, mx, my, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+  remap_bilinear(grey, mx, my, out);
   return out;
 }
 }  // namespace
@@ -54,8 +54,8 @@ void rectify_into(const RectificationMaps& maps, bool right_camera, const cv::Ma
     grey.copyTo(out);
     return;
   }
-  cv::remap(grey, out, right_camera ? maps.right_x : maps.left_x, right_camera ? maps.right_y : maps.left_y,
-            cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+  remap_bilinear(grey, right_camera ? maps.right_x : maps.left_x, right_camera ? maps.right_y : maps.left_y,
+                 out);
 }
 
 cv::Mat ImagePool::acquire(cv::Size size, int border) {

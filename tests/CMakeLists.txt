@@ -21,6 +21,7 @@ vodom_test(test_core
   core/test_calibration.cpp
   core/test_features.cpp
   core/test_geometry_fit.cpp
+  core/test_image.cpp
   core/test_metrics.cpp
   core/test_motion.cpp
   core/test_odometer.cpp
