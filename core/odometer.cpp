@@ -63,8 +63,8 @@ void Odometer::ensure_maps(cv::Size size) {
   for (int i = 0; i < 2; ++i) {
     cv::Mat held[3];
     for (cv::Mat& image : held) image = pools_[i].acquire(size, image_margin());
-    build_pyramid(held[0], params_.temporal, spare_[i]);
-    build_pyramid(held[1], params_.temporal, i == 0 ? keyframe_.left : keyframe_.right);
+    build_pyramid(held[0], pyramid_params(), spare_[i]);
+    build_pyramid(held[1], pyramid_params(), i == 0 ? keyframe_.left : keyframe_.right);
   }
 }
 
@@ -75,6 +75,13 @@ int Odometer::image_margin() const {
   return params_.reference == Reference::keyframe
              ? std::max(params_.temporal.window_px, params_.stereo.window_px) + 1
              : 0;
+}
+
+LkParams Odometer::pyramid_params() const {
+  LkParams p = params_.temporal;
+  p.window_px = std::max(params_.temporal.window_px, params_.stereo.window_px);
+  p.max_level = std::max(params_.temporal.max_level, params_.stereo.max_level);
+  return p;
 }
 
 void Odometer::add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left,
@@ -389,7 +396,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
         }
       }
       pyramids[i] = std::move(spare_[i]);
-      build_pyramid(image, params_.temporal, pyramids[i]);
+      build_pyramid(image, pyramid_params(), pyramids[i]);
     }
   });
   auto finish = [&](OdometryResult& r) {

@@ -124,6 +124,9 @@ class Odometer {
   // Rectification maps, valid masks and the working buffers for images of `size`.
   void ensure_maps(cv::Size size);
   int image_margin() const;  // of the rectified images, on every side
+  // The keyframe method's pyramids serve the temporal and the stereo step:
+  // as deep as either needs, with a border for the wider of their windows.
+  LkParams pyramid_params() const;
   // Stereo-matches and triangulates candidates, appending the good ones to features_.
   void add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left, const cv::Mat& right);
   void detect_all(const cv::Mat& left, const cv::Mat& right);

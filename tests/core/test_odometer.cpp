@@ -72,5 +72,20 @@ TEST(Odometer, ResetOriginMakesTheCurrentPoseTheOrigin) {
   EXPECT_LT(r.T_origin_cam.translation().norm(), 0.6);  // one step of ~0.4 m
 }
 
+TEST(Odometer, AStereoWindowWiderThanTheTemporalOneTracks) {
+  // The keyframe method's pyramids serve both steps: their border must fit
+  // the wider window, whichever step it belongs to.
+  synth::SyntheticSource source(test::small_options("line", 200));
+  for (const bool stereo_wider : {true, false}) {
+    Params params = Params::standard();
+    (stereo_wider ? params.stereo : params.temporal).window_px = 17;
+    Odometer odometer(source.calibration(), params);
+    source.rewind();
+    OdometryResult r;
+    for (int i = 0; i < 6; ++i) ASSERT_NO_THROW(r = odometer.process(*source.next())) << "frame " << i;
+    EXPECT_EQ(r.state, TrackingState::tracking) << (stereo_wider ? "stereo" : "temporal") << " window wider";
+  }
+}
+
 }  // namespace
 }  // namespace vodom
