@@ -113,11 +113,110 @@ void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& p) {
                                             params.max_level, true);
 }
 
+namespace {
+
+bool patch_inside(const cv::Mat& image, cv::Point2f centre, float half) {
+  return centre.x - half >= 1.0f && centre.y - half >= 1.0f && centre.x + half < image.cols - 2.0f &&
+         centre.y + half < image.rows - 2.0f;
+}
+
+}  // namespace
+
+bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, float scale, int window_px,
+                   int iterations, double epsilon, cv::Point2f& start) {
+  constexpr int kMaxSide = 31;
+  const int half = std::min(window_px, kMaxSide) / 2;
+  const int side = 2 * half + 1;
+  const float reach = scale * static_cast<float>(half) + 2.0f;
+  if (!(scale > 0.5f && scale < 2.0f) || !patch_inside(from, point, static_cast<float>(half + 2)) ||
+      !patch_inside(to, start, reach)) {
+    return false;
+  }
+  // The template on a grid one pixel wider than the window, every sample at
+  // the same fraction of a pixel (so with the same weights), then its
+  // gradient by central differences, in the units of `to`: a step of
+  // `scale` pixels there is one pixel here.
+  const int grid_side = side + 2;
+  float grid[(kMaxSide + 2) * (kMaxSide + 2)];
+  {
+    const float gx0 = point.x - static_cast<float>(half + 1), gy0 = point.y - static_cast<float>(half + 1);
+    const int x0 = static_cast<int>(gx0), y0 = static_cast<int>(gy0);
+    const float ax = gx0 - static_cast<float>(x0), ay = gy0 - static_cast<float>(y0);
+    const float w00 = (1 - ax) * (1 - ay), w01 = ax * (1 - ay), w10 = (1 - ax) * ay, w11 = ax * ay;
+    for (int r = 0; r < grid_side; ++r) {
+      const unsigned char* row = from.ptr<unsigned char>(y0 + r) + x0;
+      const unsigned char* next = row + from.step;
+      for (int c = 0; c < grid_side; ++c) {
+        grid[r * grid_side + c] = w00 * row[c] + w01 * row[c + 1] + w10 * next[c] + w11 * next[c + 1];
+      }
+    }
+  }
+  float t[kMaxSide * kMaxSide], gx[kMaxSide * kMaxSide], gy[kMaxSide * kMaxSide];
+  float hxx = 0, hxy = 0, hyy = 0;
+  const float to_units = 0.5f / scale;
+  for (int r = 0, k = 0; r < side; ++r) {
+    const float* g = grid + (r + 1) * grid_side + 1;
+    for (int c = 0; c < side; ++c, ++k) {
+      t[k] = g[c];
+      gx[k] = to_units * (g[c + 1] - g[c - 1]);
+      gy[k] = to_units * (g[c + grid_side] - g[c - grid_side]);
+      hxx += gx[k] * gx[k];
+      hxy += gx[k] * gy[k];
+      hyy += gy[k] * gy[k];
+    }
+  }
+  const double det = static_cast<double>(hxx) * hyy - static_cast<double>(hxy) * hxy;
+  const double trace = static_cast<double>(hxx) + hyy;
+  if (!(trace > 0) || !(det > 1e-6 * trace * trace)) return false;
+  cv::Point2f p = start;
+  for (int it = 0; it < iterations; ++it) {
+    if (!patch_inside(to, p, reach)) return false;
+    float bx = 0, by = 0;
+    for (int r = 0, k = 0; r < side; ++r) {
+      const float y = p.y + scale * static_cast<float>(r - half);
+      const int y0 = static_cast<int>(y);
+      const float ay = y - static_cast<float>(y0);
+      const unsigned char* row = to.ptr<unsigned char>(y0);
+      const unsigned char* next = row + to.step;
+      for (int c = 0; c < side; ++c, ++k) {
+        const float x = p.x + scale * static_cast<float>(c - half);
+        const int x0 = static_cast<int>(x);
+        const float ax = x - static_cast<float>(x0);
+        const float top = row[x0] + ax * static_cast<float>(row[x0 + 1] - row[x0]);
+        const float bottom = next[x0] + ax * static_cast<float>(next[x0 + 1] - next[x0]);
+        const float e = top + ay * (bottom - top) - t[k];
+        bx += gx[k] * e;
+        by += gy[k] * e;
+      }
+    }
+    const double ux = -(hyy * bx - hxy * by) / det, uy = -(hxx * by - hxy * bx) / det;
+    p.x += static_cast<float>(ux);
+    p.y += static_cast<float>(uy);
+    if (ux * ux + uy * uy < epsilon * epsilon) break;
+  }
+  const cv::Point2f moved = p - start;
+  if (!(moved.dot(moved) <= 1.0f)) return false;
+  start = p;
+  return true;
+}
+
 FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
                          const std::vector<cv::Point2f>& guesses, const LkParams& params,
-                         double round_trip_px, const cv::Mat& valid_to) {
+                         double round_trip_px, const cv::Mat& valid_to, const std::vector<float>& scales) {
   FlowResult forward = lucas_kanade_guided(from, to, points, guesses, params, params.max_level);
   if (forward.points.empty()) return forward;
+  if (scales.size() == points.size()) {
+    // Below a 1 % change of scale the square window's error is far below the
+    // noise: those keep the pyramidal result, which saves the work.
+    constexpr float kMinScaleChange = 0.01f;
+    // It starts where the pyramid left it, a few tenths of a pixel away.
+    constexpr int kRefineIterations = 3;
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      if (!forward.ok[i] || std::abs(scales[i] - 1.0f) < kMinScaleChange) continue;
+      refine_scaled(from.image(0), to.image(0), points[i], scales[i], params.window_px, kRefineIterations,
+                    params.epsilon, forward.points[i]);
+    }
+  }
   // Back from where the forward pass ended, starting at the original point:
   // a track that slid along an edge or onto a different surface does not return.
   std::vector<cv::Point2f> sources, starts;

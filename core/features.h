@@ -55,9 +55,22 @@ void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& pyramid
 // Tracks `points` of `from` into `to`, starting at `guesses`, then back again;
 // a point is ok when both directions converge, stay inside `valid_to` (the
 // valid pixels of the target) and the round trip lands within `round_trip_px`.
+//
+// `scales` (optional, one per point): how much larger each point's
+// surroundings appear in `to` than in `from`. Where that differs from 1, the
+// forward result is refined at full resolution against the patch of `from`
+// sampled at that scale, instead of the shifted square window.
 FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
                          const std::vector<cv::Point2f>& guesses, const LkParams& params,
-                         double round_trip_px, const cv::Mat& valid_to);
+                         double round_trip_px, const cv::Mat& valid_to,
+                         const std::vector<float>& scales = {});
+
+// The refinement of `track_checked`: Gauss-Newton on the translation of the
+// patch of `from` around `point`, scaled by `scale` into `to`, from `start`.
+// False when the patch leaves an image, is flat, or the solution wanders
+// more than a pixel from `start`.
+bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, float scale, int window_px,
+                   int iterations, double epsilon, cv::Point2f& start);
 
 // New corners in the grid cells that hold none of `existing`: the strongest
 // FAST corner of each such cell inside `valid` (255 = usable), if it is not flat.

@@ -426,6 +426,8 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
   const Pose T_predicted_kf = T_kf_predicted.inverse(Eigen::Isometry);
   const std::size_t n = kf.tracks.size();
   std::vector<cv::Point2f> from[2], guess[2];
+  std::vector<float> scales;
+  scales.reserve(n);
   for (int side = 0; side < 2; ++side) from[side].reserve(n), guess[side].reserve(n);
   const cv::Size size = rectified[0].size();
   auto in_image = [&](double x, double y) { return x >= 0 && y >= 0 && x < size.width && y < size.height; };
@@ -438,6 +440,8 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
       const StereoObservation p = rig_.project(q);
       if (in_image(p.x(), p.y()) && in_image(p.z(), p.y())) g = p;
     }
+    // Nearer now than in the keyframe, its surroundings look larger by the ratio of the depths.
+    scales.push_back(q.z() > 0.05 ? static_cast<float>(t.point.z() / q.z()) : 1.0f);
     guess[0].emplace_back(static_cast<float>(g.x()), static_cast<float>(g.y()));
     guess[1].emplace_back(static_cast<float>(g.z()), static_cast<float>(g.y()));
   }
@@ -448,7 +452,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
   cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
     for (int i = range.start; i < range.end; ++i) {
       flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.temporal,
-                              params_.checks.forward_backward_px, *valid[i]);
+                              params_.checks.forward_backward_px, *valid[i], scales);
     }
   });
 

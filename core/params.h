@@ -90,10 +90,7 @@ struct KeyframeParams {
   double min_tracked_ratio = 0.6;      // keep the keyframe while this share of its features is an inlier
   int min_tracked = 150;               // ... and at least this many
   double max_rotation_deg = 10.0;      // or until the view turned this far
-  // ... or moved this share of the median scene depth: walking towards a
-  // wall, its patches are then ~10 % larger than in the keyframe, a change
-  // Lucas-Kanade's shifted square window does not model.
-  double max_translation_ratio = 0.1;
+  double max_translation_ratio = 0.2;  // or moved this share of the median scene depth
   // Windowed bundle adjustment at every new keyframe over this many keyframes
   // (the oldest held fixed); fewer than 2 turns it off.
   int window = 5;

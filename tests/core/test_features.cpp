@@ -4,6 +4,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
 
 #include "core/features.h"
 #include "core/image.h"
@@ -125,6 +128,70 @@ TEST(Detection, RespectsTheMaskAroundExistingFeatures) {
 TEST(Detection, FindsNothingOnABlackFrame) {
   const cv::Mat black = cv::Mat::zeros(256, 320, CV_8U);
   EXPECT_TRUE(detect(black, {}, 100, 7.0, DetectParams{}).empty());
+}
+
+}  // namespace
+}  // namespace vodom
+
+namespace vodom {
+namespace {
+
+TEST(ScaledTracking, ModelsTheGrowthOfAPatch) {
+  // A textured image and the same scene 12 % nearer: every patch is 12 %
+  // larger. The square window of plain Lucas-Kanade is pulled off the true
+  // position by the growth; the scaled patch lands on it.
+  cv::Mat noise(240, 240, CV_32F);
+  cv::RNG rng(5);
+  rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
+  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 2.0);
+  cv::Mat from;
+  cv::normalize(noise, noise, 20, 235, cv::NORM_MINMAX);
+  noise.convertTo(from, CV_8U);
+  const float scale = 1.12f;
+  const cv::Point2f centre(118.0f, 121.0f);
+  const cv::Matx23d zoom(scale, 0, (1 - scale) * centre.x, 0, scale, (1 - scale) * centre.y);
+  cv::Mat to;
+  cv::warpAffine(from, to, zoom, from.size(), cv::INTER_CUBIC);
+
+  std::vector<cv::Point2f> points, truth, starts;
+  for (int i = 0; i < 60; ++i) {
+    const cv::Point2f p(static_cast<float>(rng.uniform(70.0, 170.0)),
+                        static_cast<float>(rng.uniform(70.0, 170.0)));
+    points.push_back(p);
+    truth.push_back(centre + scale * (p - centre));
+    starts.push_back(truth.back() + cv::Point2f(0.6f, -0.4f));
+  }
+  std::vector<cv::Point2f> plain = starts;
+  std::vector<unsigned char> status;
+  std::vector<float> error;
+  cv::calcOpticalFlowPyrLK(from, to, points, plain, status, error, cv::Size(11, 11), 0,
+                           cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.001),
+                           cv::OPTFLOW_USE_INITIAL_FLOW);
+  double plain_sq = 0, scaled_sq = 0;
+  int refined = 0;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    cv::Point2f p = starts[i];
+    if (!refine_scaled(from, to, points[i], scale, 11, 30, 0.001, p)) continue;
+    ++refined;
+    const cv::Point2f a = plain[i] - truth[i], b = p - truth[i];
+    plain_sq += a.dot(a);
+    scaled_sq += b.dot(b);
+  }
+  ASSERT_GE(refined, 55);
+  const double plain_rms = std::sqrt(plain_sq / refined), scaled_rms = std::sqrt(scaled_sq / refined);
+  std::printf("[ figures  ] 12 %% growth: square window %.3f px RMS, scaled patch %.3f px RMS\n", plain_rms,
+              scaled_rms);
+  EXPECT_LT(scaled_rms, 0.05);
+  EXPECT_LT(scaled_rms, 0.5 * plain_rms);
+
+  // The same scale as the square window's (no growth): the same answer.
+  cv::Point2f same = points[0] + cv::Point2f(0.5f, 0.3f);
+  ASSERT_TRUE(refine_scaled(from, from, points[0], 1.0f, 11, 30, 0.001, same));
+  EXPECT_LT(cv::norm(same - points[0]), 0.01);
+  // A patch reaching out of the image is refused and the start kept.
+  cv::Point2f edge(3.0f, 50.0f);
+  EXPECT_FALSE(refine_scaled(from, to, cv::Point2f(2.0f, 50.0f), scale, 11, 30, 0.001, edge));
+  EXPECT_EQ(edge, cv::Point2f(3.0f, 50.0f));
 }
 
 }  // namespace
