@@ -24,10 +24,9 @@ RectificationMaps make_rectification_maps(const StereoCalibration& calibration, 
 // cv::remap(src, dst, map_xy, map_fraction, INTER_LINEAR, BORDER_CONSTANT, 0)
 // for 8-bit grey images and fixed-point maps (CV_16SC2 + CV_16UC1), with the
 // same result bit for bit; faster where the processor has AVX2
-// (`remap_has_fast_path`), and cv::remap itself elsewhere or when
-// `allow_fast_path` is false. Other image or map types go to cv::remap too.
-void remap_bilinear(const cv::Mat& src, const cv::Mat& map_xy, const cv::Mat& map_fraction, cv::Mat& dst,
-                    bool allow_fast_path = true);
+// (`remap_has_fast_path`), cv::remap itself elsewhere. Other image or map
+// types go to cv::remap too.
+void remap_bilinear(const cv::Mat& src, const cv::Mat& map_xy, const cv::Mat& map_fraction, cv::Mat& dst);
 bool remap_has_fast_path();
 
 // Returns the rectified grey image of one camera.

@@ -72,9 +72,7 @@ int Odometer::image_margin() const {
   // The keyframe method's pyramids use an image with this margin in place.
   // The thesis' method reads its images through OpenCV's border rules (an
   // image with a margin would expose the margin to its detector): none there.
-  return params_.reference == Reference::keyframe
-             ? std::max(params_.temporal.window_px, params_.stereo.window_px) + 1
-             : 0;
+  return params_.reference == Reference::keyframe ? pyramid_params().window_px + 1 : 0;
 }
 
 LkParams Odometer::pyramid_params() const {
@@ -436,12 +434,14 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
     from[1].emplace_back(static_cast<float>(t.ref.z()), static_cast<float>(t.ref.y()));
     const Eigen::Vector3d q = T_predicted_kf * t.point;
     StereoObservation g = t.last;
+    float scale = 1.0f;
     if (q.z() > 0.05) {
       const StereoObservation p = rig_.project(q);
       if (in_image(p.x(), p.y()) && in_image(p.z(), p.y())) g = p;
+      // Nearer now than in the keyframe, its surroundings look larger by the ratio of the depths.
+      scale = static_cast<float>(t.point.z() / q.z());
     }
-    // Nearer now than in the keyframe, its surroundings look larger by the ratio of the depths.
-    scales.push_back(q.z() > 0.05 ? static_cast<float>(t.point.z() / q.z()) : 1.0f);
+    scales.push_back(scale);
     guess[0].emplace_back(static_cast<float>(g.x()), static_cast<float>(g.y()));
     guess[1].emplace_back(static_cast<float>(g.z()), static_cast<float>(g.y()));
   }

@@ -126,13 +126,12 @@ bool remap_has_fast_path() {
 #endif
 }
 
-void remap_bilinear(const cv::Mat& src, const cv::Mat& map_xy, const cv::Mat& map_fraction, cv::Mat& dst,
-                    bool allow_fast_path) {
+void remap_bilinear(const cv::Mat& src, const cv::Mat& map_xy, const cv::Mat& map_fraction, cv::Mat& dst) {
   // Anything else (other types, in place, tiny or huge images) is cv::remap's;
   // the fast path needs two rows and four columns of source to gather from.
-  const bool fast = allow_fast_path && remap_has_fast_path() && src.type() == CV_8UC1 &&
-                    map_xy.type() == CV_16SC2 && map_fraction.type() == CV_16UC1 &&
-                    map_xy.size() == map_fraction.size() && src.rows >= 2 && src.cols >= 4 &&
+  const bool fast = remap_has_fast_path() && src.type() == CV_8UC1 && map_xy.type() == CV_16SC2 &&
+                    map_fraction.type() == CV_16UC1 && map_xy.size() == map_fraction.size() &&
+                    src.rows >= 2 && src.cols >= 4 &&
                     src.rows * src.step < static_cast<std::size_t>(INT32_MAX) && dst.data != src.data;
   if (!fast) {
     cv::remap(src, dst, map_xy, map_fraction, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
