@@ -33,6 +33,12 @@ if(VODOM_SANITIZE)
   string(REPLACE ";" "," _vodom_san "${VODOM_SANITIZE}")
   add_compile_options(-fsanitize=${_vodom_san} -fno-omit-frame-pointer)
   add_link_options(-fsanitize=${_vodom_san})
+  if("undefined" IN_LIST VODOM_SANITIZE)
+    # Undefined behaviour stops the program (and fails its test) instead of
+    # printing a line that nobody reads.
+    add_compile_options(-fno-sanitize-recover=undefined)
+    add_link_options(-fno-sanitize-recover=undefined)
+  endif()
 endif()
 
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs video calib3d features2d)

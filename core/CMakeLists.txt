@@ -1,21 +1,21 @@
 # core: the odometer itself. Pure functions and value types on OpenCV and Eigen;
-# no threads, no clocks, no logging. Files are touched only by the explicit load/save functions.
+# no threads of its own (OpenCV's parallel loops only), no clocks, no logging.
+# Files are touched only by the calibration's explicit load/save functions.
 add_library(vodom_core
   bundle_adjustment.cpp
   calibrate.cpp
   calibration.cpp
   features.cpp
+  frame_to_frame.cpp
   geometry_fit.cpp
   image.cpp
+  keyframe_odometer.cpp
   metrics.cpp
   motion.cpp
-  odometer.cpp
-  params.cpp
-  remap.cpp
-  pointcloud.cpp
   precision.cpp
-  stereo_motion.cpp
-  trajectory.cpp)
+  profile.cpp
+  remap.cpp
+  stereo_motion.cpp)
 add_library(vodom::core ALIAS vodom_core)
 target_include_directories(vodom_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vodom_core

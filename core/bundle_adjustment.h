@@ -40,4 +40,11 @@ struct BundleReport {
 // two keyframes do not couple poses and are left out.
 BundleReport bundle_adjust(const RectifiedRig& rig, BundleProblem& problem, int iterations, double huber_px);
 
+// The information of the free poses at the problem's current state, the
+// points marginalised: the reduced normal matrix (6 per free keyframe, in
+// keyframe order, per pixel² of observation noise). With observation noise
+// of sigma pixels per coordinate, sigma² times its inverse is the
+// covariance of the increments delta of T_kf_origin (T <- se3_step(delta) * T).
+Eigen::MatrixXd bundle_information(const RectifiedRig& rig, const BundleProblem& problem, double huber_px);
+
 }  // namespace vodom

@@ -1,6 +1,6 @@
 // Stereo calibration from chessboard views: corner detection, single-camera
 // and stereo calibration, rectification, with per-view errors and automatic
-// exclusion of bad views (SPEC.md section 3).
+// exclusion of bad views (docs/product.md, "Calibration").
 #pragma once
 
 #include <opencv2/core.hpp>

@@ -30,6 +30,12 @@ bool inside(const cv::Point2f& p, const cv::Size& size) {
          p.x <= static_cast<float>(size.width - 1) && p.y <= static_cast<float>(size.height - 1);
 }
 
+// OpenCV's verdict on a track, the error limit where there is one, and the image.
+bool accepted(unsigned char status, float error, const cv::Point2f& p, const cv::Size& size,
+              const LkParams& params) {
+  return status != 0 && (!params.max_error || error <= *params.max_error) && inside(p, size);
+}
+
 FlowResult lucas_kanade(const cv::Mat& from, const cv::Mat& to, const std::vector<cv::Point2f>& points,
                         const LkParams& params) {
   FlowResult result;
@@ -37,13 +43,13 @@ FlowResult lucas_kanade(const cv::Mat& from, const cv::Mat& to, const std::vecto
   std::vector<unsigned char> status;
   std::vector<float> error;
   const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, params.max_iterations,
-                                  params.epsilon);
+                                  params.epsilon_px);
   cv::calcOpticalFlowPyrLK(from, to, points, result.points, status, error,
                            cv::Size(params.window_px, params.window_px), params.max_level, criteria, 0,
                            params.min_eigen);
   result.ok.resize(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
-    result.ok[i] = status[i] != 0 && error[i] <= params.max_error && inside(result.points[i], to.size());
+    result.ok[i] = accepted(status[i], error[i], result.points[i], to.size(), params);
   }
   return result;
 }
@@ -94,13 +100,13 @@ FlowResult lucas_kanade_guided(const Pyramid& from, const Pyramid& to, const std
   std::vector<unsigned char> status;
   std::vector<float> error;
   const cv::TermCriteria criteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, params.max_iterations,
-                                  params.epsilon);
+                                  params.epsilon_px);
   cv::calcOpticalFlowPyrLK(from.levels, to.levels, points, result.points, status, error,
                            cv::Size(params.window_px, params.window_px), std::min(max_level, from.max_level),
                            criteria, cv::OPTFLOW_USE_INITIAL_FLOW, params.min_eigen);
   result.ok.resize(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
-    result.ok[i] = status[i] != 0 && error[i] <= params.max_error && inside(result.points[i], to.size);
+    result.ok[i] = accepted(status[i], error[i], result.points[i], to.size, params);
   }
   return result;
 }
@@ -214,7 +220,7 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
     for (std::size_t i = 0; i < points.size(); ++i) {
       if (!forward.ok[i] || std::abs(scales[i] - 1.0f) < kMinScaleChange) continue;
       refine_scaled(from.image(0), to.image(0), points[i], scales[i], params.window_px, kRefineIterations,
-                    params.epsilon, forward.points[i]);
+                    params.epsilon_px, forward.points[i]);
     }
   }
   // Back from where the forward pass ended, starting at the original point:

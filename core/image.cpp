@@ -26,6 +26,12 @@ cv::Mat to_grey8(const cv::Mat& image) {
   return grey;
 }
 
+bool grey_pair(const StereoFrame& frame, cv::Mat grey[2]) {
+  grey[0] = to_grey8(frame.left);
+  grey[1] = to_grey8(frame.right);
+  return !grey[0].empty() && !grey[1].empty() && grey[0].size() == grey[1].size();
+}
+
 RectificationMaps make_rectification_maps(const StereoCalibration& c, cv::Size size) {
   RectificationMaps maps;
   maps.size = size;

@@ -12,6 +12,10 @@ namespace vodom {
 // scaled by its full range, colour converted with the usual luma weights).
 cv::Mat to_grey8(const cv::Mat& image);
 
+// Both images of a frame in 8-bit grey; false when one is missing or their
+// sizes differ (the odometers then hold the pose).
+bool grey_pair(const StereoFrame& frame, cv::Mat grey[2]);
+
 // Precomputed undistort+rectify lookup tables for both cameras.
 struct RectificationMaps {
   cv::Size size;

@@ -5,7 +5,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "core/trajectory.h"
+#include "core/types.h"
 
 namespace vodom {
 

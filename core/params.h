@@ -1,22 +1,27 @@
-// Every parameter of the odometer, in plain structs with named defaults.
-// Params::seed() is the thesis' method with the thesis' values (SPEC.md section 2);
-// Params::standard() the keyframe method of the `default` profile.
+// Parameters of the odometers' steps, in plain structs with named defaults.
+// Each method gathers the ones it uses in a struct of its own
+// (FrameToFrameParams, KeyframeParams); a profile picks a method and its
+// values (core/profile.h, docs/product.md).
 #pragma once
 
-#include <string>
+#include <optional>
 
 namespace vodom {
 
-// Pyramidal Lucas-Kanade settings.
+// Pyramidal Lucas-Kanade settings. The defaults are the thesis' temporal
+// tracking (docs/product.md, "The thesis' method").
 struct LkParams {
   int max_level = 3;   // pyramid levels above the base image (OpenCV maxLevel)
   int window_px = 21;  // square search window side
   int max_iterations = 100;
-  double epsilon = 0.001;   // stop when the update is smaller (pixels)
-  double max_error = 30.0;  // reject when OpenCV's mean absolute patch difference exceeds this
+  double epsilon_px = 0.001;  // stop when the update is smaller
   // Reject when the patch's minimum gradient eigenvalue (OpenCV's normalisation)
   // is below this: a flat patch carries no position information. OpenCV's default.
   double min_eigen = 1e-4;
+  // Reject when OpenCV's mean absolute patch difference exceeds this (grey
+  // levels); none: no such test (the keyframe method checks its tracks by
+  // a round trip instead).
+  std::optional<double> max_error = 30.0;
 };
 
 // Shi-Tomasi detection with the thesis' mask-and-small-batch replenishment.
@@ -31,6 +36,7 @@ struct DetectParams {
   double mask_radius_px = 7.0;  // no new corner this close to a tracked feature
 };
 
+// The thesis' 3D-3D motion estimate.
 struct MotionParams {
   // Translation = mean of per-point translations weighted by 1 / (z_prev * z_cur),
   // because stereo depth uncertainty grows with z^2.
@@ -40,13 +46,6 @@ struct MotionParams {
   double outlier_factor = 3.0;
   int min_points = 3;
 };
-
-// How the odometer measures motion.
-//  * previous_frame: the thesis' loop - every frame is compared with the one
-//    before, its 3D-3D motion integrated (Params::seed()).
-//  * keyframe: every frame is compared with the current keyframe, which is
-//    replaced only when the view has changed enough (Params::standard()).
-enum class Reference { previous_frame, keyframe };
 
 // Grid detection for the keyframe method: FAST candidates, the strongest one
 // per empty cell. The grid is counted in cells, so the density is the same at
@@ -86,37 +85,19 @@ struct RobustParams {
   double pixel_sigma = 0.25;  // assumed matching noise, for the covariance
 };
 
-struct KeyframeParams {
+// When the keyframe method takes a new keyframe.
+struct KeyframeSelection {
   double min_tracked_ratio = 0.6;      // keep the keyframe while this share of its features is an inlier
   int min_tracked = 150;               // ... and at least this many
   double max_rotation_deg = 10.0;      // or until the view turned this far
   double max_translation_ratio = 0.2;  // or moved this share of the median scene depth
-  // Windowed bundle adjustment at every new keyframe over this many keyframes
-  // (the oldest held fixed); fewer than 2 turns it off.
-  int window = 5;
-  int bundle_iterations = 4;
 };
 
-struct Params {
-  std::string profile = "seed";
-  Reference reference = Reference::previous_frame;
-  DetectParams detect;
-  LkParams temporal;                               // previous left -> current left
-  LkParams stereo{5, 41, 100, 0.005, 40.0, 1e-4};  // current left -> current right
-  MotionParams motion;
-  double max_range_m = 9.0;  // features farther than this are shown as out of range
-  // Keyframe method only.
-  GridParams grid;
-  CheckParams checks;
-  RobustParams robust;
-  KeyframeParams keyframe;
-
-  // The thesis' method with the thesis' values.
-  static Params seed();
-  // The keyframe method: the `default` profile.
-  static Params standard();
-  // The named profile, or throws std::invalid_argument naming the known ones.
-  static Params from_profile(const std::string& name);
+// The keyframe method's windowed bundle adjustment, at every new keyframe.
+struct WindowParams {
+  bool enabled = true;
+  int keyframes = 5;  // the window, the oldest held fixed (at least 2)
+  int iterations = 4;
 };
 
 }  // namespace vodom

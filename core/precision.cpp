@@ -10,7 +10,7 @@ namespace vodom {
 
 std::optional<PanelPrecision> panel_precision(const cv::Mat& left_rect, const cv::Mat& right_rect,
                                               const StereoCalibration& calibration, const cv::Rect& region,
-                                              const Params& params) {
+                                              const FrameToFrameParams& params) {
   const cv::Rect r = region & cv::Rect(0, 0, left_rect.cols, left_rect.rows);
   if (r.area() <= 0) return std::nullopt;
   std::vector<cv::Point2f> corners;

@@ -8,7 +8,7 @@
 #include <vector>
 
 #include "core/calibration.h"
-#include "core/params.h"
+#include "core/frame_to_frame.h"
 
 namespace vodom {
 
@@ -23,7 +23,7 @@ struct PanelPrecision {
 // the odometer does; empty with fewer than 10 points.
 std::optional<PanelPrecision> panel_precision(const cv::Mat& left_rect, const cv::Mat& right_rect,
                                               const StereoCalibration& calibration, const cv::Rect& region,
-                                              const Params& params = Params::seed());
+                                              const FrameToFrameParams& params = {});
 
 // Least-squares a in sigma = a z^2 over (z, sigma) pairs.
 double fit_depth_squared(const std::vector<std::pair<double, double>>& depth_sigma);

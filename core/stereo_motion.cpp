@@ -57,9 +57,23 @@ Pose se3_step(const Eigen::Matrix<double, 6, 1>& delta) {
   return step;
 }
 
+Matrix36 pose_jacobian(const RectifiedRig& rig, const Eigen::Vector3d& q) {
+  const Eigen::Matrix3d Jp = rig.project_jacobian(q);
+  Matrix36 J;
+  J << Jp, -Jp * skew(q);
+  return J;
+}
+
+Matrix36 inverse_pose_jacobian(const RectifiedRig& rig, const Eigen::Matrix3d& R, const Eigen::Vector3d& p,
+                               const Eigen::Vector3d& s) {
+  const Eigen::Matrix3d Rt = R.transpose();
+  Matrix36 ds;  // d s / d delta
+  ds << -Rt, Rt * skew(p);
+  return rig.project_jacobian(s) * ds;
+}
+
 namespace {
 
-using Matrix36 = Eigen::Matrix<double, 3, 6>;
 using Matrix6 = Eigen::Matrix<double, 6, 6>;
 using Vector6 = Eigen::Matrix<double, 6, 1>;
 
@@ -95,6 +109,20 @@ Pose apply(const Vector6& delta, const Pose& T) {
   return out;
 }
 
+// Marks the correspondences that T_cur_ref reprojects within `inlier_px`; returns their count.
+int mark_inliers(const RectifiedRig& rig, const std::vector<StereoCorrespondence>& cs, const Pose& T_cur_ref,
+                 double inlier_px, std::vector<unsigned char>& marks) {
+  marks.assign(cs.size(), 0);
+  int count = 0;
+  Residuals r;
+  const Motion m(T_cur_ref);
+  for (std::size_t i = 0; i < cs.size(); ++i) {
+    marks[i] = residuals(rig, cs[i], m, r) && error_px(r) < inlier_px;
+    count += marks[i];
+  }
+  return count;
+}
+
 struct Refinement {
   Pose T_cur_ref;
   Matrix6 H = Matrix6::Zero();  // unweighted normal matrix of the inliers at the solution
@@ -108,18 +136,14 @@ Refinement refine(const RectifiedRig& rig, const std::vector<StereoCorrespondenc
   for (int iteration = 0; iteration < params.refine_iterations; ++iteration) {
     Matrix6 H = Matrix6::Zero(), H_plain = Matrix6::Zero();
     Vector6 g = Vector6::Zero();
-    const Eigen::Matrix3d Rt = T.rotation().transpose();
     const Motion m(T);
+    const Eigen::Matrix3d R = T.rotation();
     for (std::size_t i = 0; i < cs.size(); ++i) {
       if (!use[i]) continue;
       Residuals r;
       if (!residuals(rig, cs[i], m, r)) continue;
-      Matrix36 dq;  // d q / d delta
-      dq << Eigen::Matrix3d::Identity(), -skew(r.q);
-      Matrix36 ds;  // d s / d delta
-      ds << -Rt, Rt * skew(cs[i].point_cur);
-      const Matrix36 Jc = rig.project_jacobian(r.q) * dq;
-      const Matrix36 Jr = rig.project_jacobian(r.s) * ds;
+      const Matrix36 Jc = pose_jacobian(rig, r.q);
+      const Matrix36 Jr = inverse_pose_jacobian(rig, R, cs[i].point_cur, r.s);
       const double ec = r.cur.norm(), er = r.ref.norm();
       const double wc = ec <= params.huber_px ? 1.0 : params.huber_px / ec;
       const double wr = er <= params.huber_px ? 1.0 : params.huber_px / er;
@@ -173,10 +197,25 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   auto consider = [&](const Pose& T_cur_ref) {
     int inliers = 0;
     const double c = cost(T_cur_ref, inliers);
-    if (c < best_cost) {
-      best_cost = c;
-      best = T_cur_ref;
-      best_inliers = inliers;
+    if (!(c < best_cost)) return false;
+    best_cost = c;
+    best = T_cur_ref;
+    best_inliers = inliers;
+    return true;
+  };
+  // A minimal sample's motion carries the noise of three stereo points
+  // (centimetres in depth a few metres away), so that it reprojects many of
+  // its own inliers past the threshold. When a sample wins, the motion
+  // refined on all the points it explains (reprojection error, as below)
+  // averages that noise away and competes too, while it gains: without it,
+  // half the correspondences wrong and a quarter pixel of noise defeat the
+  // sampling one time in five (RobustMotion tests).
+  std::vector<unsigned char> consensus(cs.size(), 0);
+  auto improve = [&] {
+    for (int round = 0; round < 3; ++round) {
+      if (mark_inliers(rig, cs, best, params.inlier_px, consensus) < 6) return;
+      const Refinement refined = refine(rig, cs, consensus, best, params);
+      if (!refined.ok || !consider(refined.T_cur_ref)) return;
     }
   };
   for (const Pose& T_ref_cur : hypotheses) consider(T_ref_cur.inverse(Eigen::Isometry));
@@ -193,7 +232,7 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
     to = {cs[a].point_ref, cs[b].point_ref, cs[c].point_ref};
     const std::optional<Pose> T_ref_cur = horn(from, to);
     if (!T_ref_cur) continue;
-    consider(T_ref_cur->inverse(Eigen::Isometry));
+    if (consider(T_ref_cur->inverse(Eigen::Isometry))) improve();
     // Stop early once the best consensus makes a better one improbable (99.9 %).
     const double w = static_cast<double>(best_inliers) / n;
     if (w > 0.0) {
@@ -207,16 +246,9 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   // Refine on the consensus, take the inliers again under the refined motion, refine once more.
   Pose T = best;
   Refinement refined;
+  std::vector<unsigned char> use(cs.size(), 0);
   for (int round = 0; round < 2; ++round) {
-    std::vector<unsigned char> use(cs.size(), 0);
-    int count = 0;
-    Residuals r;
-    const Motion m(T);
-    for (std::size_t i = 0; i < cs.size(); ++i) {
-      use[i] = residuals(rig, cs[i], m, r) && error_px(r) < params.inlier_px;
-      count += use[i];
-    }
-    if (count < std::max(3, params.min_inliers)) return out;
+    if (mark_inliers(rig, cs, T, params.inlier_px, use) < std::max(3, params.min_inliers)) return out;
     refined = refine(rig, cs, use, T, params);
     if (!refined.ok) {
       out.status = MotionStatus::degenerate;

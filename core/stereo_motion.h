@@ -44,6 +44,19 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v);
 // the Gauss-Newton steps here apply it: T <- se3_step(delta) * T.
 Pose se3_step(const Eigen::Matrix<double, 6, 1>& delta);
 
+using Matrix36 = Eigen::Matrix<double, 3, 6>;
+// How the stereo projection of a point moves with an increment of the pose
+// that maps it into the camera, T <- se3_step(delta) * T, at delta = 0:
+// d project(se3_step(delta) * q) / d delta, with q = T * x the point in the
+// camera. The motion estimate and the bundle adjustment both linearise
+// with it.
+Matrix36 pose_jacobian(const RectifiedRig& rig, const Eigen::Vector3d& q);
+// The same for the inverse pose: d project((se3_step(delta) * T)^-1 * p) / d delta
+// at delta = 0 (the current frame's point seen from the reference), with R
+// the rotation of T and s = T^-1 * p.
+Matrix36 inverse_pose_jacobian(const RectifiedRig& rig, const Eigen::Matrix3d& R, const Eigen::Vector3d& p,
+                               const Eigen::Vector3d& s);
+
 // One feature seen in the reference frame and in the current frame.
 struct StereoCorrespondence {
   StereoObservation ref, cur;

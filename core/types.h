@@ -4,6 +4,7 @@
 #include <Eigen/Geometry>
 #include <cstdint>
 #include <opencv2/core.hpp>
+#include <vector>
 
 namespace vodom {
 
@@ -24,6 +25,13 @@ struct StereoFrame {
   // against frames from before the gap.
   bool discontinuity = false;
 };
+
+// A pose at a time: trajectories, ground truth.
+struct StampedPose {
+  std::int64_t t_ns = 0;  // KITTI files carry no time: the frame number is stored instead
+  Pose T = Pose::Identity();
+};
+using Trajectory = std::vector<StampedPose>;
 
 // Division rather than a product with 1e-9, so that 3750000000 ns reads 3.75.
 inline double seconds(std::int64_t t_ns) { return static_cast<double>(t_ns) / 1e9; }

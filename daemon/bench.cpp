@@ -15,7 +15,7 @@
 #include <stdexcept>
 
 #include "core/metrics.h"
-#include "core/odometer.h"
+#include "core/profile.h"
 
 namespace vodom {
 namespace {
@@ -27,7 +27,7 @@ double status_mb(const std::string& key) {
   while (std::getline(in, line)) {
     if (line.rfind(key, 0) == 0) return std::stod(line.substr(key.size())) / 1024.0;
   }
-  return 0.0;
+  throw std::runtime_error("/proc/self/status has no " + key + " line: cannot measure memory");
 }
 
 nlohmann::json figures_json(const ProfileFigures& f) {
@@ -75,12 +75,12 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   const double rss_start = status_mb("VmRSS:");
   ProfileFigures f;
   f.profile = profile;
-  Odometer odometer(calibration, Params::from_profile(profile));
+  const std::unique_ptr<Odometer> odometer = make_odometer(calibration, profile_named(profile));
   std::vector<double> latency;
   double total = 0.0, tracked = 0.0;
   for (const StereoFrame& frame : frames) {
     const auto start = std::chrono::steady_clock::now();
-    const OdometryResult result = odometer.process(frame);
+    const OdometryResult result = odometer->process(frame);
     const double ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     tracked += result.tracked;
@@ -97,7 +97,7 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   f.p99_ms = percentile(latency, 0.99);
   f.max_ms = latency.empty() ? 0.0 : *std::max_element(latency.begin(), latency.end());
   f.features = f.frames > 1 ? tracked / (f.frames - 1) : 0.0;
-  f.peak_rss_mb = std::max(0.0, status_mb("VmHWM:") - rss_start);
+  f.peak_rss_mb = status_mb("VmHWM:") - rss_start;
   return f;
 }
 
@@ -184,7 +184,7 @@ void render_in_child(const synth::SynthOptions& options, const std::string& out_
 std::vector<ProfileFigures> bench_profiles(const std::vector<StereoFrame>& frames,
                                            const StereoCalibration& calibration,
                                            const std::vector<std::string>& profiles, int rounds) {
-  for (const std::string& profile : profiles) Params::from_profile(profile);  // unknown names fail here
+  for (const std::string& profile : profiles) profile_named(profile);  // unknown names fail here
   std::vector<std::vector<ProfileFigures>> runs(profiles.size());
   for (int round = 0; round < std::max(1, rounds); ++round) {
     for (std::size_t p = 0; p < profiles.size(); ++p) {

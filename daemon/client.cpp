@@ -164,11 +164,6 @@ int load_command(const std::vector<std::string>& args) {
   }
 }
 
-bool is_client_command(const std::string& c) {
-  return c == "load" || c == "pose" || c == "watch" || c == "snapshot" || c == "snapshots" || c == "reset" ||
-         c == "health" || c == "view";
-}
-
 int client_command(const std::string& command, const std::vector<std::string>& args) {
   if (command == "load") return load_command(args);
   std::string host = "127.0.0.1", unix_path, token, out, label;

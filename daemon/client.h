@@ -6,9 +6,8 @@
 
 namespace vodom {
 
-// pose | watch | snapshot | snapshots | reset | health | view, with their
-// arguments; returns the process exit code.
+// pose | watch | snapshot | snapshots | reset | health | view | load, with
+// their arguments; returns the process exit code.
 int client_command(const std::string& command, const std::vector<std::string>& args);
-bool is_client_command(const std::string& command);
 
 }  // namespace vodom

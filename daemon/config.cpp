@@ -1,12 +1,13 @@
-// Config parsing.
+// Config parsing and printing, from one table of keys.
 #include "daemon/config.h"
 
-#include <arpa/inet.h>
-
 #include <fstream>
+#include <iomanip>
 #include <sstream>
 
 namespace vodom {
+namespace asio = boost::asio;
+
 namespace {
 
 std::string trim(const std::string& s) {
@@ -27,6 +28,12 @@ std::vector<std::string> split_list(const std::string& value) {
   return out;
 }
 
+std::string join_list(const std::vector<std::string>& items) {
+  std::string out;
+  for (const std::string& item : items) out += (out.empty() ? "" : ", ") + item;
+  return out;
+}
+
 bool parse_bool(const std::string& key, const std::string& v) {
   if (v == "true" || v == "yes" || v == "on" || v == "1") return true;
   if (v == "false" || v == "no" || v == "off" || v == "0") return false;
@@ -42,110 +49,130 @@ double parse_number(const std::string& key, const std::string& v, double min, do
     used = 0;
   }
   if (used != v.size() || !(x >= min && x <= max)) {
-    throw ConfigError("key '" + key + "': expected a number from " + std::to_string(min) + " to " +
-                      std::to_string(max) + ", got '" + v + "'");
+    std::ostringstream range;
+    range << min << " to " << max;
+    throw ConfigError("key '" + key + "': expected a number from " + range.str() + ", got '" + v + "'");
   }
   return x;
 }
 
-}  // namespace
-
-Cidr parse_cidr(const std::string& text) {
-  Cidr c;
-  const auto slash = text.find('/');
-  const std::string address = text.substr(0, slash);
-  c.v6 = address.find(':') != std::string::npos;
-  if (inet_pton(c.v6 ? AF_INET6 : AF_INET, address.c_str(), c.bytes) != 1) {
-    throw ConfigError("'" + text + "' is not an address or CIDR block");
-  }
-  const int max_prefix = c.v6 ? 128 : 32;
-  c.prefix = max_prefix;
-  if (slash != std::string::npos) {
-    const std::string p = text.substr(slash + 1);
-    std::size_t used = 0;
-    try {
-      c.prefix = std::stoi(p, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used != p.size() || p.empty() || c.prefix < 0 || c.prefix > max_prefix) {
-      throw ConfigError("'" + text + "' has a bad prefix length");
-    }
-  }
-  return c;
+std::string number_text(double x) {
+  std::ostringstream out;
+  out << std::setprecision(12) << x;
+  return out.str();
 }
 
-bool cidr_contains(const Cidr& net, const unsigned char* address, bool v6) {
-  if (net.v6 != v6) return false;
-  int bits = net.prefix;
-  for (int i = 0; bits > 0; ++i, bits -= 8) {
-    const unsigned char mask = bits >= 8 ? 0xFF : static_cast<unsigned char>(0xFF << (8 - bits));
-    if ((address[i] & mask) != (net.bytes[i] & mask)) return false;
-  }
-  return true;
+// Key builders: the member a key sets, its type and, for numbers, its range.
+template <typename T>
+ConfigKey text_key(const char* name, T Config::*member, const char* help) {
+  return {name, help, [member](Config& c, const std::string& v) { c.*member = v; },
+          [member](const Config& c) { return c.*member; }};
+}
+
+ConfigKey list_key(const char* name, std::vector<std::string> Config::*member, const char* help,
+                   std::function<void(const std::string&)> check = {}) {
+  return {name, help,
+          [member, check](Config& c, const std::string& v) {
+            std::vector<std::string> items = split_list(v);
+            if (check)
+              for (const std::string& item : items) check(item);
+            c.*member = std::move(items);
+          },
+          [member](const Config& c) { return join_list(c.*member); }};
+}
+
+ConfigKey bool_key(const char* name, bool Config::*member, const char* help) {
+  return {name, help, [name, member](Config& c, const std::string& v) { c.*member = parse_bool(name, v); },
+          [member](const Config& c) { return std::string(c.*member ? "true" : "false"); }};
+}
+
+template <typename T>
+ConfigKey number_key(const char* name, T Config::*member, double min, double max, const char* help) {
+  return {name, help,
+          [name, member, min, max](Config& c, const std::string& v) {
+            c.*member = static_cast<T>(parse_number(name, v, min, max));
+          },
+          [member](const Config& c) { return number_text(static_cast<double>(c.*member)); }};
+}
+
+ConfigKey choice_key(const char* name, std::string Config::*member, std::vector<std::string> choices,
+                     const char* help) {
+  return {name, help,
+          [name, member, choices](Config& c, const std::string& v) {
+            for (const std::string& choice : choices) {
+              if (v == choice) {
+                c.*member = v;
+                return;
+              }
+            }
+            throw ConfigError(std::string("key '") + name + "': expected " + join_list(choices) + ", got '" + v +
+                              "'");
+          },
+          [member](const Config& c) { return c.*member; }};
+}
+
+ConfigKey with_heading(ConfigKey key, const char* heading) {
+  key.heading = heading;
+  return key;
+}
+
+}  // namespace
+
+const std::vector<ConfigKey>& config_keys() {
+  static const std::vector<ConfigKey> keys = {
+      text_key("source", &Config::source, "v4l2 | a sequence folder | synthetic:SCENARIO"),
+      list_key("listen", &Config::listen, "comma-separated TCP addresses (use 0.0.0.0:7460 for the LAN)"),
+      text_key("unix_socket", &Config::unix_socket, "empty for none"),
+      text_key("state_dir", &Config::state_dir, "where the snapshot journal lives"),
+      choice_key("profile", &Config::profile, {"default", "seed"},
+                 "odometer profile: default (keyframe method) or seed (the thesis)"),
+      text_key("alignment", &Config::alignment, "stereoAlign.yml (Tvl, Tlv); empty: scanner frame = odometer frame"),
+      choice_key("snapshot_units", &Config::snapshot_units, {"mm", "m"},
+                 "lengths of the ScannerPose.txt export: mm | m"),
+      bool_key("loop", &Config::loop, "replays start over at their end"),
+      bool_key("realtime", &Config::realtime, "replays are paced at their own frame rate"),
+      text_key("synthetic_size", &Config::synthetic_size, "image size of synthetic:SCENARIO"),
+      list_key("allow", &Config::allow, "who may send snapshot/reset (the Unix socket always may)",
+               [](const std::string& item) { parse_network(item); }),
+      text_key("token", &Config::token, "when set, snapshot/reset need {\"token\": \"...\"}"),
+      number_key("max_clients", &Config::max_clients, 1, 100000, "clients served at once"),
+      number_key("max_line_bytes", &Config::max_line_bytes, 64, 1 << 30,
+                 "a longer request line is an error and closes the connection"),
+      number_key("idle_timeout_s", &Config::idle_timeout_s, 0.1, 1e7,
+                 "a client with no request and no watch is closed after this"),
+      number_key("max_output_bytes", &Config::max_output_bytes, 4096, 1 << 30,
+                 "a client that stops reading is dropped past this backlog"),
+      number_key("stall_timeout_s", &Config::stall_timeout_s, 0.1, 3600,
+                 "no frame this long: state no_camera; no capture or odometry progress: no watchdog"),
+      number_key("view_max_bytes", &Config::view_max_bytes, 4096, 1 << 28, "size limit of the `view` JPEG"),
+      number_key("view_range_m", &Config::view_range_m, 0.1, 1e4,
+                 "`view` draws features farther than this as out of range"),
+      with_heading(text_key("calibration", &Config::calibration, "the rig's stereoCalibration.yml"),
+                   "cameras (source = v4l2)"),
+      text_key("left_camera", &Config::left_camera,
+               "the left camera: its USB serial, VID:PID:SERIAL, or a /dev/v4l/by-id path"),
+      text_key("right_camera", &Config::right_camera,
+               "the right camera, the same way (`vodom cameras` lists what is connected)"),
+      text_key("camera_size", &Config::camera_size, "WIDTHxHEIGHT"),
+      number_key("camera_fps", &Config::camera_fps, 0.1, 1000, "frames per second"),
+      number_key("exposure_us", &Config::exposure_us, 0, 1e7,
+                 "manual exposure in microseconds; 0: the camera's automatic exposure"),
+      number_key("gain", &Config::gain, -1, 1e6, "manual gain; -1: the camera's own"),
+      bool_key("flip", &Config::flip, "cameras mounted upside down: images rotated by 180 degrees"),
+      number_key("pairing_tolerance_ms", &Config::pairing_tolerance_ms, 0, 1000,
+                 "left/right stamps closer than this form a pair; 0: half a frame period"),
+  };
+  return keys;
 }
 
 void set_config_value(Config& c, const std::string& key, const std::string& value) {
-  if (key == "source") {
-    c.source = value;
-  } else if (key == "listen") {
-    c.listen = split_list(value);
-  } else if (key == "unix_socket") {
-    c.unix_socket = value;
-  } else if (key == "state_dir") {
-    c.state_dir = value;
-  } else if (key == "profile") {
-    c.profile = value;
-  } else if (key == "alignment") {
-    c.alignment = value;
-  } else if (key == "snapshot_units") {
-    if (value != "mm" && value != "m")
-      throw ConfigError("key 'snapshot_units': expected mm or m, got '" + value + "'");
-    c.snapshot_units = value;
-  } else if (key == "loop") {
-    c.loop = parse_bool(key, value);
-  } else if (key == "realtime") {
-    c.realtime = parse_bool(key, value);
-  } else if (key == "synthetic_size") {
-    c.synthetic_size = value;
-  } else if (key == "allow") {
-    c.allow = split_list(value);
-    for (const auto& a : c.allow) parse_cidr(a);
-  } else if (key == "token") {
-    c.token = value;
-  } else if (key == "max_clients") {
-    c.max_clients = static_cast<int>(parse_number(key, value, 1, 100000));
-  } else if (key == "max_line_bytes") {
-    c.max_line_bytes = static_cast<std::size_t>(parse_number(key, value, 64, 1 << 30));
-  } else if (key == "idle_timeout_s") {
-    c.idle_timeout_s = parse_number(key, value, 0.1, 1e7);
-  } else if (key == "max_output_bytes") {
-    c.max_output_bytes = static_cast<std::size_t>(parse_number(key, value, 4096, 1 << 30));
-  } else if (key == "stall_timeout_s") {
-    c.stall_timeout_s = parse_number(key, value, 0.1, 3600);
-  } else if (key == "view_max_bytes") {
-    c.view_max_bytes = static_cast<std::size_t>(parse_number(key, value, 4096, 1 << 28));
-  } else if (key == "calibration") {
-    c.calibration = value;
-  } else if (key == "left_camera") {
-    c.left_camera = value;
-  } else if (key == "right_camera") {
-    c.right_camera = value;
-  } else if (key == "camera_size") {
-    c.camera_size = value;
-  } else if (key == "camera_fps") {
-    c.camera_fps = parse_number(key, value, 0.1, 1000);
-  } else if (key == "exposure_us") {
-    c.exposure_us = parse_number(key, value, 0, 1e7);
-  } else if (key == "gain") {
-    c.gain = static_cast<int>(parse_number(key, value, -1, 1e6));
-  } else if (key == "flip") {
-    c.flip = parse_bool(key, value);
-  } else if (key == "pairing_tolerance_ms") {
-    c.pairing_tolerance_ms = parse_number(key, value, 0, 1000);
-  } else {
-    throw ConfigError("unknown key '" + key + "'");
+  for (const ConfigKey& k : config_keys()) {
+    if (key == k.name) {
+      k.set(c, value);
+      return;
+    }
   }
+  throw ConfigError("unknown key '" + key + "'");
 }
 
 Config load_config(const std::string& path, Config base) {
@@ -173,36 +200,45 @@ Config load_config(const std::string& path, Config base) {
 }
 
 std::string config_reference() {
-  return R"(# vodomd configuration: "key = value", '#' starts a comment.
-# source = v4l2                 v4l2 | a sequence folder | synthetic:SCENARIO
-# listen = 127.0.0.1:7460       comma-separated TCP addresses (use 0.0.0.0:7460 for the LAN)
-# unix_socket = /run/vodomd/vodomd.sock   empty for none
-# state_dir = /var/lib/vodomd   where the snapshot journal lives
-# profile = default             odometer profile: default or seed (the thesis)
-# alignment =                   stereoAlign.yml (Tvl, Tlv); empty: scanner frame = odometer frame
-# snapshot_units = mm           lengths of the ScannerPose.txt export: mm | m
-# loop = false                  replays start over at their end
-# realtime = false              replays are paced at their own frame rate
-# synthetic_size = 640x512      image size of synthetic:SCENARIO
-# allow = 127.0.0.0/8, ::1/128  who may send snapshot/reset (the Unix socket always may)
-# token =                       when set, snapshot/reset need {"token": "..."}
-# max_clients = 64
-# max_line_bytes = 65536        a longer request line is an error and closes the connection
-# idle_timeout_s = 600          a client with no request and no watch is closed after this
-# max_output_bytes = 4194304    a client that stops reading is dropped past this backlog
-# stall_timeout_s = 5           no capture or odometry progress this long: watchdog stops
-# view_max_bytes = 1048576      size limit of the `view` JPEG
-# --- cameras (source = v4l2) ---
-# calibration = /etc/vodom/stereoCalibration.yml
-# left_camera =                 the left camera: its USB serial, VID:PID:SERIAL, or a /dev/v4l/by-id path
-# right_camera =                the right camera, the same way (`vodom cameras` lists what is connected)
-# camera_size = 1280x1024
-# camera_fps = 60
-# exposure_us = 0               manual exposure in microseconds; 0: the camera's automatic exposure
-# gain = -1                     manual gain; -1: the camera's own
-# flip = false                  cameras mounted upside down: images rotated by 180 degrees
-# pairing_tolerance_ms = 0      left/right stamps closer than this form a pair; 0: half a frame period
-)";
+  std::ostringstream out;
+  out << "# /etc/vodom/vodomd.conf: every key with its default; uncomment to change.\n"
+         "# \"key = value\", '#' starts a comment. 'vodomd --print-config' prints this file.\n\n";
+  const Config defaults;
+  for (const ConfigKey& k : config_keys()) {
+    if (k.heading) out << "# --- " << k.heading << " ---\n";
+    const std::string setting = std::string(k.name) + " = " + k.get(defaults);
+    out << "# " << std::left << std::setw(30) << setting << (setting.size() >= 30 ? "  " : "") << k.help
+        << "\n";
+  }
+  out << "\n# The scanner software asks from another host of the LAN: listen there too,\n"
+         "# and let control commands (snapshot, reset) come from that host only, e.g.\n"
+         "#   listen = 127.0.0.1:7460, 192.168.10.2:7460\n"
+         "#   allow = 127.0.0.0/8, ::1/128, 192.168.10.20/32\n";
+  return out.str();
+}
+
+Network parse_network(const std::string& text) {
+  const bool v6 = text.find(':') != std::string::npos;
+  const std::string spec = text.find('/') == std::string::npos ? text + (v6 ? "/128" : "/32") : text;
+  boost::system::error_code ec;
+  if (v6) {
+    const auto net = asio::ip::make_network_v6(spec, ec);
+    if (!ec) return net;
+  } else {
+    const auto net = asio::ip::make_network_v4(spec, ec);
+    if (!ec) return net;
+  }
+  throw ConfigError("'" + text + "' is not an address or network (" + ec.message() + ")");
+}
+
+bool network_contains(const Network& network, const asio::ip::address& address) {
+  asio::ip::address a = address;
+  if (a.is_v6() && a.to_v6().is_v4_mapped()) a = asio::ip::make_address_v4(asio::ip::v4_mapped, a.to_v6());
+  if (const auto* v4 = std::get_if<asio::ip::network_v4>(&network)) {
+    return a.is_v4() && asio::ip::network_v4(a.to_v4(), v4->prefix_length()).network() == v4->network();
+  }
+  const auto& v6 = std::get<asio::ip::network_v6>(network);
+  return a.is_v6() && asio::ip::network_v6(a.to_v6(), v6.prefix_length()).network() == v6.network();
 }
 
 }  // namespace vodom

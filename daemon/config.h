@@ -1,10 +1,18 @@
 // vodomd's configuration: a "key = value" file with # comments, every key
 // with a default, unknown keys rejected by name; flags override the file.
+// One table (config_keys) holds every key: it parses, and it prints the
+// reference that `vodomd --print-config` shows and systemd/vodomd.conf ships.
 #pragma once
 
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
+#include <boost/asio/ip/address.hpp>
+#include <boost/asio/ip/network_v4.hpp>
+#include <boost/asio/ip/network_v6.hpp>
 #include <cstdint>
+#include <functional>
 #include <stdexcept>
 #include <string>
+#include <variant>
 #include <vector>
 
 namespace vodom {
@@ -13,15 +21,6 @@ class ConfigError : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
 };
-
-struct Cidr {
-  bool v6 = false;
-  unsigned char bytes[16] = {};
-  int prefix = 0;
-};
-// "127.0.0.1/32", "10.0.0.0/8", "::1/128", or an address alone (full prefix).
-Cidr parse_cidr(const std::string& text);
-bool cidr_contains(const Cidr& net, const unsigned char* address, bool v6);
 
 struct Config {
   std::string source = "v4l2";  // v4l2 | DIR | synthetic:SCENARIO
@@ -40,8 +39,9 @@ struct Config {
   std::size_t max_line_bytes = 65536;
   double idle_timeout_s = 600;             // no request and no watch for this long: closed
   std::size_t max_output_bytes = 4 << 20;  // queued for one client before it is dropped
-  double stall_timeout_s = 5;              // no progress for this long stops the watchdog
+  double stall_timeout_s = 5;              // no progress for this long: no_camera, and no watchdog
   std::size_t view_max_bytes = 1 << 20;    // JPEG size limit of `view`
+  double view_range_m = 9.0;               // `view` draws features farther than this as out of range
   // Cameras (source = v4l2).
   std::string calibration = "/etc/vodom/stereoCalibration.yml";
   std::string left_camera, right_camera;  // serial, VID:PID:SERIAL, or a /dev/v4l/by-id path
@@ -53,11 +53,30 @@ struct Config {
   double pairing_tolerance_ms = 0;  // 0: half a frame period
 };
 
+// One key of the table: how it is parsed and printed.
+struct ConfigKey {
+  const char* name;
+  const char* help;
+  std::function<void(Config&, const std::string&)> set;  // throws ConfigError
+  std::function<std::string(const Config&)> get;
+  const char* heading = nullptr;  // a section title printed before the key
+};
+const std::vector<ConfigKey>& config_keys();
+
 // Reads a config file; throws ConfigError naming the file, line and key.
 Config load_config(const std::string& path, Config base = {});
 // Sets one key from text (file line or flag); throws ConfigError.
 void set_config_value(Config& config, const std::string& key, const std::string& value);
-// The documented keys, for --help and the default config.
+// Every key with its default and what it does, as a config file of comments:
+// what `vodomd --print-config` prints and systemd/vodomd.conf holds.
 std::string config_reference();
+
+// The `allow` list: addresses and networks (Asio's parsers); an address alone
+// is a network of one.
+using Network = std::variant<boost::asio::ip::network_v4, boost::asio::ip::network_v6>;
+// Throws ConfigError naming the entry.
+Network parse_network(const std::string& text);
+// A v4-mapped v6 address counts as its v4 address.
+bool network_contains(const Network& network, const boost::asio::ip::address& address);
 
 }  // namespace vodom

@@ -4,6 +4,8 @@
 #include <algorithm>
 #include <chrono>
 #include <ctime>
+#include <iomanip>
+#include <sstream>
 
 #include "core/metrics.h"
 #include "daemon/log.h"
@@ -36,19 +38,44 @@ const char* to_string(PublicState state) {
   return "unknown";
 }
 
-std::string public_state(const Latest& l, const PipelineStats& st, double stall_timeout_s) {
-  const bool no_camera =
-      !l.has_frame || !st.cameras_ok || (st.last_frame_age_s > stall_timeout_s && !st.source_ended);
-  return no_camera ? "no_camera" : to_string(l.state);
+PublicState public_state(const Latest& l, const PipelineStats& st, double stall_timeout_s, std::string* reason) {
+  std::string why;
+  PublicState state = PublicState::no_camera;
+  if (!st.cameras_ok) {
+    why = "no camera:";
+    for (const CameraStatus& c : st.cameras) {
+      if (c.state == CameraState::streaming) continue;
+      why += " the " + c.name + " camera is " + to_string(c.state);
+      if (!c.last_error.empty()) why += " (" + c.last_error + ")";
+      why += ";";
+    }
+    if (why.back() == ';') why.pop_back();
+  } else if (st.last_frame_age_s > stall_timeout_s && !st.source_ended) {
+    std::ostringstream text;
+    text << "no camera: no frame for " << std::fixed << std::setprecision(1) << st.last_frame_age_s << " s";
+    why = text.str();
+  } else if (!l.has_frame) {
+    why = "no camera: no frame has been processed yet";
+  } else if (l.tracking == TrackingState::tracking) {
+    state = PublicState::tracking;
+  } else if (l.tracking == TrackingState::lost) {
+    state = PublicState::lost;
+    why = "the odometer has lost the scene";
+  } else {
+    state = PublicState::initializing;
+    why = "the odometer is starting";
+  }
+  if (reason) *reason = why;
+  return state;
 }
 
-Pipeline::Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment,
+Pipeline::Pipeline(std::unique_ptr<FrameSource> source, const Profile& profile, StereoAlignment alignment,
                    PipelineOptions options, std::int64_t first_epoch)
     : source_(std::move(source)),
       description_(source_->describe()),
       alignment_(alignment),
       options_(options),
-      odometer_(source_->calibration(), std::move(params)),
+      odometer_(make_odometer(source_->calibration(), profile)),
       epoch_(first_epoch) {
   latest_.epoch = epoch_;
   latest_.T_scanner = alignment_.T_scanner_odometer * alignment_.T_odometer_scanner;
@@ -188,7 +215,7 @@ void Pipeline::worker_loop() {
     {
       std::lock_guard lock(odometer_mutex_);
       try {
-        result = odometer_.process(c->frame);
+        result = odometer_->process(c->frame);
       } catch (const std::exception& e) {
         note_error(std::string("odometer: ") + e.what());
         continue;
@@ -202,9 +229,7 @@ void Pipeline::worker_loop() {
     l.t_source_ns = result.t_ns;
     l.t_monotonic_ns = c->t_monotonic_ns;
     l.t_wall_ns = c->t_wall_ns;
-    l.state = result.state == TrackingState::tracking ? PublicState::tracking
-              : result.state == TrackingState::lost   ? PublicState::lost
-                                                      : PublicState::initializing;
+    l.tracking = result.state;
     l.epoch = epoch;
     l.T_origin_cam = result.T_origin_cam;
     l.T_scanner = alignment_.T_scanner_odometer * result.T_origin_cam * alignment_.T_odometer_scanner;
@@ -253,9 +278,17 @@ PipelineStats Pipeline::stats() const {
   return s;
 }
 
+PoseReport Pipeline::report() const {
+  PoseReport r;
+  r.latest = latest();
+  r.stats = stats();
+  r.state = public_state(r.latest, r.stats, options_.stall_timeout_s, &r.reason);
+  return r;
+}
+
 std::int64_t Pipeline::reset() {
   std::lock_guard lock(odometer_mutex_);
-  odometer_.reset_origin();
+  odometer_->reset_origin();
   std::lock_guard slot(slot_mutex_);
   ++epoch_;
   latest_.epoch = epoch_;

@@ -15,21 +15,24 @@
 
 #include "core/calibration.h"
 #include "core/odometer.h"
+#include "core/profile.h"
 #include "drivers/frame_source.h"
 
 namespace vodom {
 
-// The state a client sees; "no_camera" when no frame arrives at all.
+// The state a client sees (docs/api.md): the odometer's, or no_camera when
+// no frame has come, a camera is missing, or frames stopped.
 enum class PublicState { initializing, tracking, lost, no_camera };
 const char* to_string(PublicState state);
 
+// The last result of the odometer, as the worker published it.
 struct Latest {
   bool has_frame = false;
   std::int64_t frame = -1;
   std::int64_t t_source_ns = 0;     // the source's own stamp
   std::int64_t t_monotonic_ns = 0;  // CLOCK_MONOTONIC at capture
   std::int64_t t_wall_ns = 0;       // CLOCK_REALTIME at capture
-  PublicState state = PublicState::initializing;
+  TrackingState tracking = TrackingState::initializing;  // the odometer's own state
   std::int64_t epoch = 0;
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
@@ -51,19 +54,31 @@ struct PipelineStats {
   std::vector<CameraStatus> cameras;  // live sources only
 };
 
-// What a client is told: the odometer's state, or no_camera when no frame
-// has come, a camera is missing, or frames stopped for `stall_timeout_s`.
-std::string public_state(const Latest& latest, const PipelineStats& stats, double stall_timeout_s);
+// What every request is answered from (pose, snapshot, watch, health): the
+// last result, the pipeline's accounts and the public state, computed once.
+struct PoseReport {
+  Latest latest;
+  PipelineStats stats;
+  PublicState state = PublicState::no_camera;
+  std::string reason;  // why the state is not tracking, for people; empty while tracking
+};
+
+// The public state of a result under these accounts: no_camera when no frame
+// has come, a camera is missing, or no frame came for `stall_timeout_s`
+// (unless the source has ended); else the odometer's state.
+PublicState public_state(const Latest& latest, const PipelineStats& stats, double stall_timeout_s,
+                         std::string* reason = nullptr);
 
 struct PipelineOptions {
   bool loop = false;
   bool realtime = false;
-  bool live = false;  // a camera: drop the oldest frame when the worker lags
+  bool live = false;            // a camera: drop the oldest frame when the worker lags
+  double stall_timeout_s = 5;   // no frame this long: no_camera
 };
 
 class Pipeline {
  public:
-  Pipeline(std::unique_ptr<FrameSource> source, Params params, StereoAlignment alignment,
+  Pipeline(std::unique_ptr<FrameSource> source, const Profile& profile, StereoAlignment alignment,
            PipelineOptions options, std::int64_t first_epoch);
   ~Pipeline();
 
@@ -72,12 +87,12 @@ class Pipeline {
 
   Latest latest() const;
   PipelineStats stats() const;
+  // The latest result with the accounts and its public state.
+  PoseReport report() const;
   // The current pose becomes the origin; returns the new epoch. Blocks at
   // most one frame's processing: call it off the network thread.
   std::int64_t reset();
   std::string source_description() const { return description_; }
-  // Beyond this depth a feature is drawn as out of range.
-  double max_range_m() const { return odometer_.params().max_range_m; }
   // Seconds since each thread last showed it is alive and moving.
   double capture_idle_s() const;
   double worker_idle_s() const;
@@ -96,7 +111,7 @@ class Pipeline {
   std::string description_;
   StereoAlignment alignment_;
   PipelineOptions options_;
-  Odometer odometer_;
+  std::unique_ptr<Odometer> odometer_;
   std::mutex odometer_mutex_;  // process() vs reset()
 
   mutable std::mutex slot_mutex_;

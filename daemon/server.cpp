@@ -8,6 +8,7 @@
 
 #include <Eigen/Geometry>
 #include <deque>
+#include <optional>
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -31,6 +32,10 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   virtual ~SessionBase() = default;
   virtual void start() = 0;
   virtual void close() = 0;
+  // Reads the next request: after a reply that was computed off the network
+  // thread, so that replies keep the order of the requests and each request
+  // sees the effect of the one before.
+  virtual void resume() = 0;
 
   // Queues one reply line; drops the client when its backlog is too large.
   void send(const std::string& line) {
@@ -58,8 +63,8 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   }
 
   bool trusted() const { return trusted_; }
-  bool v6() const { return v6_; }
-  const unsigned char* address() const { return address_; }
+  // The client's address (TCP clients only).
+  const std::optional<asio::ip::address>& address() const { return address_; }
   const std::string& peer() const { return peer_; }
 
  protected:
@@ -69,7 +74,7 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
     watch_timer_.expires_after(watch_period_);
     watch_timer_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
       if (ec || self->closed_ || !self->watching_) return;
-      self->send(proto::ok_reply("pose", nullptr, self->server_.pose_fields()));
+      self->send(proto::ok_reply("pose", nullptr, self->server_.pose_fields(self->server_.report())));
       self->arm_watch();
     });
   }
@@ -89,8 +94,7 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
 
   Server& server_;
   bool trusted_;
-  bool v6_ = false;
-  unsigned char address_[16] = {};
+  std::optional<asio::ip::address> address_;
   std::string peer_ = "client";
   asio::steady_timer idle_, watch_timer_;
   std::chrono::microseconds watch_period_{100000};
@@ -113,20 +117,8 @@ class Session : public SessionBase {
       boost::system::error_code ec;
       const auto endpoint = socket_.remote_endpoint(ec);
       if (!ec) {
-        const auto a = endpoint.address();
-        v6_ = a.is_v6();
-        if (a.is_v6() && a.to_v6().is_v4_mapped()) {
-          v6_ = false;
-          const auto b = a.to_v6().to_v4().to_bytes();
-          std::copy(b.begin(), b.end(), address_);
-        } else if (a.is_v6()) {
-          const auto b = a.to_v6().to_bytes();
-          std::copy(b.begin(), b.end(), address_);
-        } else {
-          const auto b = a.to_v4().to_bytes();
-          std::copy(b.begin(), b.end(), address_);
-        }
-        peer_ = a.to_string() + ":" + std::to_string(endpoint.port());
+        address_ = endpoint.address();
+        peer_ = endpoint.address().to_string() + ":" + std::to_string(endpoint.port());
       }
       socket_.set_option(asio::ip::tcp::no_delay(true), ec);
       // A modest kernel buffer: a client that stops reading fills it soon and
@@ -140,6 +132,10 @@ class Session : public SessionBase {
   void start() override {
     touch();
     read_next();
+  }
+
+  void resume() override {
+    if (!closed_ && !closing_after_write_) read_next();
   }
 
   void close() override {
@@ -177,8 +173,9 @@ class Session : public SessionBase {
                            asio::buffers_begin(self->in_.data()) + static_cast<std::ptrdiff_t>(n) - 1);
           self->in_.consume(n);
           self->touch();
-          self->server_.handle(self, line);
-          if (!self->closing_after_write_) self->read_next();
+          // A request answered later holds the ones behind it until its reply is sent.
+          const bool answered = self->server_.handle(self, line);
+          if (answered && !self->closing_after_write_) self->read_next();
         });
   }
 
@@ -240,7 +237,7 @@ Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, J
       journal_(journal),
       version_(std::move(version)),
       started_ns_(monotonic_ns()) {
-  for (const std::string& a : config_.allow) allow_.push_back(parse_cidr(a));
+  for (const std::string& a : config_.allow) allow_.push_back(parse_network(a));
 }
 
 Server::~Server() {
@@ -327,19 +324,21 @@ void Server::stop() {
 
 bool Server::allowed(const SessionBase& session) const {
   if (session.trusted()) return true;
-  for (const Cidr& net : allow_)
-    if (cidr_contains(net, session.address(), session.v6())) return true;
+  if (!session.address()) return false;
+  for (const Network& net : allow_)
+    if (network_contains(net, *session.address())) return true;
   return false;
 }
 
-json Server::pose_fields() const {
-  const Latest l = pipeline_.latest();
-  const PipelineStats st = pipeline_.stats();
+PoseReport Server::report() const { return pipeline_.report(); }
+
+json Server::pose_fields(const PoseReport& report) const {
+  const Latest& l = report.latest;
 
   const Eigen::Quaterniond q(l.T_scanner.linear());
   const Eigen::Vector3d p = l.T_scanner.translation();
   json j = {{"frame", l.frame},
-            {"state", public_state(l, st, config_.stall_timeout_s)},
+            {"state", to_string(report.state)},
             {"epoch", l.epoch},
             {"t_source", seconds(l.t_source_ns)},
             {"t_monotonic", seconds(l.t_monotonic_ns)},
@@ -353,12 +352,14 @@ json Server::pose_fields() const {
             {"tracked", l.tracked},
             {"inliers", l.inliers},
             {"quality", l.quality}};
+  if (!report.reason.empty()) j["reason"] = report.reason;
   return j;
 }
 
 json Server::health_fields() const {
-  const PipelineStats st = pipeline_.stats();
-  const Latest l = pipeline_.latest();
+  const PoseReport report = pipeline_.report();
+  const PipelineStats& st = report.stats;
+  const Latest& l = report.latest;
   const double age_ms = st.last_frame_age_s < 0 ? -1.0 : 1e3 * st.last_frame_age_s;
   json cameras = json::array();
   for (const CameraStatus& c : st.cameras) {
@@ -393,7 +394,8 @@ json Server::health_fields() const {
             {"frames_processed", st.frames_processed},
             {"source_ended", st.source_ended}}},
           {"features", l.features},
-          {"state", pose_fields()["state"]},
+          {"state", to_string(report.state)},
+          {"reason", report.reason.empty() ? json(nullptr) : json(report.reason)},
           {"uptime_s", 1e-9 * static_cast<double>(monotonic_ns() - started_ns_)},
           {"version", version_},
           {"clients", sessions_.size()},
@@ -407,7 +409,7 @@ json Server::view_fields(const json& id) const {
   cv::Mat canvas;
   cv::cvtColor(l.image, canvas, cv::COLOR_GRAY2BGR);
   // The thesis' overlay: green near to red far, a white ring beyond range.
-  const double far_m = pipeline_.max_range_m();
+  const double far_m = config_.view_range_m;
   for (const FeatureView& f : l.feature_views) {
     const cv::Point p(cvRound(f.pixel.x), cvRound(f.pixel.y));
     if (f.depth_m > far_m) {
@@ -435,11 +437,11 @@ json Server::view_fields(const json& id) const {
                           {"data", proto::base64_encode(jpeg)}});
 }
 
-void Server::handle(const std::shared_ptr<SessionBase>& session, const std::string& line) {
+bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::string& line) {
   const proto::ParseResult parsed = proto::parse_request(line);
   if (const auto* e = std::get_if<proto::Error>(&parsed)) {
     session->send(proto::error_reply(*e));
-    return;
+    return true;
   }
   const proto::Request& r = std::get<proto::Request>(parsed);
   if (proto::is_control(r.command)) {
@@ -448,23 +450,29 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
                                         std::string(proto::to_string(r.command)) + " is not allowed from " +
                                             session->peer() + " (see 'allow' in the config)",
                                         r.id}));
-      return;
+      return true;
     }
     if (!config_.token.empty() && r.token != config_.token) {
       session->send(proto::error_reply({"forbidden", "this command needs the configured token", r.id}));
-      return;
+      return true;
     }
   }
-  // Work that may block (disk, encoding) runs on the pool; the reply comes back here.
-  auto later = [this, session](std::function<json()> work) {
+  // Work that may block (disk, encoding) runs on the pool; the reply comes
+  // back here, and only then does the session read its next request.
+  bool answered = true;
+  auto later = [this, session, &answered](std::function<json()> work) {
+    answered = false;
     asio::post(pool_, [this, session, work = std::move(work)] {
       json reply = work();
-      asio::post(io_, [session, reply = std::move(reply)] { session->send(reply); });
+      asio::post(io_, [session, reply = std::move(reply)] {
+        session->send(reply);
+        session->resume();
+      });
     });
   };
   switch (r.command) {
     case proto::Command::pose:
-      session->send(proto::ok_reply("pose", r.id, pose_fields()));
+      session->send(proto::ok_reply("pose", r.id, pose_fields(report())));
       break;
     case proto::Command::health:
       session->send(proto::ok_reply("health", r.id, health_fields()));
@@ -507,11 +515,15 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       break;
     }
     case proto::Command::snapshot: {
-      const Latest l = pipeline_.latest();
-      if (l.state != PublicState::tracking) {
-        session->send(proto::error_reply(
-            {"not_tracking", std::string("the odometer is ") + to_string(l.state) + "; no pose to store",
-             r.id}));
+      const PoseReport report = pipeline_.report();
+      const Latest& l = report.latest;
+      if (report.state != PublicState::tracking) {
+        proto::Error refusal{"not_tracking",
+                             std::string("state ") + to_string(report.state) + ": " + report.reason +
+                                 "; no pose to store",
+                             r.id};
+        refusal.details = {{"state", to_string(report.state)}};
+        session->send(proto::error_reply(refusal));
         break;
       }
       Snapshot s;
@@ -519,7 +531,7 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       s.label = r.label.value_or("");
       s.wall_time_s = seconds(l.t_wall_ns);
       s.frame = l.frame;
-      s.state = to_string(l.state);
+      s.state = to_string(report.state);
       s.quality = l.quality;
       s.T_origin_cam = l.T_origin_cam;
       s.T_scanner = l.T_scanner;
@@ -545,6 +557,7 @@ void Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       later([this, id = r.id]() -> json { return view_fields(id); });
       break;
   }
+  return answered;
 }
 
 }  // namespace vodom

@@ -33,9 +33,12 @@ class Server {
   std::size_t sessions() const { return sessions_.size(); }
 
   // Used by sessions.
-  void handle(const std::shared_ptr<SessionBase>& session, const std::string& line);
+  // Answers one request line; false when the reply comes later (computed
+  // off this thread), in which case the session reads on only after it.
+  bool handle(const std::shared_ptr<SessionBase>& session, const std::string& line);
   void leave(const std::shared_ptr<SessionBase>& session);
-  nlohmann::ordered_json pose_fields() const;
+  PoseReport report() const;
+  nlohmann::ordered_json pose_fields(const PoseReport& report) const;
   const Config& config() const { return config_; }
   boost::asio::io_context& io() { return io_; }
 
@@ -52,7 +55,7 @@ class Server {
   Pipeline& pipeline_;
   Journal& journal_;
   std::string version_;
-  std::vector<Cidr> allow_;
+  std::vector<Network> allow_;
   boost::asio::thread_pool pool_{1};
   std::vector<std::shared_ptr<boost::asio::ip::tcp::acceptor>> tcp_acceptors_;
   std::shared_ptr<boost::asio::local::stream_protocol::acceptor> unix_acceptor_;

@@ -1,7 +1,8 @@
-// vodom: the command-line tool (SPEC.md section 7). Each subcommand is a thin
+// vodom: the command-line tool (docs/cli.md). Each subcommand is a thin
 // layer over core/ and drivers/.
 #include <unistd.h>
 
+#include <algorithm>
 #include <boost/program_options.hpp>
 #include <cerrno>
 #include <chrono>
@@ -23,17 +24,17 @@
 #include "core/geometry_fit.h"
 #include "core/image.h"
 #include "core/metrics.h"
-#include "core/odometer.h"
-#include "core/pointcloud.h"
 #include "core/precision.h"
-#include "core/trajectory.h"
+#include "core/profile.h"
 #include "daemon/bench.h"
 #include "daemon/client.h"
 #include "daemon/report.h"
+#include "drivers/point_files.h"
 #include "drivers/recorded.h"
 #include "drivers/source_spec.h"
 #include "drivers/stereo_cameras.h"
 #include "drivers/synthetic.h"
+#include "drivers/trajectory_file.h"
 
 namespace po = boost::program_options;
 
@@ -157,17 +158,17 @@ int cmd_run(const std::vector<std::string>& args) {
       "quiet,q", po::bool_switch(&quiet), "no progress display");
   parse(args, o, "vodom run --sequence DIR [--profile seed|default] [--trajectory OUT] [--format tum|kitti]");
   TrajectoryFormat fmt;
-  Params params;
+  Profile chosen;
   try {
     fmt = parse_trajectory_format(format);
-    params = Params::from_profile(profile);
+    chosen = profile_named(profile);
   } catch (const std::invalid_argument& e) {
     throw UsageError(e.what());
   }
   std::unique_ptr<FrameSource> source = open_source_spec(sequence, parse_size(size));
   print_warnings(*source);
 
-  Odometer odometer(source->calibration(), params);
+  const std::unique_ptr<Odometer> odometer = make_odometer(source->calibration(), chosen);
   Trajectory trajectory;
   std::map<TrackingState, int> states;
   const bool tty = !quiet && isatty(STDERR_FILENO);
@@ -176,7 +177,7 @@ int cmd_run(const std::vector<std::string>& args) {
   while (auto frame = source->next()) {
     print_warnings(*source);
     const auto start = std::chrono::steady_clock::now();
-    const OdometryResult result = odometer.process(*frame);
+    const OdometryResult result = odometer->process(*frame);
     odometry_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
     ++states[result.state];
@@ -760,7 +761,7 @@ int cmd_bench(const std::vector<std::string>& args) {
     pos = comma + 1;
   }
   try {
-    for (const std::string& p : profiles) Params::from_profile(p);
+    for (const std::string& p : profiles) profile_named(p);
   } catch (const std::invalid_argument& e) {
     throw UsageError(e.what());
   }
@@ -846,24 +847,53 @@ int cmd_bench(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Every subcommand, with its synopsis: what `vodom --help` lists and how
+// main() dispatches (docs/cli.md).
+struct Subcommand {
+  const char* name;
+  const char* synopsis;
+  std::function<int(const std::vector<std::string>&)> run;
+};
+
+const std::vector<Subcommand>& subcommands() {
+  auto client = [](const char* name) {
+    return [name](const std::vector<std::string>& args) { return client_command(name, args); };
+  };
+  static const std::vector<Subcommand> all = {
+      {"synth", "--scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]", cmd_synth},
+      {"run", "--sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]", cmd_run},
+      {"eval", "--groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]", cmd_eval},
+      {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--json]",
+       cmd_bench},
+      {"cameras", "(the connected cameras: serial, node, formats, controls)", cmd_cameras},
+      {"record", "--out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]", cmd_record},
+      {"calibrate",
+       "(--images DIR | --source SPEC) --board 9x6 --square MM --out stereoCalibration.yml [--preview PNG]",
+       cmd_calibrate},
+      {"align",
+       "--calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply --radius MM) "
+       "[--out stereoAlign.yml]",
+       cmd_align},
+      {"precision", "--calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]", cmd_precision},
+      {"pose", "[--host H] [--port P] [--unix PATH] [--json]   the current pose", client("pose")},
+      {"watch", "[--rate HZ] ...   pose reports until interrupted", client("watch")},
+      {"snapshot", "[LABEL] [--token T] ...   store the scanner pose now", client("snapshot")},
+      {"snapshots", "[--since N] [--text] ...   the stored snapshots (--text: ScannerPose.txt)",
+       client("snapshots")},
+      {"reset", "[--token T] ...   the current pose becomes the origin", client("reset")},
+      {"health", "...   cameras, pipeline, state, errors", client("health")},
+      {"view", "--out F.jpg ...   the left image with the tracked features", client("view")},
+      {"load", "--clients N --seconds S [--rate HZ] [--host H] [--port P]   round-trip latency under load",
+       client("load")},
+  };
+  return all;
+}
+
 void print_help() {
-  std::cout
-      << "vodom: stereo visual odometry for indoor laser scanners\n\n"
-         "  vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]\n"
-         "  vodom run   --sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]\n"
-         "  vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N]\n"
-         "              [--rounds N] [--json]\n"
-         "  vodom cameras   (the connected cameras: serial, node, formats, controls)\n"
-         "  vodom record --out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]\n"
-         "  vodom eval  --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]\n"
-         "  vodom calibrate --images DIR --board 9x6 --square MM --out stereoCalibration.yml [--preview "
-         "PNG]\n"
-         "  vodom align --calibration C.yml --left L --right R (--scanner-points F | --scanner-cloud F.ply "
-         "--radius MM)\n"
-         "  vodom precision --calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]\n"
-         "  vodom pose | watch | snapshot [LABEL] | snapshots | reset | health | view --out F.jpg\n"
-         "        [--host H] [--port P] [--unix PATH] [--json]   (talk to a running vodomd)\n\n"
-         "'vodom COMMAND --help' lists a command's options.\n";
+  std::cout << "vodom: stereo visual odometry for indoor laser scanners\n\n";
+  for (const Subcommand& c : subcommands()) std::cout << "  vodom " << c.name << " " << c.synopsis << "\n";
+  std::cout << "\n'...' of the client commands: [--host H] [--port P] [--unix PATH] [--json] (talk to a running "
+               "vodomd).\n'vodom COMMAND --help' lists a command's options.\n";
 }
 
 }  // namespace
@@ -878,19 +908,15 @@ int main(int argc, char** argv) {
   }
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
-  static const std::map<std::string, std::function<int(const std::vector<std::string>&)>> commands = {
-      {"synth", cmd_synth},         {"run", cmd_run},         {"eval", cmd_eval},
-      {"calibrate", cmd_calibrate}, {"align", cmd_align},     {"precision", cmd_precision},
-      {"bench", cmd_bench},         {"cameras", cmd_cameras}, {"record", cmd_record}};
-  if (is_client_command(command)) return client_command(command, args);
-  const auto it = commands.find(command);
-  if (it == commands.end()) {
+  const auto& all = subcommands();
+  const auto it = std::find_if(all.begin(), all.end(), [&](const Subcommand& c) { return command == c.name; });
+  if (it == all.end()) {
     std::cerr << "vodom: unknown command '" << command << "'\n";
     print_help();
     return 2;
   }
   try {
-    return it->second(args);
+    return it->run(args);
   } catch (const UsageError& e) {
     std::cerr << "vodom " << command << ": " << e.what() << "\n";
     return 2;

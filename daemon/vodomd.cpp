@@ -1,4 +1,4 @@
-// vodomd: the odometer service (SPEC.md sections 1, 5, 7). Opens the source,
+// vodomd: the odometer service (docs/product.md, docs/api.md, docs/cli.md). Opens the source,
 // starts the capture and odometry threads, serves the API, tells systemd how
 // it is doing (READY, WATCHDOG while both threads make progress, STATUS,
 // STOPPING) and stops cleanly on SIGTERM.
@@ -121,14 +121,15 @@ int run(int argc, char** argv) {
 
     StereoAlignment alignment;
     if (!config.alignment.empty()) alignment = load_stereo_alignment(config.alignment);
-    const Params params = Params::from_profile(config.profile);
+    const Profile profile = profile_named(config.profile);
     std::unique_ptr<FrameSource> src = open_source(config);
     log::info("source: " + src->describe());
     PipelineOptions options;
     options.loop = config.loop;
     options.realtime = config.realtime;
     options.live = src->live();
-    Pipeline pipeline(std::move(src), params, alignment, options, journal.last_epoch() + 1);
+    options.stall_timeout_s = config.stall_timeout_s;
+    Pipeline pipeline(std::move(src), profile, alignment, options, journal.last_epoch() + 1);
 
     asio::io_context io;
     Server server(io, config, pipeline, journal, VODOM_VERSION);
@@ -166,7 +167,7 @@ int run(int argc, char** argv) {
       } else {
         const Latest l = pipeline.latest();
         char text[160];
-        std::snprintf(text, sizeof text, "%s, %.1f fps, %d features, %zu clients", to_string(l.state),
+        std::snprintf(text, sizeof text, "%s, %.1f fps, %d features, %zu clients", to_string(l.tracking),
                       st.pipeline_fps, l.features, server.sessions());
         status = text;
       }

@@ -9,7 +9,6 @@
 #include <vector>
 
 #include "core/calibration.h"
-#include "core/trajectory.h"
 #include "core/types.h"
 
 namespace vodom {

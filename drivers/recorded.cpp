@@ -11,6 +11,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
+#include "drivers/trajectory_file.h"
+
 namespace vodom {
 namespace fs = std::filesystem;
 

@@ -1,4 +1,4 @@
-// Replay of recorded sequences: the vodom layout (SPEC.md section 6), KITTI
+// Replay of recorded sequences: the vodom layout (docs/formats.md), KITTI
 // odometry and EuRoC MAV, each read unchanged.
 #pragma once
 
@@ -56,7 +56,7 @@ std::unique_ptr<RecordedSequence> open_euroc_sequence(const std::string& dir);
 // Any of the three, by detect_layout.
 std::unique_ptr<RecordedSequence> open_sequence(const std::string& dir);
 
-// Writes a vodom sequence (SPEC.md section 6) frame by frame: left/ and
+// Writes a vodom sequence (docs/formats.md) frame by frame: left/ and
 // right/ PNGs numbered from 000000, times.txt flushed with every frame (a
 // recording cut short keeps what it wrote), the calibration at the end.
 class SequenceWriter {

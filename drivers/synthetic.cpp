@@ -280,14 +280,24 @@ class Path {
   std::vector<Piece> pieces_;
 };
 
-// Head motion of a person carrying the rig: a step-rate bob, a slow sway.
-Pose walking(const Eigen::Vector3d& position, double yaw, double distance) {
-  const double bob = 0.012 * std::sin(2 * kPi * distance / 0.7);
-  const double sway = 0.01 * std::sin(2 * kPi * distance / 1.4);
+// Head motion of a person carrying the rig: a step-rate bob, a slow sway,
+// scaled by `amplitude` (0: the rig carried without a wobble, as it is when
+// it comes to rest).
+Pose walking(const Eigen::Vector3d& position, double yaw, double distance, double amplitude = 1.0) {
+  const double bob = amplitude * 0.012 * std::sin(2 * kPi * distance / 0.7);
+  const double sway = amplitude * 0.01 * std::sin(2 * kPi * distance / 1.4);
   const Eigen::Vector3d side(std::cos(yaw), 0, -std::sin(yaw));
-  return make_pose(
-      position + side * sway + Eigen::Vector3d(0, bob, 0), yaw + 0.015 * std::sin(2 * kPi * distance / 2.3),
-      -0.03 + 0.01 * std::sin(2 * kPi * distance / 1.7), 0.008 * std::sin(2 * kPi * distance / 1.4));
+  return make_pose(position + side * sway + Eigen::Vector3d(0, bob, 0),
+                   yaw + amplitude * 0.015 * std::sin(2 * kPi * distance / 2.3),
+                   -0.03 + amplitude * 0.01 * std::sin(2 * kPi * distance / 1.7),
+                   amplitude * 0.008 * std::sin(2 * kPi * distance / 1.4));
+}
+
+// 0 at both ends of a move, 1 in its middle, with zero slope at the ends: the
+// wobble of walking grows out of a standing pose and fades into the next.
+double bump(double a) {
+  const double b = 4.0 * a * (1.0 - a);
+  return b * b;
 }
 
 Box box(Eigen::Vector3d lo, Eigen::Vector3d hi, int material) {
@@ -415,8 +425,10 @@ Scenario make_scenario(const std::string& name) {
       }
       const double a = smoothstep((local - 30.0) / 60.0);
       const double z = 4.5 * (k + a);
+      // The wobble fades in and out with the move, so that the walk ends
+      // exactly at the next station's pose.
       return walking(Eigen::Vector3d(x[k] + a * (x[k + 1] - x[k]), 0.0, z),
-                     yaw[k] + a * (yaw[k + 1] - yaw[k]), z);
+                     yaw[k] + a * (yaw[k + 1] - yaw[k]), z, bump(a));
     };
   } else if (name == "textureless") {
     sc.description = "turn to a bare wall until it fills the view, wait, turn back";

@@ -1,6 +1,6 @@
 // The synthetic stereo renderer: textured rooms and halls made of boxes, a
 // stereo rig with lens distortion and sensor noise, and the scenarios of
-// SPEC.md section 7, with exact ground truth and the true calibration.
+// docs/cli.md (`vodom synth`), with exact ground truth and the true calibration.
 #pragma once
 
 #include <Eigen/Core>
@@ -143,7 +143,7 @@ class SyntheticSource : public FrameSource {
   int next_ = 0;
 };
 
-// Writes a vodom sequence (SPEC.md section 6) to `out_dir`, the first
+// Writes a vodom sequence (docs/formats.md) to `out_dir`, the first
 // `max_frames` frames when > 0 (the scenario's timing unchanged); `progress`
 // is called after each frame with (done, total). Throws SourceError on I/O failure.
 void write_sequence(SyntheticSource& source, const std::string& out_dir,

@@ -24,7 +24,7 @@ std::optional<Command> command_named(const std::string& name) {
 }
 
 Error error(std::string code, std::string message, nlohmann::ordered_json id = nullptr) {
-  return Error{std::move(code), std::move(message), std::move(id)};
+  return Error{std::move(code), std::move(message), std::move(id), nlohmann::ordered_json::object()};
 }
 
 bool valid_utf8(std::string_view s) {
@@ -172,7 +172,9 @@ nlohmann::ordered_json ok_reply(const std::string& cls, const nlohmann::ordered_
 }
 
 nlohmann::ordered_json error_reply(const Error& e) {
-  nlohmann::ordered_json j = {{"class", "error"}, {"ok", false}, {"error", {{"code", e.code}, {"message", e.message}}}};
+  nlohmann::ordered_json detail = {{"code", e.code}, {"message", e.message}};
+  for (auto it = e.details.begin(); it != e.details.end(); ++it) detail[it.key()] = it.value();
+  nlohmann::ordered_json j = {{"class", "error"}, {"ok", false}, {"error", detail}};
   if (!e.id.is_null()) j["id"] = e.id;
   return j;
 }

@@ -1,4 +1,4 @@
-// The wire format of vodomd (SPEC.md section 5): one JSON object per line
+// The wire format of vodomd (docs/api.md): one JSON object per line
 // both ways. Parsing a line gives a typed request or a typed error; replies
 // are built here. No sockets, no threads.
 #pragma once
@@ -39,6 +39,7 @@ struct Error {
   std::string code;     // stable, for programs: invalid_json, unknown_command, bad_argument, ...
   std::string message;  // for people
   nlohmann::ordered_json id;
+  nlohmann::ordered_json details = nlohmann::ordered_json::object();  // more fields of the error object
 };
 
 using ParseResult = std::variant<Request, Error>;

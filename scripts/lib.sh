@@ -43,3 +43,18 @@ vodom_build() {
   echo "==> building (-j2)"
   cmake --build "$VODOM_BUILD" -j2
 }
+
+# The unit suites (and the programs they start) built with AddressSanitizer
+# and UndefinedBehaviorSanitizer, into their own folder.
+VODOM_SANITIZE_BUILD="${VODOM_SANITIZE_BUILD:-$VODOM_ROOT/build-sanitize}"
+VODOM_SANITIZE_TARGETS=(test_core test_proto test_drivers test_daemon vodomd vodom)
+
+vodom_build_sanitized() {
+  local werror=OFF
+  [ "${CI:-}" = "true" ] && werror=ON
+  echo "==> configuring in $VODOM_SANITIZE_BUILD (address;undefined)"
+  cmake -S "$VODOM_ROOT" -B "$VODOM_SANITIZE_BUILD" -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+    -DVODOM_SANITIZE="address;undefined" -DVODOM_WERROR="${VODOM_WERROR:-$werror}" >/dev/null
+  echo "==> building the unit suites with the sanitizers (-j2)"
+  cmake --build "$VODOM_SANITIZE_BUILD" -j2 --target "${VODOM_SANITIZE_TARGETS[@]}"
+}

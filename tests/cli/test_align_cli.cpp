@@ -2,13 +2,15 @@
 // and a synthetic scan written to files.
 #include <gtest/gtest.h>
 
+#include <sstream>
+
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
 
 #include "core/calibration.h"
 #include "core/metrics.h"
-#include "core/pointcloud.h"
+#include "drivers/point_files.h"
 #include "drivers/synthetic.h"
 #include "tests/support/test_support.h"
 
@@ -102,8 +104,27 @@ TEST(PrecisionCli, PrintsTheFitOverDistances) {
                               &log),
             0)
       << log;
-  EXPECT_NE(log.find("sigma(z) = a z^2"), std::string::npos) << log;
+  // The fit's coefficient, and each distance's spread, against the geometry:
+  // sigma_z = z^2 sigma_d / (f b), so the spread at 4.5 m is about nine times
+  // that at 1.5 m.
+  const auto at = log.find("sigma(z) = a z^2");
+  ASSERT_NE(at, std::string::npos) << log;
   EXPECT_NE(log.find("predicted:"), std::string::npos) << log;
+  std::vector<std::pair<double, double>> rows;  // depth, sigma
+  std::istringstream lines(log);
+  for (std::string line; std::getline(lines, line);) {
+    std::istringstream words(line);
+    std::string name;
+    int points = 0;
+    double depth = 0, mean_abs = 0, sigma = 0;
+    if (words >> name >> points >> depth >> mean_abs >> sigma && name.find(".png") != std::string::npos) {
+      rows.emplace_back(depth, sigma);
+    }
+  }
+  ASSERT_EQ(rows.size(), 3u) << log;
+  for (std::size_t i = 0; i < 3; ++i) EXPECT_NEAR(rows[i].first, 1.5 * (i + 1) + 0.0, 0.1) << log;
+  EXPECT_GT(rows[2].second, 4.0 * rows[0].second) << log;
+  EXPECT_LT(rows[2].second, 20.0 * rows[0].second) << log;
 }
 
 }  // namespace

@@ -6,7 +6,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
-#include "core/trajectory.h"
+#include "drivers/trajectory_file.h"
 #include "tests/support/test_support.h"
 
 namespace vodom {
@@ -119,7 +119,11 @@ TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
     EXPECT_GT(p50, 0.0) << profile;
     EXPECT_LE(p50, p99) << profile;
     EXPECT_LE(p99, p["latency_ms"]["max"].get<double>()) << profile;
-    EXPECT_GE(p["peak_rss_mb"].get<double>(), 0.0) << profile;
+    // Memory the odometer took beyond the frames (measured 14.4 MB for the
+    // seed and 15.8 MB for the default profile at this size, with OpenCV's
+    // thread pool): its buffers at least, and no more than the measure plus half.
+    EXPECT_GT(p["peak_rss_mb"].get<double>(), 1.0) << profile;
+    EXPECT_LT(p["peak_rss_mb"].get<double>(), 24.0) << profile;
     EXPECT_GT(p["features"].get<double>(), 10.0) << profile;
   }
   // The ratio compares the profiles round by round (they ran next to each other), then takes the median.

@@ -90,6 +90,7 @@ void write_all_but(cv::FileStorage& fs, const std::string& skip) {
 }
 
 void expect_error(const std::string& path, const std::string& fragment) {
+  ASSERT_FALSE(fragment.empty()) << "an empty fragment is found in any message";
   try {
     load_stereo_calibration(path);
     ADD_FAILURE() << "no error for " << fragment;
@@ -114,7 +115,7 @@ TEST(Calibration, BrokenFilesGiveClearErrors) {
 
   const std::string garbage = (dir.path() / "garbage.yml").string();
   std::ofstream(garbage) << "%YAML:1.0\nCameraMatrixL: [1, 2\n  ::: {\n";
-  expect_error(garbage, "");
+  expect_error(garbage, "not a readable OpenCV YAML/XML file");
 
   std::string path = broken_file(dir, [](cv::FileStorage& fs) {
     write_all_but(fs, "PL");

@@ -9,6 +9,7 @@
 #include <opencv2/video/tracking.hpp>
 
 #include "core/features.h"
+#include "core/frame_to_frame.h"
 #include "core/image.h"
 #include "drivers/synthetic.h"
 #include "tests/support/test_support.h"
@@ -45,7 +46,7 @@ RenderedPair rendered_pair(const std::string& scenario, int frame, cv::Size size
 TEST(StereoMatching, RecoversTrueDisparityToAFractionOfAPixel) {
   const RenderedPair pair = rendered_pair("promenade", 10, {640, 512}, 0.0);
   const StereoCalibration& c = pair.source->calibration();
-  const Params params = Params::seed();
+  const FrameToFrameParams params;
   const auto corners = detect(pair.left, {}, 600, 10.0, params.detect);
   ASSERT_GT(corners.size(), 300u);
   const FlowResult match = match_stereo(pair.left, pair.right, corners, params.stereo);
@@ -94,7 +95,7 @@ TEST(Triangulation, IsExactOnProjectedPoints) {
 
 TEST(Triangulation, AgreesWithTheRenderersTrueDepth) {
   const RenderedPair pair = rendered_pair("promenade", 60, {640, 512}, 1.0);
-  const Params params = Params::seed();
+  const FrameToFrameParams params;
   const auto corners = detect(pair.left, {}, 600, 10.0, params.detect);
   const FlowResult match = match_stereo(pair.left, pair.right, corners, params.stereo);
   std::vector<double> relative, implied_disparity;

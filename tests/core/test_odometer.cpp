@@ -1,10 +1,13 @@
-// The Odometer on degenerate input: black frames, mismatched images, a flat
-// wall; the pose stays finite and the state says what happened.
+// Both odometers on degenerate input (black frames, missing and mismatched
+// images, noise), on a gap in the stream and on a reset of the origin: the
+// pose stays finite, the state says what happened, and what is reported as
+// motion is the true motion.
 #include <gtest/gtest.h>
 
 #include <opencv2/imgproc.hpp>
 
-#include "core/odometer.h"
+#include "core/metrics.h"
+#include "core/profile.h"
 #include "drivers/synthetic.h"
 #include "tests/support/test_support.h"
 
@@ -21,65 +24,153 @@ StereoFrame frame_of(std::int64_t i, cv::Mat left, cv::Mat right) {
   return f;
 }
 
-TEST(Odometer, BlackFramesAreReportedAndThePoseHeld) {
+// Position and angle between two poses.
+double distance_m(const Pose& a, const Pose& b) { return (a.translation() - b.translation()).norm(); }
+double angle_deg(const Pose& a, const Pose& b) { return rotation_angle_deg((a.inverse() * b).rotation()); }
+
+// How close each method is expected to come at 320x256 (measured here, with
+// a margin): the thesis' frame-to-frame method random-walks by a few
+// millimetres a frame and errs by several per cent of the distance.
+struct Tolerance {
+  double still_m, still_deg;  // standing, over a few frames
+  double step_m, step_deg;    // one step of ~0.1 m
+  double drift_share;         // of the distance walked, over a dozen steps
+  double drift_deg;
+};
+
+class EveryOdometer : public ::testing::TestWithParam<std::string> {
+ protected:
+  std::unique_ptr<Odometer> make(const StereoCalibration& calibration) const {
+    return make_odometer(calibration, profile_named(GetParam()));
+  }
+  Tolerance tolerance() const {
+    if (GetParam() == "seed") return {0.012, 0.25, 0.04, 0.3, 0.3, 1.0};
+    return {0.002, 0.05, 0.01, 0.1, 0.02, 0.2};
+  }
+};
+
+TEST_P(EveryOdometer, BlackFramesAreReportedAndThePoseHeld) {
   synth::SyntheticSource source(test::small_options("static", 4));
-  Odometer odometer(source.calibration(), Params::seed());
+  const auto odometer = make(source.calibration());
   const cv::Mat black = cv::Mat::zeros(256, 320, CV_8U);
-  OdometryResult r = odometer.process(frame_of(0, black, black));
+  OdometryResult r = odometer->process(frame_of(0, black, black));
   EXPECT_EQ(r.state, TrackingState::initializing);
   EXPECT_EQ(r.features, 0);
   for (int i = 1; i < 4; ++i) {
-    r = odometer.process(frame_of(i, black, black));
+    r = odometer->process(frame_of(i, black, black));
     EXPECT_EQ(r.state, TrackingState::lost);
     EXPECT_NE(r.motion, MotionStatus::ok);
     EXPECT_TRUE(r.T_origin_cam.isApprox(Pose::Identity()));
     EXPECT_EQ(r.quality, 0.0);
   }
-  // Texture returns: tracking resumes from the held pose.
-  source.next();
-  auto a = source.next(), b = source.next();
-  odometer.process(*a);
-  r = odometer.process(*b);
+  // Texture returns (the rig has not moved): tracking resumes from the held pose.
+  for (int i = 0; i < 3; ++i) r = odometer->process(*source.next());
   EXPECT_EQ(r.state, TrackingState::tracking);
-  EXPECT_TRUE(r.T_origin_cam.matrix().allFinite());
-  EXPECT_LT(r.T_origin_cam.translation().norm(), 0.05);
+  EXPECT_LT(r.T_origin_cam.translation().norm(), tolerance().still_m);
+  EXPECT_LT(angle_deg(r.T_origin_cam, Pose::Identity()), tolerance().still_deg);
 }
 
-TEST(Odometer, EmptyOrMismatchedImagesDoNotThrow) {
-  synth::SyntheticSource source(test::small_options("static", 2));
-  Odometer odometer(source.calibration(), Params::seed());
-  auto good = source.next();
-  EXPECT_NO_THROW(odometer.process(frame_of(0, cv::Mat(), cv::Mat())));
-  EXPECT_NO_THROW(odometer.process(frame_of(1, good->left, cv::Mat::zeros(10, 10, CV_8U))));
-  const OdometryResult r = odometer.process(*good);
+TEST_P(EveryOdometer, MissingMismatchedAndOddImagesDoNotThrow) {
+  synth::SyntheticSource source(test::small_options("static", 4));
+  const auto odometer = make(source.calibration());
+  const auto good = source.next();
+  OdometryResult r;
+  EXPECT_NO_THROW(r = odometer->process(frame_of(0, cv::Mat(), cv::Mat())));
+  EXPECT_EQ(r.state, TrackingState::initializing);
+  EXPECT_NO_THROW(odometer->process(frame_of(1, good->left, cv::Mat::zeros(10, 10, CV_8U))));
+  EXPECT_NO_THROW(odometer->process(frame_of(2, good->left, cv::Mat())));
+  EXPECT_NO_THROW(r = odometer->process(*good));
   EXPECT_TRUE(r.T_origin_cam.matrix().allFinite());
-  // 16-bit and colour images are accepted.
+  // 16-bit and colour images are the same scene: tracking, and no motion.
   cv::Mat wide, colour;
-  good->left.convertTo(wide, CV_16U, 257.0);
-  cv::cvtColor(good->right, colour, cv::COLOR_GRAY2BGR);
-  EXPECT_NO_THROW(odometer.process(frame_of(2, wide, colour)));
-}
-
-TEST(Odometer, ResetOriginMakesTheCurrentPoseTheOrigin) {
-  synth::SyntheticSource source(test::small_options("line", 50));
-  Odometer odometer(source.calibration(), Params::seed());
-  for (int i = 0; i < 5; ++i) odometer.process(*source.next());
-  EXPECT_GT(odometer.pose().translation().norm(), 1.2);  // four steps of ~0.4 m
-  odometer.reset_origin();
-  EXPECT_TRUE(odometer.pose().isApprox(Pose::Identity()));
-  const OdometryResult r = odometer.process(*source.next());
+  const auto next = source.next();
+  next->left.convertTo(wide, CV_16U, 257.0);
+  cv::cvtColor(next->right, colour, cv::COLOR_GRAY2BGR);
+  EXPECT_NO_THROW(r = odometer->process(frame_of(3, wide, colour)));
   EXPECT_EQ(r.state, TrackingState::tracking);
-  EXPECT_LT(r.T_origin_cam.translation().norm(), 0.6);  // one step of ~0.4 m
+  EXPECT_LT(r.T_origin_cam.translation().norm(), tolerance().still_m);
+  // Another image size: a new start, not a crash.
+  synth::SyntheticSource smaller(test::small_options("static", 2, {160, 128}));
+  EXPECT_NO_THROW(r = odometer->process(*smaller.next()));
+  EXPECT_NE(r.state, TrackingState::tracking);
+  EXPECT_TRUE(r.T_origin_cam.matrix().allFinite());
 }
 
-TEST(Odometer, AStereoWindowWiderThanTheTemporalOneTracks) {
+TEST_P(EveryOdometer, ResetOriginMakesTheCurrentPoseTheOrigin) {
+  synth::SyntheticSource source(test::small_options("line", 200));
+  const auto odometer = make(source.calibration());
+  for (int i = 0; i < 5; ++i) ASSERT_EQ(odometer->process(*source.next()).state == TrackingState::lost, false);
+  EXPECT_GT(odometer->pose().translation().norm(), 0.3);  // four steps of ~0.1 m
+  odometer->reset_origin();
+  EXPECT_TRUE(odometer->pose().isApprox(Pose::Identity()));
+  // The next pose is the true step from frame 4 to 5, in the new origin.
+  const OdometryResult r = odometer->process(*source.next());
+  EXPECT_EQ(r.state, TrackingState::tracking);
+  const Pose truth = source.T_world_rect(4).inverse() * source.T_world_rect(5);
+  EXPECT_LT(distance_m(r.T_origin_cam, truth), tolerance().step_m) << r.T_origin_cam.translation().transpose();
+  EXPECT_LT(angle_deg(r.T_origin_cam, truth), tolerance().step_deg);
+}
+
+TEST_P(EveryOdometer, AGapStartsANewSegmentFromTheHeldPose) {
+  synth::SyntheticSource source(test::small_options("line", 200));
+  const auto odometer = make(source.calibration());
+  Pose held = Pose::Identity();
+  for (int index = 0; index < 45; ++index) {
+    auto f = source.next();
+    // Frames 20..29 never arrive; frame 30 is the first after the gap.
+    if (index >= 20 && index < 30) continue;
+    f->discontinuity = index == 30;
+    const OdometryResult r = odometer->process(*f);
+    if (index < 30) {
+      held = r.T_origin_cam;
+    } else if (index == 30) {
+      EXPECT_TRUE(r.segment_start);
+      EXPECT_EQ(r.state, TrackingState::initializing);
+      EXPECT_TRUE(r.T_origin_cam.isApprox(held)) << "the pose jumped across the gap";
+    } else {
+      EXPECT_EQ(r.state, TrackingState::tracking) << index;
+      EXPECT_FALSE(r.segment_start);
+      // The new segment adds the motion since frame 30 to the held pose.
+      const Pose truth = source.T_world_rect(30).inverse() * source.T_world_rect(index);
+      const Pose measured = held.inverse() * r.T_origin_cam;
+      const double walked = truth.translation().norm();
+      EXPECT_LT(distance_m(measured, truth), tolerance().drift_share * walked + tolerance().step_m) << index;
+      EXPECT_LT(angle_deg(measured, truth), tolerance().drift_deg) << index;
+    }
+  }
+}
+
+TEST_P(EveryOdometer, IndependentNoiseInTheCamerasIsNeverLargeMotion) {
+  // Nothing in one camera is in the other: whatever is matched is chance.
+  synth::SyntheticSource source(test::small_options("static", 2));
+  const auto odometer = make(source.calibration());
+  cv::RNG rng(11);
+  OdometryResult r;
+  for (int i = 0; i < 10; ++i) {
+    cv::Mat left(256, 320, CV_8U), right(256, 320, CV_8U);
+    rng.fill(left, cv::RNG::UNIFORM, 0, 256);
+    rng.fill(right, cv::RNG::UNIFORM, 0, 256);
+    EXPECT_NO_THROW(r = odometer->process(frame_of(i, left, right)));
+    EXPECT_TRUE(r.T_origin_cam.matrix().allFinite());
+  }
+  if (GetParam() == "default") {
+    // The keyframe method's checks find no consistent scene: never tracking.
+    EXPECT_NE(r.state, TrackingState::tracking);
+    EXPECT_LT(r.T_origin_cam.translation().norm(), 1e-9);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Profiles, EveryOdometer, ::testing::Values("default", "seed"),
+                         [](const auto& info) { return info.param; });
+
+TEST(KeyframeOdometer, AStereoWindowWiderThanTheTemporalOneTracks) {
   // The keyframe method's pyramids serve both steps: their border must fit
   // the wider window, whichever step it belongs to.
   synth::SyntheticSource source(test::small_options("line", 200));
   for (const bool stereo_wider : {true, false}) {
-    Params params = Params::standard();
-    (stereo_wider ? params.stereo : params.temporal).window_px = 17;
-    Odometer odometer(source.calibration(), params);
+    KeyframeParams params;
+    (stereo_wider ? params.stereo : params.tracking).window_px = 17;
+    KeyframeOdometer odometer(source.calibration(), params);
     source.rewind();
     OdometryResult r;
     for (int i = 0; i < 6; ++i) ASSERT_NO_THROW(r = odometer.process(*source.next())) << "frame " << i;

@@ -19,6 +19,8 @@
 #include <stdexcept>
 #include <thread>
 
+#include <gtest/gtest.h>
+
 #include "tests/support/test_support.h"
 
 namespace vodom::test {
@@ -223,6 +225,15 @@ int Daemon::stop() {
   return -2;
 }
 
+bool wait_until(const std::function<bool()>& done, double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  return done();
+}
+
 nlohmann::json wait_for_pose(LineClient& c, const std::function<bool(const nlohmann::json&)>& done, double timeout_s) {
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
   nlohmann::json last;
@@ -231,6 +242,7 @@ nlohmann::json wait_for_pose(LineClient& c, const std::function<bool(const nlohm
     if (!last.is_null() && done(last)) return last;
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   }
+  ADD_FAILURE() << "no pose report met the condition within " << timeout_s << " s; the last one: " << last.dump();
   return last;
 }
 

@@ -5,6 +5,7 @@
 #include <sys/types.h>
 
 #include <chrono>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -62,7 +63,11 @@ class Daemon {
 };
 
 int free_port();
-// Polls `pose` until the condition on the reply holds or the timeout passes.
+// Polls `done` every few milliseconds until it holds or `timeout_s` passes;
+// true when it held. Callers assert on it, so that a timeout fails loudly.
+bool wait_until(const std::function<bool()>& done, double timeout_s);
+// Polls `pose` until the condition on the reply holds; a timeout is a test
+// failure (with the last reply in the message), and the last reply is returned.
 nlohmann::json wait_for_pose(LineClient& c, const std::function<bool(const nlohmann::json&)>& done, double timeout_s);
 
 }  // namespace vodom::test

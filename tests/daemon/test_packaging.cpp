@@ -1,5 +1,6 @@
 // The systemd unit passes systemd-analyze verify (when systemd-analyze is
-// there), and the shipped config is accepted by vodomd.
+// there), the shipped config is the one vodomd prints, and config values
+// parse as documented.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -33,10 +34,62 @@ TEST(Packaging, UnitPassesSystemdAnalyzeVerify) {
   EXPECT_NE(text.find("WatchdogSec="), std::string::npos);
 }
 
-TEST(Packaging, ShippedConfigIsValid) {
+TEST(Packaging, ShippedConfigIsWhatVodomdPrints) {
+  // One table defines the keys: the shipped file, `--print-config` and the
+  // parser cannot drift apart.
+  std::ifstream in(std::string(VODOM_SOURCE_DIR) + "/systemd/vodomd.conf");
+  std::stringstream shipped;
+  shipped << in.rdbuf();
+  std::string printed;
+  ASSERT_EQ(test::run_command(test::binary("vodomd").string() + " --print-config", &printed), 0);
+  EXPECT_EQ(shipped.str(), printed) << "regenerate with: vodomd --print-config > systemd/vodomd.conf";
+  EXPECT_EQ(printed, config_reference());
+  // Every key is in it, with its default, and the file parses to the defaults.
+  const Config defaults;
+  for (const ConfigKey& key : config_keys()) {
+    EXPECT_NE(printed.find("# " + std::string(key.name) + " = " + key.get(defaults)), std::string::npos)
+        << key.name;
+  }
   const Config c = load_config(std::string(VODOM_SOURCE_DIR) + "/systemd/vodomd.conf");
   EXPECT_EQ(c.source, "v4l2");
   EXPECT_EQ(c.listen, std::vector<std::string>{"127.0.0.1:7460"});
+  // Uncommented, each line sets its key to the value it shows.
+  test::TempDir dir;
+  std::string uncommented;
+  std::istringstream lines(printed);
+  for (std::string line; std::getline(lines, line);) {
+    for (const ConfigKey& key : config_keys()) {
+      const std::string prefix = "# " + std::string(key.name) + " = ";
+      if (line.rfind(prefix, 0) != 0) continue;
+      const std::string value = key.get(defaults);
+      if (!value.empty()) uncommented += std::string(key.name) + " = " + value + "\n";
+    }
+  }
+  std::ofstream(dir.path() / "all.conf") << uncommented;
+  const Config all = load_config((dir.path() / "all.conf").string());
+  for (const ConfigKey& key : config_keys()) EXPECT_EQ(key.get(all), key.get(defaults)) << key.name;
+}
+
+TEST(Config, AllowListsParseWithAsioAndMatchAddresses) {
+  namespace ip = boost::asio::ip;
+  const Network lan = parse_network("192.168.10.0/24");
+  EXPECT_TRUE(network_contains(lan, ip::make_address("192.168.10.20")));
+  EXPECT_FALSE(network_contains(lan, ip::make_address("192.168.11.20")));
+  EXPECT_TRUE(network_contains(lan, ip::make_address("::ffff:192.168.10.7")));  // v4-mapped
+  const Network host = parse_network("10.1.2.3");
+  EXPECT_TRUE(network_contains(host, ip::make_address("10.1.2.3")));
+  EXPECT_FALSE(network_contains(host, ip::make_address("10.1.2.4")));
+  const Network loopback6 = parse_network("::1/128");
+  EXPECT_TRUE(network_contains(loopback6, ip::make_address("::1")));
+  EXPECT_FALSE(network_contains(loopback6, ip::make_address("127.0.0.1")));
+  EXPECT_TRUE(network_contains(parse_network("0.0.0.0/0"), ip::make_address("8.8.8.8")));
+  for (const char* bad : {"10.0.0.0/33", "300.1.1.1", "::1/129", "host.example", "10.0.0.0/", ""}) {
+    EXPECT_THROW(parse_network(bad), ConfigError) << bad;
+  }
+  Config c;
+  EXPECT_THROW(set_config_value(c, "allow", "127.0.0.0/8, nonsense"), ConfigError);
+  set_config_value(c, "allow", "10.0.0.0/8 , ::1");
+  EXPECT_EQ(c.allow, (std::vector<std::string>{"10.0.0.0/8", "::1"}));
 }
 
 }  // namespace

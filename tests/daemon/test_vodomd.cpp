@@ -16,7 +16,7 @@
 
 #include "core/calibration.h"
 #include "core/metrics.h"
-#include "core/odometer.h"
+#include "core/keyframe_odometer.h"
 #include "drivers/recorded.h"
 #include "drivers/synthetic.h"
 #include "proto/base64.h"
@@ -58,7 +58,7 @@ TEST(Vodomd, SnapshotsAtStationsMatchTheOdometerAndGroundTruth) {
   std::vector<Pose> offline;
   {
     auto replay = open_sequence(seq);
-    Odometer odometer(replay->calibration(), Params::standard());  // vodomd's default profile
+    KeyframeOdometer odometer(replay->calibration(), KeyframeParams{});  // vodomd's default profile
     while (auto f = replay->next()) offline.push_back(odometer.process(*f).T_origin_cam);
   }
   const Trajectory gt = *source.groundtruth();
@@ -224,14 +224,19 @@ TEST(Vodomd, HostileClientsNeitherCrashNorDisturbOthers) {
     EXPECT_TRUE(c.closed_by_peer(5));
   }
   {
-    // A client that watches at full rate and never reads is dropped.
+    // A client that watches at full rate and never reads is dropped; the
+    // odometry loop goes on meanwhile and other clients are served.
     test::LineClient lazy(daemon.port(), "", 4096);
     lazy.send_raw("{\"cmd\":\"watch\",\"enable\":true,\"rate\":100}\n");
     const long long before = frames();
-    std::this_thread::sleep_for(std::chrono::seconds(4));
+    EXPECT_TRUE(test::wait_until([&] { return frames() > before + 20; }, 30))
+        << "the odometry loop must not wait for a client";
     EXPECT_EQ(good.request("pose")["class"], "pose");
-    EXPECT_GT(frames(), before + 2) << "the odometry loop must not wait for a client";
-    EXPECT_TRUE(lazy.closed_by_peer(20)) << "a client that never reads must be dropped";
+    // Dropped by the daemon (its count of clients says so while this one
+    // still reads nothing), then closed once what was sent has been read.
+    EXPECT_TRUE(test::wait_until([&] { return good.request("health")["clients"] == 1; }, 60))
+        << "a client that never reads must be dropped";
+    EXPECT_TRUE(lazy.closed_by_peer(30));
   }
   {
     // 200 simultaneous connections, each served.
@@ -250,10 +255,63 @@ TEST(Vodomd, HostileClientsNeitherCrashNorDisturbOthers) {
       test::LineClient c(daemon.port());
       c.send_raw("{\"cmd\":\"view\"}\n");
     }
-    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    // Every one of them is gone once its reply had nowhere to go.
+    EXPECT_TRUE(test::wait_until([&] { return good.request("health")["clients"] == 1; }, 30))
+        << good.request("health").dump();
   }
   EXPECT_EQ(good.request("pose")["class"], "pose");
   EXPECT_TRUE(daemon.running());
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
+TEST(Vodomd, PipelinedRequestsAreAnsweredInOrderAndSeeTheOnesBefore) {
+  // What netcat sends when a person pastes lines or a script writes them
+  // without ids: each reply must be the answer to its line, in order, and
+  // each request must see the effect of the ones before it.
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop"});
+  ASSERT_TRUE(daemon.ready());
+  test::LineClient c(daemon.port());
+  c.read_json();
+  test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 20);
+  for (int round = 0; round < 10; ++round) {
+    const std::string label = "nave west " + std::to_string(round);
+    ASSERT_TRUE(c.send_raw("pose\nsnapshot " + label + "\nsnapshots\nhelp\nreset\npose\nview\nversion\n"));
+    std::vector<json> replies;
+    for (int i = 0; i < 8; ++i) {
+      replies.push_back(c.read_json(10));
+      ASSERT_FALSE(replies.back().is_null()) << "round " << round << ": reply " << i << " missing";
+    }
+    const std::vector<std::string> classes = {"pose",  "snapshot", "snapshots", "help",
+                                              "reset", "pose",     "view",      "version"};
+    for (std::size_t i = 0; i < classes.size(); ++i) {
+      EXPECT_EQ(replies[i]["class"], classes[i]) << "round " << round << " reply " << i << ": "
+                                                 << replies[i].dump().substr(0, 200);
+    }
+    ASSERT_TRUE(replies[1]["ok"].get<bool>()) << replies[1].dump();
+    EXPECT_EQ(replies[1]["scan"], label);
+    // The list sent after the snapshot holds it.
+    const json& list = replies[2]["snapshots"];
+    ASSERT_FALSE(list.empty()) << "round " << round << ": the snapshot before is not in the list";
+    EXPECT_EQ(list.back()["seq"], replies[1]["seq"]);
+    EXPECT_EQ(list.back()["scan"], label);
+    // The pose after the reset is in the new epoch.
+    EXPECT_EQ(replies[5]["epoch"], replies[4]["epoch"]) << replies[5].dump();
+    EXPECT_GT(replies[4]["epoch"].get<long long>(), replies[0]["epoch"].get<long long>());
+  }
+  // JSON requests with ids, pipelined: the ids come back in order.
+  std::string batch;
+  for (int id = 1; id <= 12; ++id) {
+    const char* cmd = id % 3 == 0 ? "snapshot" : id % 3 == 1 ? "snapshots" : "view";
+    batch += "{\"cmd\":\"" + std::string(cmd) + "\",\"id\":" + std::to_string(id) + "}\n";
+  }
+  ASSERT_TRUE(c.send_raw(batch));
+  for (int id = 1; id <= 12; ++id) {
+    const json r = c.read_json(10);
+    ASSERT_FALSE(r.is_null()) << "id " << id;
+    EXPECT_EQ(r["id"], id) << r.dump().substr(0, 200);
+  }
   EXPECT_EQ(daemon.stop(), 0);
 }
 
@@ -309,11 +367,15 @@ TEST(Vodomd, SnapshotIsRefusedWhenNotTracking) {
   test::LineClient c(daemon.unix_socket());
   c.read_json();
   EXPECT_EQ(c.request("pose")["state"], "no_camera");
-  EXPECT_EQ(c.request("snapshot")["error"]["code"], "not_tracking");
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  const json h = c.request("health");
+  const json refused = c.request("snapshot");
+  EXPECT_EQ(refused["error"]["code"], "not_tracking");
+  EXPECT_EQ(refused["error"]["state"], "no_camera");
+  json h;
+  EXPECT_TRUE(test::wait_until([&] { return !(h = c.request("health"))["errors"].empty(); }, 10)) << h.dump();
   ASSERT_FALSE(h["errors"].empty()) << h.dump();
   EXPECT_NE(h["errors"][0].get<std::string>().find("cannot read"), std::string::npos) << h.dump();
+  EXPECT_EQ(h["state"], "no_camera");
+  EXPECT_EQ(c.request("snapshots")["snapshots"].size(), 0u);
 }
 
 TEST(Vodomd, WatchdogWhileProgressingAndSilenceWhenTheSourceStalls) {
@@ -328,28 +390,39 @@ TEST(Vodomd, WatchdogWhileProgressingAndSilenceWhenTheSourceStalls) {
   test::Daemon daemon((dir.path() / "state").string(),
                       {"--source", seq.string(), "--realtime", "--set", "stall_timeout_s=0.5"}, 0.2);
   ASSERT_TRUE(daemon.ready());
-  // Five frames at 20 Hz, then the stall.
+  // Five frames at 20 Hz, then the stall: a watchdog ping while frames
+  // come, then the status says why and the pings stop.
   bool saw_watchdog = false, saw_stall_status = false;
-  int watchdogs_after_stall = 0;
-  const auto start = std::chrono::steady_clock::now();
-  while (std::chrono::steady_clock::now() - start < std::chrono::seconds(4)) {
-    for (const std::string& m : daemon.notifications(0.1)) {
-      if (m.find("WATCHDOG=1") != std::string::npos) {
-        saw_watchdog = true;
-        if (saw_stall_status) ++watchdogs_after_stall;
-      }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while (!saw_stall_status && std::chrono::steady_clock::now() < deadline) {
+    for (const std::string& m : daemon.notifications(0.05)) {
+      if (m.find("WATCHDOG=1") != std::string::npos) saw_watchdog = true;
       if (m.find("STATUS=stalled") != std::string::npos) saw_stall_status = true;
     }
   }
+  ASSERT_TRUE(saw_stall_status) << daemon.log_text();
   EXPECT_TRUE(saw_watchdog);
-  EXPECT_TRUE(saw_stall_status);
-  EXPECT_EQ(watchdogs_after_stall, 0);
-  // Clients are still served while the source is stuck.
+  // While stalled, clients are still served, and no ping comes: for ten
+  // watchdog periods (0.1 s) and the requests below, until the source moves again.
+  for (const std::string& m : daemon.notifications(1.0)) {
+    EXPECT_EQ(m.find("WATCHDOG=1"), std::string::npos) << "a watchdog ping while stalled: " << m;
+  }
   test::LineClient c(daemon.port());
   c.read_json();
-  EXPECT_EQ(c.request("pose")["class"], "pose");
-  // Unblock the reader so the daemon can stop.
+  const json pose = c.request("pose");
+  EXPECT_EQ(pose["class"], "pose");
+  EXPECT_EQ(pose["state"], "no_camera") << pose.dump();
+  for (const std::string& m : daemon.notifications(0)) {
+    EXPECT_EQ(m.find("WATCHDOG=1"), std::string::npos) << "a watchdog ping while stalled: " << m;
+  }
+  // The hung read returns (an unreadable image, skipped): progress, and the pings resume.
   std::thread([p = (seq / "left" / "000005.png").string()] { std::ofstream(p) << "x"; }).detach();
+  bool resumed = false;
+  const auto resume_deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while (!resumed && std::chrono::steady_clock::now() < resume_deadline) {
+    for (const std::string& m : daemon.notifications(0.05)) resumed |= m.find("WATCHDOG=1") != std::string::npos;
+  }
+  EXPECT_TRUE(resumed) << "no watchdog ping after the source moved again\n" << daemon.log_text();
   EXPECT_EQ(daemon.stop(), 0);
 }
 
@@ -363,21 +436,30 @@ TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
   c.read_json();
   test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 10);
 
-  // watch: pose reports at about the asked rate until switched off.
-  EXPECT_EQ(c.request("{\"cmd\":\"watch\",\"enable\":true,\"rate\":20}")["class"], "watch");
-  int reports = 0;
+  // watch: pose reports at the asked rate (never faster: they are paced by
+  // a timer), until switched off.
   const auto start = std::chrono::steady_clock::now();
-  while (std::chrono::steady_clock::now() - start < std::chrono::milliseconds(1500)) {
-    const json r = c.read_json(1);
-    if (!r.is_null() && r["class"] == "pose") ++reports;
+  EXPECT_EQ(c.request("{\"cmd\":\"watch\",\"enable\":true,\"rate\":20}")["class"], "watch");
+  for (int reports = 0; reports < 10;) {
+    const json r = c.read_json(2);
+    ASSERT_FALSE(r.is_null()) << "no pose report within 2 s";
+    ASSERT_EQ(r["class"], "pose") << r.dump();
+    EXPECT_TRUE(r["T"].is_array());
+    ++reports;
   }
-  EXPECT_GT(reports, 20);
-  EXPECT_LT(reports, 40);
+  EXPECT_GE(std::chrono::steady_clock::now() - start, std::chrono::milliseconds(500)) << "faster than 20 Hz";
+  // Switched off: the reply says so, and after it comes no report.
   c.send_raw("watch off\n");
-  std::this_thread::sleep_for(std::chrono::milliseconds(200));
-  while (!c.read_line(0.1).empty()) {
+  for (;;) {
+    const json r = c.read_json(2);
+    ASSERT_FALSE(r.is_null()) << "no reply to 'watch off'";
+    if (r["class"] == "watch") {
+      EXPECT_FALSE(r["enable"].get<bool>());
+      break;
+    }
+    ASSERT_EQ(r["class"], "pose");
   }
-  EXPECT_EQ(c.read_line(0.5), "");
+  EXPECT_EQ(c.request("version")["class"], "version") << "a pose report after 'watch off'";
 
   // view: a JPEG of the rectified left image with the features drawn.
   const json view = c.request("view");

@@ -7,6 +7,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "core/image.h"
+#include "core/metrics.h"
 #include "drivers/recorded.h"
 #include "drivers/synthetic.h"
 #include "tests/support/test_support.h"
@@ -82,6 +83,31 @@ TEST(Synthetic, WritesAReadableSequenceWithGroundTruth) {
   const Trajectory gt = *seq->groundtruth();
   EXPECT_NEAR((gt.back().T.translation() - gt.front().T.translation()).norm(), 20.0, 0.1);
   EXPECT_LT((gt.front().T.matrix() - source.T_world_rect(0).matrix()).cwiseAbs().maxCoeff(), 1e-8);
+}
+
+TEST(Synthetic, StationsWalkComesToRestAtTheStationPose) {
+  // The walk ends where the station's still frames are: the rig slows down
+  // into the station, without a jump in position or orientation on arrival.
+  synth::SyntheticSource source(test::small_options("stations", 0, {160, 128}));
+  const Trajectory gt = *source.groundtruth();
+  auto step = [&](std::size_t i) { return gt[i - 1].T.inverse() * gt[i].T; };
+  int arrivals = 0;
+  for (std::size_t i = 3; i + 1 < gt.size(); ++i) {
+    const bool moving_before = step(i).translation().norm() > 1e-9;
+    const bool still_after = step(i + 1).translation().norm() < 1e-9 &&
+                             rotation_angle_deg(step(i + 1).rotation()) < 1e-6;
+    if (!moving_before || !still_after) continue;
+    ++arrivals;
+    // Decelerating into the station: each of the last steps shorter than the one before.
+    for (std::size_t j = i; j > i - 2; --j) {
+      EXPECT_LT(step(j).translation().norm(), step(j - 1).translation().norm()) << "frame " << j;
+      EXPECT_LE(rotation_angle_deg(step(j).rotation()), rotation_angle_deg(step(j - 1).rotation()) + 1e-9)
+          << "frame " << j;
+    }
+    EXPECT_LT(step(i).translation().norm(), 0.005) << "arrival at frame " << i;
+    EXPECT_LT(rotation_angle_deg(step(i).rotation()), 0.02) << "arrival at frame " << i;
+  }
+  EXPECT_EQ(arrivals, 4);
 }
 
 }  // namespace

@@ -3,7 +3,7 @@
 
 #include <fstream>
 
-#include "core/trajectory.h"
+#include "drivers/trajectory_file.h"
 #include "tests/support/test_support.h"
 
 namespace vodom {

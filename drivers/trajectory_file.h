@@ -1,4 +1,4 @@
-// Trajectories: time-stamped poses and their TUM / KITTI text files.
+// Trajectory files: TUM and KITTI text (docs/formats.md).
 #pragma once
 
 #include <cstdint>
@@ -10,11 +10,6 @@
 
 namespace vodom {
 
-struct StampedPose {
-  std::int64_t t_ns = 0;  // KITTI files carry no time: the frame number is stored instead
-  Pose T = Pose::Identity();
-};
-using Trajectory = std::vector<StampedPose>;
 
 enum class TrajectoryFormat { tum, kitti };
 

@@ -1,5 +1,5 @@
 // TUM ("t tx ty tz qx qy qz qw") and KITTI (3x4 row-major [R|t]) trajectory files.
-#include "core/trajectory.h"
+#include "drivers/trajectory_file.h"
 
 #include <cmath>
 #include <fstream>

@@ -1,7 +1,7 @@
 // PLY and text point readers. PLY is read by hand: the format is small, and
-// the packaged readers (PCL, Open3D) would pull a large dependency into
-// core for one header parser.
-#include "core/pointcloud.h"
+// the packaged readers (PCL, Open3D) would pull a large dependency into the
+// drivers, and with them into vodomd, for one header parser.
+#include "drivers/point_files.h"
 
 #include <cstring>
 #include <fstream>

@@ -1,33 +1,18 @@
-// The per-frame loop of the odometer (SPEC.md section 2).
-#include "core/odometer.h"
+// The keyframe method's per-frame loop (docs/architecture.md, "The keyframe method").
+#include "core/keyframe_odometer.h"
 
 #include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
-#include <unordered_map>
-
-#include "core/bundle_adjustment.h"
 
 namespace vodom {
 
-const char* to_string(TrackingState state) {
-  switch (state) {
-    case TrackingState::initializing:
-      return "initializing";
-    case TrackingState::tracking:
-      return "tracking";
-    case TrackingState::lost:
-      return "lost";
-  }
-  return "unknown";
-}
-
-Odometer::Odometer(StereoCalibration calibration, Params params)
+KeyframeOdometer::KeyframeOdometer(StereoCalibration calibration, KeyframeParams params)
     : calibration_(std::move(calibration)),
       params_(std::move(params)),
       rig_(RectifiedRig::from(calibration_)) {}
 
-void Odometer::reset_origin() {
+void KeyframeOdometer::reset_origin() {
   // The keyframe keeps its place relative to the camera, so tracking goes on
   // unchanged in the new frame.
   const Pose T_new_old = T_origin_cam_.inverse(Eigen::Isometry);
@@ -36,11 +21,15 @@ void Odometer::reset_origin() {
   T_origin_cam_ = Pose::Identity();
 }
 
-void Odometer::ensure_maps(cv::Size size) {
-  if (maps_.size == size) return;
-  // A keyframe of another image size is no reference for these images.
+void KeyframeOdometer::forget_reference() {
   have_keyframe_ = false;
   window_.clear();
+}
+
+void KeyframeOdometer::ensure_maps(cv::Size size) {
+  if (maps_.size == size) return;
+  // A keyframe of another image size is no reference for these images.
+  forget_reference();
   maps_ = make_rectification_maps(calibration_, size);
   // Pixels of the rectified images that see the scene, less a border where
   // tracking windows would reach outside.
@@ -54,7 +43,6 @@ void Odometer::ensure_maps(cv::Size size) {
   };
   valid_left_ = valid(rectify_left(maps_, all));
   valid_right_ = valid(rectify_right(maps_, all));
-  if (params_.reference != Reference::keyframe) return;
   // The buffers the keyframe method cycles through (per camera: the
   // keyframe's image and pyramid, the spare pyramid, the current image), made
   // and written now. A fresh megapixel buffer costs page faults worth a
@@ -68,168 +56,19 @@ void Odometer::ensure_maps(cv::Size size) {
   }
 }
 
-int Odometer::image_margin() const {
-  // The keyframe method's pyramids use an image with this margin in place.
-  // The thesis' method reads its images through OpenCV's border rules (an
-  // image with a margin would expose the margin to its detector): none there.
-  return params_.reference == Reference::keyframe ? pyramid_params().window_px + 1 : 0;
+int KeyframeOdometer::image_margin() const {
+  // The pyramids use an image with this margin in place.
+  return pyramid_params().window_px + 1;
 }
 
-LkParams Odometer::pyramid_params() const {
-  LkParams p = params_.temporal;
-  p.window_px = std::max(params_.temporal.window_px, params_.stereo.window_px);
-  p.max_level = std::max(params_.temporal.max_level, params_.stereo.max_level);
+LkParams KeyframeOdometer::pyramid_params() const {
+  LkParams p = params_.tracking;
+  p.window_px = std::max(params_.tracking.window_px, params_.stereo.window_px);
+  p.max_level = std::max(params_.tracking.max_level, params_.stereo.max_level);
   return p;
 }
 
-void Odometer::add_features(const std::vector<cv::Point2f>& candidates, const cv::Mat& left,
-                            const cv::Mat& right) {
-  if (candidates.empty()) return;
-  const FlowResult match = match_stereo(left, right, candidates, params_.stereo);
-  for (std::size_t i = 0; i < candidates.size(); ++i) {
-    Eigen::Vector3d point;
-    if (match.ok[i] && triangulate(calibration_.Q, candidates[i], match.points[i], point)) {
-      features_.push_back({candidates[i], point});
-    }
-  }
-}
-
-void Odometer::detect_all(const cv::Mat& left, const cv::Mat& right) {
-  features_.clear();
-  add_features(detect(left, {}, params_.detect.initial_max_corners, params_.detect.initial_min_distance_px,
-                      params_.detect),
-               left, right);
-}
-
-void Odometer::replenish(const cv::Mat& left, const cv::Mat& right) {
-  if (static_cast<int>(features_.size()) > params_.detect.replenish_below) return;
-  std::vector<cv::Point2f> existing;
-  existing.reserve(features_.size());
-  for (const Feature& f : features_) existing.push_back(f.pixel);
-  add_features(detect(left, existing, params_.detect.batch_max_corners, params_.detect.batch_min_distance_px,
-                      params_.detect),
-               left, right);
-}
-
-namespace {
-
-// More points and a smaller residual relative to their depth mean a better estimate.
-double quality_of(int inliers, int tracked, double residual_rms_m) {
-  if (inliers < 3 || tracked <= 0) return 0.0;
-  const double support = std::min(1.0, inliers / 100.0);
-  const double agreement = static_cast<double>(inliers) / tracked;
-  const double precision = 1.0 / (1.0 + residual_rms_m / 0.02);
-  return support * agreement * precision;
-}
-
-}  // namespace
-
-OdometryResult Odometer::process(const StereoFrame& frame) {
-  OdometryResult result;
-  result.index = frame.index;
-  result.t_ns = frame.t_ns;
-  result.T_origin_cam = T_origin_cam_;
-
-  const cv::Mat grey_left = to_grey8(frame.left);
-  const cv::Mat grey_right = to_grey8(frame.right);
-  if (grey_left.empty() || grey_right.empty() || grey_left.size() != grey_right.size()) {
-    result.state = started_ ? TrackingState::lost : TrackingState::initializing;
-    result.motion = MotionStatus::too_few_points;
-    return result;
-  }
-  ensure_maps(grey_left.size());
-  if (frame.discontinuity && started_) {
-    // Frames from before the gap are no reference: start again where we are.
-    result.segment_start = true;
-    prev_left_.release();
-    have_keyframe_ = false;
-    window_.clear();
-    T_last_cur_ = Pose::Identity();
-  }
-  // Each image into a buffer with the margin the tracking pyramids need, so
-  // that the pyramids use it in place (cv::remap spreads each over the cores).
-  cv::Mat rectified[2];
-  for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey_left.size(), image_margin());
-  result.rectified_left = rectified[0];
-  ++frames_;
-  const cv::Mat grey[2] = {grey_left, grey_right};
-  // The keyframe method rectifies each image where it builds its pyramid.
-  if (params_.reference == Reference::keyframe) return process_keyframe(std::move(result), grey, rectified);
-  for (int i = 0; i < 2; ++i) rectify_into(maps_, i == 1, grey[i], rectified[i]);
-  return process_previous_frame(std::move(result), rectified[0], rectified[1]);
-}
-
-OdometryResult Odometer::process_previous_frame(OdometryResult result, const cv::Mat& left,
-                                                const cv::Mat& right) {
-  if (!started_ || prev_left_.empty() || prev_left_.size() != left.size()) {
-    detect_all(left, right);
-    started_ = true;
-    prev_left_ = left;
-    result.state = TrackingState::initializing;
-    result.motion = MotionStatus::ok;
-    result.features = static_cast<int>(features_.size());
-    for (const Feature& f : features_) result.feature_views.push_back({f.pixel, f.point.z()});
-    return result;
-  }
-
-  // Temporal tracking of every feature that has a 3D point in the previous frame.
-  std::vector<cv::Point2f> previous_pixels;
-  previous_pixels.reserve(features_.size());
-  for (const Feature& f : features_) previous_pixels.push_back(f.pixel);
-  const FlowResult temporal = track(prev_left_, left, previous_pixels, params_.temporal);
-
-  std::vector<cv::Point2f> tracked_pixels;
-  std::vector<Eigen::Vector3d> tracked_prev_points;
-  for (std::size_t i = 0; i < features_.size(); ++i) {
-    if (!temporal.ok[i]) continue;
-    tracked_pixels.push_back(temporal.points[i]);
-    tracked_prev_points.push_back(features_[i].point);
-  }
-
-  // Stereo matching and triangulation in the current pair.
-  const FlowResult stereo = match_stereo(left, right, tracked_pixels, params_.stereo);
-  std::vector<Feature> current;
-  std::vector<Eigen::Vector3d> points_prev, points_cur;
-  for (std::size_t i = 0; i < tracked_pixels.size(); ++i) {
-    Eigen::Vector3d point;
-    if (!stereo.ok[i] || !triangulate(calibration_.Q, tracked_pixels[i], stereo.points[i], point)) {
-      continue;
-    }
-    current.push_back({tracked_pixels[i], point});
-    points_prev.push_back(tracked_prev_points[i]);
-    points_cur.push_back(point);
-  }
-  result.tracked = static_cast<int>(current.size());
-
-  const MotionEstimate motion = estimate_motion(points_prev, points_cur, params_.motion);
-  result.motion = motion.status;
-  prev_left_ = left;
-  if (motion.status == MotionStatus::ok && motion.T_prev_cur.matrix().allFinite()) {
-    T_origin_cam_ = accumulate(T_origin_cam_, motion.T_prev_cur);
-    result.T_prev_cur = motion.T_prev_cur;
-    result.inliers = motion.inliers;
-    result.residual_rms_m = motion.residual_rms_m;
-    result.state = TrackingState::tracking;
-    result.quality = quality_of(motion.inliers, result.tracked, motion.residual_rms_m);
-    features_ = std::move(current);
-    replenish(left, right);
-  } else {
-    // Not enough evidence: hold the pose and start over from this frame.
-    result.state = TrackingState::lost;
-    detect_all(left, right);
-  }
-  result.T_origin_cam = T_origin_cam_;
-  result.features = static_cast<int>(features_.size());
-  result.feature_views.reserve(features_.size());
-  for (const Feature& f : features_) result.feature_views.push_back({f.pixel, f.point.z()});
-  return result;
-}
-
-}  // namespace vodom
-
-namespace vodom {
-
-void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
+void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
                              const std::vector<Sighting>& carried, bool connected) {
   Keyframe& kf = keyframe_;
   kf.tracks.clear();
@@ -247,7 +86,7 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
     existing.emplace_back(static_cast<float>(o.x()), static_cast<float>(o.y()));
   }
   window_.push_back(std::move(entry));
-  while (static_cast<int>(window_.size()) > std::max(1, params_.keyframe.window)) window_.pop_front();
+  while (static_cast<int>(window_.size()) > std::max(1, params_.window.enabled ? params_.window.keyframes : 1)) window_.pop_front();
 
   const double offset = rig_.cx - rig_.cx_right;  // pixel disparity of a point at infinity
   const double min_disparity = rig_.disparity_at_depth(params_.checks.max_depth_m) + offset;
@@ -269,7 +108,7 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
       [&](const cv::Range& range) {
         for (int task = range.start; task < range.end; ++task) {
           if (task == 0) {
-            if (window_.size() >= 2) adjustment = adjust_window();
+            if (params_.window.enabled && window_.size() >= 2) adjustment = adjust_window();
             continue;
           }
           const int band = task - 1;
@@ -302,7 +141,7 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
   T_kf_last_ = Pose::Identity();
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
   if (!have_keyframe_) {
-    window_.clear();
+    forget_reference();
     return;
   }
   for (std::size_t i = carried_tracks; i < kf.tracks.size(); ++i) {
@@ -311,7 +150,7 @@ void Odometer::make_keyframe(Pyramid left, Pyramid right, const double brightnes
   if (adjustment.report.improved) apply_adjustment(adjustment);
 }
 
-Odometer::WindowAdjustment Odometer::adjust_window() const {
+KeyframeOdometer::WindowAdjustment KeyframeOdometer::adjust_window() const {
   WindowAdjustment a;
   BundleProblem& problem = a.problem;
   for (std::size_t k = 0; k < window_.size(); ++k) {
@@ -331,11 +170,11 @@ Odometer::WindowAdjustment Odometer::adjust_window() const {
     }
   }
   problem.fixed = 1;
-  a.report = bundle_adjust(rig_, problem, params_.keyframe.bundle_iterations, params_.robust.huber_px);
+  a.report = bundle_adjust(rig_, problem, params_.window.iterations, params_.robust.huber_px);
   return a;
 }
 
-void Odometer::apply_adjustment(const WindowAdjustment& a) {
+void KeyframeOdometer::apply_adjustment(const WindowAdjustment& a) {
   for (std::size_t k = 0; k < window_.size(); ++k) window_[k].T_origin_kf = a.problem.T_origin_kf[k];
   // The current frame is the newest keyframe: its pose and points follow.
   keyframe_.T_origin_kf = window_.back().T_origin_kf;
@@ -372,8 +211,27 @@ double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
 
 }  // namespace
 
-OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat grey[2],
-                                          cv::Mat rectified[2]) {
+OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
+  OdometryResult result = result_for(frame, T_origin_cam_);
+  cv::Mat grey[2];
+  if (!grey_pair(frame, grey)) {
+    result.state = started_ ? TrackingState::lost : TrackingState::initializing;
+    return result;
+  }
+  ensure_maps(grey[0].size());
+  if (frame.discontinuity && started_) {
+    // Frames from before the gap are no reference: start again where we are.
+    result.segment_start = true;
+    forget_reference();
+    T_last_cur_ = Pose::Identity();
+  }
+  // Each image into a buffer with the margin the tracking pyramids need, so
+  // that the pyramids use it in place.
+  cv::Mat rectified[2];
+  for (int i = 0; i < 2; ++i) rectified[i] = pools_[i].acquire(grey[0].size(), image_margin());
+  result.rectified_left = rectified[0];
+  ++frames_;
+
   // Per camera, side by side: rectification, brightness matched to the
   // keyframe's (Lucas-Kanade assumes constant brightness, and an exposure
   // change of a few per cent otherwise shifts every track by a fraction of a
@@ -451,7 +309,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
   const cv::Mat* valid[2] = {&valid_left_, &valid_right_};
   cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
     for (int i = range.start; i < range.end; ++i) {
-      flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.temporal,
+      flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.tracking,
                               params_.checks.forward_backward_px, *valid[i], scales);
     }
   });
@@ -510,7 +368,7 @@ OdometryResult Odometer::process_keyframe(OdometryResult result, const cv::Mat g
   }
   kf.tracks = std::move(kept);
 
-  const KeyframeParams& kp = params_.keyframe;
+  const KeyframeSelection& kp = params_.selection;
   const double angle_deg = Eigen::AngleAxisd(T_kf_cur.rotation()).angle() * 180.0 / M_PI;
   const double median_depth = motion.median_depth_m;
   const bool view_changed = motion.inliers < kp.min_tracked_ratio * static_cast<double>(kf.initial_tracks) ||

@@ -1,0 +1,115 @@
+// The keyframe method (the `default` profile; docs/architecture.md, "The
+// keyframe method"): every frame is measured against a keyframe that is
+// replaced only when the view has changed enough, by tracks checked both
+// ways on shared pyramids, RANSAC and Gauss-Newton on stereo reprojection
+// error, and a windowed bundle adjustment at every new keyframe.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+#include "core/bundle_adjustment.h"
+#include "core/features.h"
+#include "core/image.h"
+#include "core/odometer.h"
+#include "core/params.h"
+#include "core/stereo_motion.h"
+
+namespace vodom {
+
+// The default profile's values are the defaults.
+struct KeyframeParams {
+  // Keyframe -> current frame, in each camera, from the predicted position.
+  LkParams tracking{.max_level = 3, .window_px = 11, .max_iterations = 10, .epsilon_px = 0.01,
+                    .max_error = std::nullopt};
+  // Refinement of a new keyframe's stereo matches after the disparity
+  // search, so a level or two suffice.
+  LkParams stereo{.max_level = 1, .window_px = 11, .max_iterations = 15, .epsilon_px = 0.02,
+                  .max_error = std::nullopt};
+  GridParams grid;
+  CheckParams checks;
+  RobustParams robust;
+  KeyframeSelection selection;
+  WindowParams window;
+};
+
+class KeyframeOdometer final : public Odometer {
+ public:
+  KeyframeOdometer(StereoCalibration calibration, KeyframeParams params);
+
+  OdometryResult process(const StereoFrame& frame) override;
+  void reset_origin() override;
+  const Pose& pose() const override { return T_origin_cam_; }
+  const StereoCalibration& calibration() const override { return calibration_; }
+  const KeyframeParams& params() const { return params_; }
+
+ private:
+  struct Track {
+    std::uint64_t landmark;  // the same scene point across keyframes
+    StereoObservation ref;   // in the keyframe
+    Eigen::Vector3d point;   // in the keyframe's camera frame
+    StereoObservation last;  // where it was last seen
+  };
+  // The reference: its rectified pyramids and features.
+  struct Keyframe {
+    Pyramid left, right;
+    double brightness[2] = {0, 0};  // mean grey level of the valid pixels
+    std::vector<Track> tracks;
+    Pose T_origin_kf = Pose::Identity();
+    std::size_t initial_tracks = 0;
+  };
+  using Sighting = std::pair<std::uint64_t, StereoObservation>;  // landmark, where seen
+  // The last keyframes with what they saw, for the windowed bundle adjustment.
+  struct WindowEntry {
+    Pose T_origin_kf;
+    std::vector<Sighting> sightings;
+  };
+
+  // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
+  // (observed in this frame) and adding grid detections in the empty cells;
+  // `connected` says whether it shares landmarks with the keyframes before.
+  void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
+                     const std::vector<Sighting>& carried, bool connected);
+  // The bundle adjustment of the window, computed (adjust_window, which
+  // changes nothing) and then taken: the window's keyframes and the current
+  // keyframe's points are refined, and the current pose moves with the
+  // newest keyframe.
+  struct WindowAdjustment {
+    BundleProblem problem;
+    std::unordered_map<std::uint64_t, int> index;  // landmark -> point
+    BundleReport report;
+  };
+  WindowAdjustment adjust_window() const;
+  void apply_adjustment(const WindowAdjustment& adjustment);
+  // Forgets the keyframe and the window: the next frame starts a new one.
+  void forget_reference();
+
+  // Rectification maps, valid masks and the working buffers for images of `size`.
+  void ensure_maps(cv::Size size);
+  int image_margin() const;  // of the rectified images, on every side
+  // The pyramids serve the temporal and the stereo step: as deep as either
+  // needs, with a border for the wider of their windows.
+  LkParams pyramid_params() const;
+
+  StereoCalibration calibration_;
+  KeyframeParams params_;
+  RectifiedRig rig_;
+  RectificationMaps maps_;
+  cv::Mat valid_left_, valid_right_;  // rectified pixels that see the scene, less a border
+  Keyframe keyframe_;
+  Pyramid spare_[2];    // buffers for the next frame's pyramids
+  ImagePool pools_[2];  // rectified images, left and right
+  bool have_keyframe_ = false;
+  bool started_ = false;
+  Pose T_origin_cam_ = Pose::Identity();
+  Pose T_kf_last_ = Pose::Identity();   // the last good estimate
+  Pose T_last_cur_ = Pose::Identity();  // constant-velocity prediction of the next step
+  std::uint64_t frames_ = 0;            // seeds the RANSAC sampling
+  std::uint64_t next_landmark_ = 0;
+  std::deque<WindowEntry> window_;
+};
+
+}  // namespace vodom
