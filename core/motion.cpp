@@ -7,6 +7,19 @@
 #include <cmath>
 
 namespace vodom {
+
+const char* to_string(MotionStatus status) {
+  switch (status) {
+    case MotionStatus::ok:
+      return "ok";
+    case MotionStatus::too_few_points:
+      return "too_few_points";
+    case MotionStatus::degenerate:
+      return "degenerate";
+  }
+  return "unknown";
+}
+
 namespace {
 
 Eigen::Vector3d centroid(const std::vector<Eigen::Vector3d>& points) {

@@ -23,6 +23,7 @@ Eigen::Vector3d weighted_translation(const Eigen::Matrix3d& R, const std::vector
                                      const std::vector<double>& weights);
 
 enum class MotionStatus { ok, too_few_points, degenerate };
+const char* to_string(MotionStatus status);
 
 struct MotionEstimate {
   MotionStatus status = MotionStatus::too_few_points;

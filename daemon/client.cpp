@@ -69,6 +69,7 @@ void print_pose(const json& j) {
               j.value("frame", -1LL), j.value("state", "?").c_str(), vec3(j["position"]).c_str(),
               j.value("quality", 0.0), j.value("features", 0), j.value("age_ms", -1.0),
               j.value("epoch", 0LL));
+  if (j.contains("reason")) std::printf("  (%s)\n", j.value("reason", "").c_str());
 }
 
 }  // namespace

@@ -50,6 +50,12 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
     if (out_.size() == 1) write_next();
   }
   void send(const json& reply) { send(proto::to_line(reply)); }
+  // Sends one last line and closes once it is written (the client can read why).
+  void send_and_close(const json& reply) {
+    send(reply);
+    closing_after_write_ = true;
+    if (out_.empty()) close();
+  }
 
   void set_watch(bool enable, double rate_hz) {
     watching_ = enable;
@@ -86,9 +92,7 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
     idle_.async_wait([weak = weak_from_this()](const boost::system::error_code& ec) {
       auto self = weak.lock();
       if (ec || !self || self->watching_) return;
-      self->send(proto::error_reply({"idle_timeout", "no request for too long; closing", nullptr}));
-      self->closing_after_write_ = true;
-      if (self->out_.empty()) self->close();
+      self->send_and_close(proto::error_reply({"idle_timeout", "no request for too long; closing", nullptr}));
     });
   }
 
@@ -295,15 +299,13 @@ void Server::accept(std::shared_ptr<typename Protocol::acceptor> acceptor, bool 
 
 void Server::admit(const std::shared_ptr<SessionBase>& session) {
   sessions_.insert(session);
-  session->start();
   if (static_cast<int>(sessions_.size()) > config_.max_clients) {
-    session->send(proto::error_reply(
+    // Told why, then closed once the line is written; none of its requests is read.
+    session->send_and_close(proto::error_reply(
         {"busy", "too many clients (" + std::to_string(config_.max_clients) + "); try later", nullptr}));
-    // Give the line a moment to leave, then close.
-    auto timer = std::make_shared<asio::steady_timer>(io_, std::chrono::milliseconds(50));
-    timer->async_wait([session, timer](const boost::system::error_code&) { session->close(); });
     return;
   }
+  session->start();
   session->send(proto::banner(version_));
 }
 

@@ -11,6 +11,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <functional>
 #include <iostream>
 #include <map>
@@ -141,7 +142,7 @@ std::vector<double> parse_lengths(const std::string& text) {
 }
 
 int cmd_run(const std::vector<std::string>& args) {
-  std::string sequence, profile = "default", trajectory_out, format = "tum", size = "640x512", gt_out;
+  std::string sequence, profile = "default", trajectory_out, format = "tum", size = "640x512", gt_out, log_out;
   int max_frames = 0;
   bool quiet = false, no_eval = false;
   po::options_description o("vodom run options");
@@ -150,6 +151,7 @@ int cmd_run(const std::vector<std::string>& args) {
       "profile", po::value(&profile), "odometer profile: default (the keyframe method) or seed (the thesis)")(
       "trajectory", po::value(&trajectory_out), "write the trajectory here")(
       "format", po::value(&format), "trajectory format: tum (default) or kitti")(
+      "log", po::value(&log_out), "write one CSV line per frame: state, features, inliers, residual, sigma, ...")(
       "groundtruth-out", po::value(&gt_out),
       "also write the sequence's ground truth (left rectified camera)")("max-frames", po::value(&max_frames),
                                                                         "stop after this many frames")(
@@ -169,6 +171,13 @@ int cmd_run(const std::vector<std::string>& args) {
   print_warnings(*source);
 
   const std::unique_ptr<Odometer> odometer = make_odometer(source->calibration(), chosen);
+  std::ofstream log;
+  if (!log_out.empty()) {
+    log.open(log_out);
+    if (!log) throw SourceError(log_out + ": cannot write the frame log");
+    log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
+           "segment_start,quality\n";
+  }
   Trajectory trajectory;
   std::map<TrackingState, int> states;
   const bool tty = !quiet && isatty(STDERR_FILENO);
@@ -181,6 +190,12 @@ int cmd_run(const std::vector<std::string>& args) {
     odometry_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
     ++states[result.state];
+    if (log.is_open()) {
+      log << result.index << ',' << format_seconds(result.t_ns) << ',' << to_string(result.state) << ','
+          << to_string(result.motion) << ',' << result.features << ',' << result.tracked << ',' << result.inliers
+          << ',' << result.residual_px << ',' << result.residual_rms_m << ',' << result.sigma_m << ','
+          << (result.keyframe ? 1 : 0) << ',' << (result.segment_start ? 1 : 0) << ',' << result.quality << '\n';
+    }
     if (tty) {
       std::fprintf(stderr, "\rframe %zu/%zu  %-12s features %4d  tracked %4d  inliers %4d", trajectory.size(),
                    total, to_string(result.state), result.features, result.tracked, result.inliers);
@@ -190,6 +205,11 @@ int cmd_run(const std::vector<std::string>& args) {
   print_warnings(*source);
   if (tty) std::fprintf(stderr, "\n");
   if (trajectory.empty()) throw SourceError(sequence + ": no frame could be read");
+  if (log.is_open()) {
+    log.close();
+    if (!log) throw SourceError(log_out + ": writing the frame log failed");
+    std::printf("frame log written to %s\n", log_out.c_str());
+  }
 
   std::printf("%s\nprofile %s: %zu frames, %d tracking, %d lost, %.1f ms per frame (odometry only)\n",
               source->describe().c_str(), profile.c_str(), trajectory.size(), states[TrackingState::tracking],

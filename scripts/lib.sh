@@ -53,8 +53,11 @@ vodom_build_sanitized() {
   local werror=OFF
   [ "${CI:-}" = "true" ] && werror=ON
   echo "==> configuring in $VODOM_SANITIZE_BUILD (address;undefined)"
-  cmake -S "$VODOM_ROOT" -B "$VODOM_SANITIZE_BUILD" -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-    -DVODOM_SANITIZE="address;undefined" -DVODOM_WERROR="${VODOM_WERROR:-$werror}" >/dev/null
+  # -O1 with line tables: what the sanitizers need for useful reports, at
+  # about half the compile time of an optimised build with full debug info.
+  cmake -S "$VODOM_ROOT" -B "$VODOM_SANITIZE_BUILD" -DCMAKE_BUILD_TYPE=Sanitize \
+    -DCMAKE_CXX_FLAGS_SANITIZE="-O1 -g1" -DVODOM_SANITIZE="address;undefined" \
+    -DVODOM_WERROR="${VODOM_WERROR:-$werror}" >/dev/null
   echo "==> building the unit suites with the sanitizers (-j2)"
   cmake --build "$VODOM_SANITIZE_BUILD" -j2 --target "${VODOM_SANITIZE_TARGETS[@]}"
 }

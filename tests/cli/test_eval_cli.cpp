@@ -5,6 +5,7 @@
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "drivers/trajectory_file.h"
 #include "tests/support/test_support.h"
@@ -79,12 +80,38 @@ TEST(RunCli, SynthRunEvalChain) {
                 vodom + " synth --scenario line --out " + seq + " --size 320x256 --frames 40 2>&1", &out),
             0)
       << out;
-  ASSERT_EQ(
-      test::run_command(vodom + " run -q --sequence " + seq + " --trajectory " + seq + "/est.txt 2>&1", &out),
-      0)
+  ASSERT_EQ(test::run_command(vodom + " run -q --sequence " + seq + " --trajectory " + seq + "/est.txt --log " +
+                                  seq + "/frames.csv 2>&1",
+                              &out),
+            0)
       << out;
   EXPECT_NE(out.find("40 frames"), std::string::npos) << out;
   EXPECT_NE(out.find("end-point error"), std::string::npos) << out;
+  // The frame log: a header and one line per frame, saying what happened.
+  std::ifstream log(seq + "/frames.csv");
+  std::string header, line;
+  ASSERT_TRUE(std::getline(log, header));
+  EXPECT_EQ(header,
+            "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
+            "segment_start,quality");
+  int lines = 0, tracking = 0, keyframes = 0;
+  while (std::getline(log, line)) {
+    std::vector<std::string> cells;
+    std::istringstream in(line);
+    for (std::string cell; std::getline(in, cell, ',');) cells.push_back(cell);
+    ASSERT_EQ(cells.size(), 13u) << line;
+    EXPECT_EQ(std::stoi(cells[0]), lines) << line;
+    tracking += cells[2] == "tracking";
+    keyframes += cells[10] == "1";
+    if (cells[2] == "tracking") {
+      EXPECT_EQ(cells[3], "ok") << line;
+      EXPECT_GT(std::stoi(cells[6]), 40) << line;  // inliers
+    }
+    ++lines;
+  }
+  EXPECT_EQ(lines, 40);
+  EXPECT_EQ(tracking, 39);  // all but the first
+  EXPECT_GT(keyframes, 1);
   ASSERT_EQ(
       test::run_command(vodom + " eval --sequence " + seq + " --trajectory " + seq + "/est.txt --json", &out),
       0)

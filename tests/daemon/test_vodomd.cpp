@@ -426,11 +426,10 @@ TEST(Vodomd, WatchdogWhileProgressingAndSilenceWhenTheSourceStalls) {
   EXPECT_EQ(daemon.stop(), 0);
 }
 
-TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
+TEST(Vodomd, WatchAndView) {
   test::TempDir dir;
   test::Daemon daemon((dir.path() / "state").string(),
-                      {"--source", "synthetic:static", "--set", "synthetic_size=320x256", "--loop", "--realtime", "--set",
-                       "idle_timeout_s=1", "--set", "max_clients=3"});
+                      {"--source", "synthetic:static", "--set", "synthetic_size=320x256", "--loop", "--realtime"});
   ASSERT_TRUE(daemon.ready());
   test::LineClient c(daemon.port());
   c.read_json();
@@ -474,17 +473,35 @@ TEST(Vodomd, WatchViewIdleTimeoutAndBusy) {
                                   " --out " + jpg + " 2>&1", &out), 0) << out;
   EXPECT_FALSE(cv::imread(jpg).empty());
 
-  // Busy: a fourth client is told so and closed; the others stay.
-  test::LineClient c2(daemon.port()), c3(daemon.port());
-  c2.read_json();
-  c3.read_json();
-  test::LineClient c4(daemon.port());
-  EXPECT_EQ(c4.read_json()["error"]["code"], "busy");
-  EXPECT_TRUE(c4.closed_by_peer(2));
+  EXPECT_EQ(daemon.stop(), 0);
+}
 
-  // Idle: a client that says nothing is closed after idle_timeout_s.
-  EXPECT_EQ(c2.read_json(3)["error"]["code"], "idle_timeout");
-  EXPECT_TRUE(c2.closed_by_peer(2));
+TEST(Vodomd, BusyAndIdleClientsAreToldWhyAndClosed) {
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop", "--set",
+                       "idle_timeout_s=3", "--set", "max_clients=3"});
+  ASSERT_TRUE(daemon.ready());
+  // Busy: a fourth client is told so and closed; the others stay.
+  const auto connected = std::chrono::steady_clock::now();
+  test::LineClient c1(daemon.port()), c2(daemon.port()), c3(daemon.port());
+  for (test::LineClient* c : {&c1, &c2, &c3}) ASSERT_EQ(c->read_json()["class"], "version");
+  test::LineClient c4(daemon.port());
+  const json busy = c4.read_json();
+  EXPECT_EQ(busy["error"]["code"], "busy") << busy.dump();
+  EXPECT_TRUE(c4.closed_by_peer(5));
+  EXPECT_EQ(c1.request("pose")["class"], "pose");
+  // Idle: a client that says nothing is told after idle_timeout_s, then
+  // closed; one that watches is never idle.
+  EXPECT_EQ(c3.request("{\"cmd\":\"watch\",\"enable\":true,\"rate\":5}")["class"], "watch");
+  const json idle = c2.read_json(20);
+  EXPECT_EQ(idle["error"]["code"], "idle_timeout") << idle.dump();
+  EXPECT_GE(std::chrono::steady_clock::now() - connected, std::chrono::milliseconds(2900)) << "closed too early";
+  EXPECT_TRUE(c2.closed_by_peer(5));
+  for (int i = 0; i < 20; ++i) {
+    const json report = c3.read_json(5);
+    ASSERT_EQ(report["class"], "pose") << "the watching client was closed: " << report.dump();
+  }
   EXPECT_EQ(daemon.stop(), 0);
 }
 
