@@ -55,7 +55,7 @@ double total_cost(const RectifiedRig& rig, const State& s, const std::vector<Bun
     }
     const double e2 = (obs[n].observation - rig.project(q)).squaredNorm();
     sum2 += e2;
-    cost += huber_cost(std::sqrt(e2), k);
+    cost += huber_cost(std::sqrt(obs[n].weight * e2), k);
   }
   return cost;
 }
@@ -91,8 +91,8 @@ Reduced reduce(const RectifiedRig& rig, const State& state, const BundleProblem&
     const Eigen::Vector3d q = T * state.points[j];
     if (!(q.z() > 1e-6)) continue;
     const Eigen::Vector3d r = o.observation - rig.project(q);
-    const double e = r.norm();
-    const double w = e <= huber_px ? 1.0 : huber_px / e;
+    const double e = std::sqrt(o.weight) * r.norm();
+    const double w = o.weight * (e <= huber_px ? 1.0 : huber_px / e);
     const Matrix36 Jpose = pose_jacobian(rig, q);
     const Eigen::Matrix3d Jx = rig.project_jacobian(q) * T.rotation();
     V[j].noalias() += w * Jx.transpose() * Jx;

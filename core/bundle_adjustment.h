@@ -21,6 +21,9 @@ struct BundleObservation {
   int keyframe = 0;  // index into BundleProblem::T_origin_kf
   int point = 0;     // index into BundleProblem::points
   StereoObservation observation;
+  // Information relative to an observation of the loss's unit noise: its
+  // residual counts as sqrt(weight) times its pixels.
+  double weight = 1.0;
 };
 
 struct BundleProblem {

@@ -246,11 +246,80 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
   return forward;
 }
 
-std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
+namespace {
+
+// Shi-Tomasi's score (the smaller eigenvalue of the mean gradient tensor of
+// the (2 half + 1)^2 window, gradients in units of full scale per pixel) at
+// (x, y); the window and its gradients must lie inside the image.
+double min_eigen_at(const cv::Mat& grey, int x0, int y0, int half, double* max_eigen = nullptr) {
+  double gxx = 0, gxy = 0, gyy = 0;
+  for (int y = y0 - half; y <= y0 + half; ++y) {
+    const unsigned char* row = grey.ptr<unsigned char>(y);
+    const unsigned char* up = grey.ptr<unsigned char>(y - 1);
+    const unsigned char* down = grey.ptr<unsigned char>(y + 1);
+    for (int x = x0 - half; x <= x0 + half; ++x) {
+      const double gx = 0.5 * (row[x + 1] - row[x - 1]) / 255.0;
+      const double gy = 0.5 * (down[x] - up[x]) / 255.0;
+      gxx += gx * gx;
+      gxy += gx * gy;
+      gyy += gy * gy;
+    }
+  }
+  const double n = (2 * half + 1) * (2 * half + 1);
+  gxx /= n, gxy /= n, gyy /= n;
+  const double spread = std::sqrt((gxx - gyy) * (gxx - gyy) + 4 * gxy * gxy);
+  if (max_eigen != nullptr) *max_eigen = 0.5 * (gxx + gyy + spread);
+  return 0.5 * (gxx + gyy - spread);
+}
+
+bool window_inside(const cv::Mat& grey, int x, int y, int half) {
+  return x - half - 1 >= 0 && y - half - 1 >= 0 && x + half + 1 < grey.cols && y + half + 1 < grey.rows;
+}
+
+}  // namespace
+
+double estimate_noise_sigma(const cv::Mat& grey, const cv::Mat& valid) {
+  // Immerkaer's mask (1996): second differences that cancel any plane, so
+  // that smooth shading does not count; for white noise of deviation sigma
+  // its response has deviation 6 sigma. The median of its magnitude is
+  // robust to the texture that reaches it. Every fourth row is plenty for a
+  // median and keeps the cost at a keyframe small.
+  constexpr int kRowStep = 4;
+  if (grey.rows < 3 || grey.cols < 3) return 0.0;
+  CV_Assert(valid.empty() || valid.size() == grey.size());
+  std::vector<int> histogram(16 * 255 + 1, 0);
+  int count = 0;
+  for (int y = 1; y + 1 < grey.rows; y += kRowStep) {
+    const unsigned char* up = grey.ptr<unsigned char>(y - 1);
+    const unsigned char* row = grey.ptr<unsigned char>(y);
+    const unsigned char* down = grey.ptr<unsigned char>(y + 1);
+    const unsigned char* usable = valid.empty() ? nullptr : valid.ptr<unsigned char>(y);
+    for (int x = 1; x + 1 < grey.cols; ++x) {
+      if (usable != nullptr && usable[x] == 0) continue;
+      const int l = up[x - 1] - 2 * up[x] + up[x + 1] - 2 * row[x - 1] + 4 * row[x] - 2 * row[x + 1] + down[x - 1] -
+                    2 * down[x] + down[x + 1];
+      ++histogram[static_cast<std::size_t>(std::abs(l))];
+      ++count;
+    }
+  }
+  if (count == 0) return 0.0;
+  // The median, interpolated inside its bin (bin b holds [b - 0.5, b + 0.5),
+  // bin 0 only [0, 0.5)), so that it is not locked to whole grey levels.
+  int below = 0;
+  std::size_t bin = 0;
+  while (bin + 1 < histogram.size() && 2 * (below + histogram[bin]) < count) below += histogram[bin++];
+  const double low = bin == 0 ? 0.0 : bin - 0.5, width = bin == 0 ? 0.5 : 1.0;
+  const double median = low + width * (0.5 * count - below) / std::max(1, histogram[bin]);
+  // The median of |N(0, 36 sigma^2)| is 0.6745 * 6 sigma.
+  return median / (6.0 * 0.6745);
+}
+
+std::vector<cv::Point2f> detect_grid(const Pyramid& pyramid, const cv::Mat& valid,
                                      const std::vector<cv::Point2f>& existing, const GridParams& params,
-                                     cv::Range cell_rows) {
+                                     double noise_sigma, GridPass pass, cv::Range cell_rows) {
   std::vector<cv::Point2f> out;
-  if (grey.empty() || params.cells_x <= 0 || params.cells_y <= 0) return out;
+  if (pyramid.empty() || params.cells_x <= 0 || params.cells_y <= 0) return out;
+  const cv::Mat& grey = pyramid.image(0);
   if (cell_rows == cv::Range::all()) cell_rows = cv::Range(0, params.cells_y);
   cell_rows.start = std::max(cell_rows.start, 0);
   cell_rows.end = std::min(cell_rows.end, params.cells_y);
@@ -265,14 +334,58 @@ std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
   std::vector<unsigned char> occupied(static_cast<std::size_t>(params.cells_x * params.cells_y), 0);
   for (const cv::Point2f& p : existing) occupied[static_cast<std::size_t>(cell_of(p))] = 1;
 
+  constexpr int kHalf = 3;  // of the Shi-Tomasi window
+  if (pass == GridPass::weak) {
+    if (params.weak_level <= 0 || noise_sigma <= 0.0) return out;
+    // Weak texture (plaster, whitewash, stone), whose gradients are lost in
+    // the noise of single pixels: a coarser level of the pyramid averages
+    // the noise away and sharpens the texture; there, the best-scoring
+    // point of each empty cell is taken when its score stands out of the
+    // noise's by weak_noise_factor.
+    const int level = std::min(params.weak_level, pyramid.max_level);
+    const cv::Mat& coarse = pyramid.image(level);
+    const int scale = 1 << level;
+    const double floor =
+        params.weak_noise_factor * params.weak_noise_score * noise_sigma * noise_sigma / (255.0 * 255.0);
+    for (int cy = cell_rows.start; cy < cell_rows.end; ++cy) {
+      for (int cx = 0; cx < params.cells_x; ++cx) {
+        if (occupied[static_cast<std::size_t>(cy * params.cells_x + cx)]) continue;
+        const int xa = static_cast<int>(std::ceil(cx * cell_w / scale)), xb = static_cast<int>((cx + 1) * cell_w / scale);
+        const int ya = static_cast<int>(std::ceil(cy * cell_h / scale)), yb = static_cast<int>((cy + 1) * cell_h / scale);
+        double best_score = floor;
+        cv::Point2f best_point(-1, -1);
+        for (int y = ya; y < yb; ++y) {
+          for (int x = xa; x < xb; ++x) {
+            const cv::Point2f p(static_cast<float>((x + 0.5) * scale - 0.5), static_cast<float>((y + 0.5) * scale - 0.5));
+            if (!window_inside(coarse, x, y, kHalf) || !valid_at(valid, p)) continue;
+            double largest = 0.0;
+            const double score = min_eigen_at(coarse, x, y, kHalf, &largest);
+            // A blotch, not an edge: an edge's texture along it is the noise's.
+            if (score > best_score && score >= params.weak_isotropy * largest) {
+              best_score = score;
+              best_point = p;
+            }
+          }
+        }
+        if (best_point.x >= 0) out.push_back(best_point);
+      }
+    }
+    return out;
+  }
+
   // FAST over the band of those cell rows only. The band is widened by four
   // rows each side: a corner's score needs three rows around it and the
   // non-maximum suppression its neighbours' scores, so the corners inside the
   // band are exactly those a pass over the whole image would find there.
   const int y0 = std::max(0, static_cast<int>(std::floor(cell_rows.start * cell_h)) - 4);
   const int y1 = std::min(grey.rows, static_cast<int>(std::ceil(cell_rows.end * cell_h)) + 4);
+  // Both thresholds rise with the noise, so that noise alone makes no corner.
+  const int fast_threshold =
+      std::max(params.fast_threshold, static_cast<int>(std::ceil(params.fast_noise_factor * noise_sigma)));
+  const double min_eigen =
+      std::max(params.min_eigen, params.weak_noise_factor * 0.5 * noise_sigma * noise_sigma / (255.0 * 255.0));
   std::vector<cv::KeyPoint> corners;
-  cv::FAST(grey.rowRange(y0, y1), corners, params.fast_threshold, true);
+  cv::FAST(grey.rowRange(y0, y1), corners, fast_threshold, true);
   for (cv::KeyPoint& k : corners) k.pt.y += static_cast<float>(y0);
   std::vector<int> best(occupied.size(), -1);
   for (int i = 0; i < static_cast<int>(corners.size()); ++i) {
@@ -288,30 +401,11 @@ std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
   }
   // Shi-Tomasi score of the chosen corners only: rejects corners on a
   // straight edge or in noise, at the cost of one small window each.
-  const int half = 3;
   for (const int i : best) {
     if (i < 0) continue;
     const cv::Point2f p = corners[static_cast<std::size_t>(i)].pt;
-    const int x0 = cvRound(p.x), y0 = cvRound(p.y);
-    if (x0 - half - 1 < 0 || y0 - half - 1 < 0 || x0 + half + 1 >= grey.cols || y0 + half + 1 >= grey.rows)
-      continue;
-    double gxx = 0, gxy = 0, gyy = 0;
-    for (int y = y0 - half; y <= y0 + half; ++y) {
-      const unsigned char* row = grey.ptr<unsigned char>(y);
-      const unsigned char* up = grey.ptr<unsigned char>(y - 1);
-      const unsigned char* down = grey.ptr<unsigned char>(y + 1);
-      for (int x = x0 - half; x <= x0 + half; ++x) {
-        const double gx = 0.5 * (row[x + 1] - row[x - 1]) / 255.0;
-        const double gy = 0.5 * (down[x] - up[x]) / 255.0;
-        gxx += gx * gx;
-        gxy += gx * gy;
-        gyy += gy * gy;
-      }
-    }
-    const double n = (2 * half + 1) * (2 * half + 1);
-    gxx /= n, gxy /= n, gyy /= n;
-    const double min_eigen = 0.5 * (gxx + gyy - std::sqrt((gxx - gyy) * (gxx - gyy) + 4 * gxy * gxy));
-    if (min_eigen >= params.min_eigen) out.push_back(p);
+    const int x = cvRound(p.x), y = cvRound(p.y);
+    if (window_inside(grey, x, y, kHalf) && min_eigen_at(grey, x, y, kHalf) >= min_eigen) out.push_back(p);
   }
   return out;
 }

@@ -72,13 +72,25 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
 bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, float scale, int window_px,
                    int iterations, double epsilon, cv::Point2f& start);
 
-// New corners in the grid cells that hold none of `existing`: the strongest
-// FAST corner of each such cell inside `valid` (255 = usable), if it is not flat.
-// The cost is one FAST pass over the image, whatever the scene. `cell_rows`
-// limits the work to those rows of cells (and the band of the image they
-// cover); bands that split the rows find together what one call finds.
-std::vector<cv::Point2f> detect_grid(const cv::Mat& grey, const cv::Mat& valid,
+// The deviation of an image's noise in grey levels, from the pixels of
+// every fourth row that `valid` (of the image's size; empty: all) marks:
+// Immerkaer's plane-cancelling mask, its median magnitude.
+double estimate_noise_sigma(const cv::Mat& grey, const cv::Mat& valid);
+
+// New features in the grid cells that hold none of `existing`, inside
+// `valid` (255 = usable), one per cell at most. GridPass::clear: the
+// strongest FAST corner of each such cell if it is not flat; the cost is one
+// FAST pass over the image, whatever the scene. GridPass::weak: the best
+// point at the pyramid's weak_level if it stands out of the noise there
+// (weak texture; matched four times less precisely, so the odometer asks for
+// these only where clear corners are too few). `noise_sigma` is the noise of
+// the base image in grey levels (0: no weak pass). `cell_rows` limits the
+// work to those rows of cells (and the band of the image they cover); bands
+// that split the rows find together what one call finds.
+enum class GridPass { clear, weak };
+std::vector<cv::Point2f> detect_grid(const Pyramid& pyramid, const cv::Mat& valid,
                                      const std::vector<cv::Point2f>& existing, const GridParams& params,
+                                     double noise_sigma, GridPass pass = GridPass::clear,
                                      cv::Range cell_rows = cv::Range::all());
 
 // Stereo matches of left points in a rectified pair: zero-mean NCC search

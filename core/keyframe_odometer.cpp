@@ -7,6 +7,19 @@
 
 namespace vodom {
 
+// The share of the detection grid's cells that hold a feature of `tracks`.
+double KeyframeOdometer::grid_coverage(const std::vector<Track>& tracks, cv::Size size) const {
+  const int cx = params_.grid.cells_x, cy = params_.grid.cells_y;
+  if (cx <= 0 || cy <= 0 || size.area() == 0) return 0.0;
+  std::vector<unsigned char> covered(static_cast<std::size_t>(cx * cy), 0);
+  for (const Track& t : tracks) {
+    const int x = std::clamp(static_cast<int>(t.ref.x() * cx / size.width), 0, cx - 1);
+    const int y = std::clamp(static_cast<int>(t.ref.y() * cy / size.height), 0, cy - 1);
+    covered[static_cast<std::size_t>(y * cx + x)] = 1;
+  }
+  return static_cast<double>(std::count(covered.begin(), covered.end(), 1)) / static_cast<double>(covered.size());
+}
+
 KeyframeOdometer::KeyframeOdometer(StereoCalibration calibration, KeyframeParams params)
     : calibration_(std::move(calibration)),
       params_(std::move(params)),
@@ -78,11 +91,12 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   if (!connected) window_.clear();
   WindowEntry entry{T_origin_cam_, {}};
   entry.sightings.reserve(carried.size());
-  for (const auto& [landmark, o] : carried) {
+  for (const Sighting& s : carried) {
     Eigen::Vector3d point;
+    const StereoObservation& o = s.observation;
     if (!rig_.triangulate(o, point)) continue;
-    kf.tracks.push_back({landmark, o, point, o});
-    entry.sightings.emplace_back(landmark, o);
+    kf.tracks.push_back({s.landmark, o, point, o, s.weight});
+    entry.sightings.push_back(s);
     existing.emplace_back(static_cast<float>(o.x()), static_cast<float>(o.y()));
   }
   window_.push_back(std::move(entry));
@@ -99,37 +113,49 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   // adjustment would leave them out anyway. The bands are joined in order,
   // so the result does not depend on how the work was spread.
   constexpr int kBands = 4;
-  std::vector<cv::Point2f> candidates[kBands];
-  FlowResult match[kBands];
-  WindowAdjustment adjustment;
   const int cells_y = params_.grid.cells_y;
-  cv::parallel_for_(
-      cv::Range(0, kBands + 1),
-      [&](const cv::Range& range) {
-        for (int task = range.start; task < range.end; ++task) {
-          if (task == 0) {
-            if (params_.window.enabled && window_.size() >= 2) adjustment = adjust_window();
-            continue;
+  WindowAdjustment adjustment;
+  auto add_features = [&](GridPass pass, bool adjust) {
+    const double weight = pass == GridPass::weak ? params_.grid.weak_weight : 1.0;
+    std::vector<cv::Point2f> candidates[kBands];
+    FlowResult match[kBands];
+    cv::parallel_for_(
+        cv::Range(0, kBands + 1),
+        [&](const cv::Range& range) {
+          for (int task = range.start; task < range.end; ++task) {
+            if (task == 0) {
+              if (adjust && params_.window.enabled && window_.size() >= 2) adjustment = adjust_window();
+              continue;
+            }
+            const int band = task - 1;
+            const cv::Range rows(band * cells_y / kBands, (band + 1) * cells_y / kBands);
+            candidates[band] = detect_grid(left, valid_left_, existing, params_.grid, noise_sigma_, pass, rows);
+            match[band] = match_stereo_rectified(left, right, candidates[band], min_disparity, max_disparity,
+                                                 params_.checks, params_.stereo, valid_right_);
           }
-          const int band = task - 1;
-          const cv::Range rows(band * cells_y / kBands, (band + 1) * cells_y / kBands);
-          candidates[band] = detect_grid(left.image(0), valid_left_, existing, params_.grid, rows);
-          match[band] = match_stereo_rectified(left, right, candidates[band], min_disparity, max_disparity,
-                                               params_.checks, params_.stereo, valid_right_);
+        },
+        kBands + 1);
+    for (int band = 0; band < kBands; ++band) {
+      for (std::size_t i = 0; i < candidates[band].size(); ++i) {
+        if (!match[band].ok[i]) continue;
+        const cv::Point2f& l = candidates[band][i];
+        const cv::Point2f& r = match[band].points[i];
+        const StereoObservation o(l.x, 0.5 * (l.y + r.y), r.x);
+        Eigen::Vector3d point;
+        if (rig_.triangulate(o, point)) {
+          kf.tracks.push_back({next_landmark_++, o, point, o, weight});
+          existing.push_back(l);
         }
-      },
-      kBands + 1);
-  const std::size_t carried_tracks = kf.tracks.size();
-  for (int band = 0; band < kBands; ++band) {
-    for (std::size_t i = 0; i < candidates[band].size(); ++i) {
-      if (!match[band].ok[i]) continue;
-      const cv::Point2f& l = candidates[band][i];
-      const cv::Point2f& r = match[band].points[i];
-      const StereoObservation o(l.x, 0.5 * (l.y + r.y), r.x);
-      Eigen::Vector3d point;
-      if (rig_.triangulate(o, point)) kf.tracks.push_back({next_landmark_++, o, point, o});
+      }
     }
-  }
+  };
+  // The sensor noise, measured in this image: corners are judged against it.
+  noise_sigma_ = estimate_noise_sigma(left.image(0), valid_left_);
+  const std::size_t carried_tracks = kf.tracks.size();
+  add_features(GridPass::clear, true);
+  // Too few clear corners (plaster, whitewash, stone): the cells still empty
+  // get the best of their weak texture.
+  if (static_cast<int>(kf.tracks.size()) < params_.grid.weak_below) add_features(GridPass::weak, false);
   kf.brightness[0] = brightness[0];
   kf.brightness[1] = brightness[1];
   spare_[0] = std::move(kf.left);
@@ -138,6 +164,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   kf.right = std::move(right);
   kf.T_origin_kf = T_origin_cam_;
   kf.initial_tracks = kf.tracks.size();
+  cells_covered_ = grid_coverage(kf.tracks, kf.left.size);
   T_kf_last_ = Pose::Identity();
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
   if (!have_keyframe_) {
@@ -145,7 +172,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
     return;
   }
   for (std::size_t i = carried_tracks; i < kf.tracks.size(); ++i) {
-    window_.back().sightings.emplace_back(kf.tracks[i].landmark, kf.tracks[i].ref);
+    window_.back().sightings.push_back({kf.tracks[i].landmark, kf.tracks[i].ref, kf.tracks[i].weight});
   }
   if (adjustment.report.improved) apply_adjustment(adjustment);
 }
@@ -155,7 +182,7 @@ KeyframeOdometer::WindowAdjustment KeyframeOdometer::adjust_window() const {
   BundleProblem& problem = a.problem;
   for (std::size_t k = 0; k < window_.size(); ++k) {
     problem.T_origin_kf.push_back(window_[k].T_origin_kf);
-    for (const auto& [landmark, o] : window_[k].sightings) {
+    for (const auto& [landmark, o, weight] : window_[k].sightings) {
       auto [it, added] = a.index.try_emplace(landmark, static_cast<int>(problem.points.size()));
       if (added) {
         // First seen here: its stereo point in this keyframe, in the origin frame.
@@ -166,7 +193,7 @@ KeyframeOdometer::WindowAdjustment KeyframeOdometer::adjust_window() const {
         }
         problem.points.push_back(window_[k].T_origin_kf * point);
       }
-      problem.observations.push_back({static_cast<int>(k), it->second, o});
+      problem.observations.push_back({static_cast<int>(k), it->second, o, weight});
     }
   }
   problem.fixed = 1;
@@ -257,6 +284,8 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   });
   auto finish = [&](OdometryResult& r) {
     r.T_origin_cam = T_origin_cam_;
+    r.noise_sigma = noise_sigma_;
+    r.cells_covered = cells_covered_;
     r.features = static_cast<int>(keyframe_.tracks.size());
     r.feature_views.reserve(keyframe_.tracks.size());
     const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
@@ -325,6 +354,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     StereoCorrespondence c;
     c.ref = kf.tracks[i].ref;
     c.point_ref = kf.tracks[i].point;
+    c.weight = kf.tracks[i].weight;
     c.cur = StereoObservation(l.x, 0.5 * (l.y + r.y), r.x);
     if (!rig_.triangulate(c.cur, c.point_cur)) continue;
     correspondences.push_back(c);
@@ -364,7 +394,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     Track t = kf.tracks[track_of[k]];
     t.last = correspondences[k].cur;
     kept.push_back(t);
-    seen.emplace_back(t.landmark, t.last);
+    seen.push_back({t.landmark, t.last, t.weight});
   }
   kf.tracks = std::move(kept);
 

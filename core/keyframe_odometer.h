@@ -52,6 +52,7 @@ class KeyframeOdometer final : public Odometer {
     StereoObservation ref;   // in the keyframe
     Eigen::Vector3d point;   // in the keyframe's camera frame
     StereoObservation last;  // where it was last seen
+    double weight = 1.0;     // information of its measurements, relative to a clear corner's
   };
   // The reference: its rectified pyramids and features.
   struct Keyframe {
@@ -61,7 +62,11 @@ class KeyframeOdometer final : public Odometer {
     Pose T_origin_kf = Pose::Identity();
     std::size_t initial_tracks = 0;
   };
-  using Sighting = std::pair<std::uint64_t, StereoObservation>;  // landmark, where seen
+  struct Sighting {
+    std::uint64_t landmark;
+    StereoObservation observation;  // where seen
+    double weight;                  // as Track::weight
+  };
   // The last keyframes with what they saw, for the windowed bundle adjustment.
   struct WindowEntry {
     Pose T_origin_kf;
@@ -86,6 +91,7 @@ class KeyframeOdometer final : public Odometer {
   void apply_adjustment(const WindowAdjustment& adjustment);
   // Forgets the keyframe and the window: the next frame starts a new one.
   void forget_reference();
+  double grid_coverage(const std::vector<Track>& tracks, cv::Size size) const;
 
   // Rectification maps, valid masks and the working buffers for images of `size`.
   void ensure_maps(cv::Size size);
@@ -109,6 +115,8 @@ class KeyframeOdometer final : public Odometer {
   Pose T_last_cur_ = Pose::Identity();  // constant-velocity prediction of the next step
   std::uint64_t frames_ = 0;            // seeds the RANSAC sampling
   std::uint64_t next_landmark_ = 0;
+  double noise_sigma_ = 0.0;    // of the last keyframe's left image, grey levels
+  double cells_covered_ = 0.0;  // share of the grid's cells holding a feature of the last keyframe
   std::deque<WindowEntry> window_;
 };
 

@@ -14,6 +14,10 @@ const char* to_string(MotionStatus status) {
       return "ok";
     case MotionStatus::too_few_points:
       return "too_few_points";
+    case MotionStatus::too_few_inliers:
+      return "too_few_inliers";
+    case MotionStatus::uncertain:
+      return "uncertain";
     case MotionStatus::degenerate:
       return "degenerate";
   }

@@ -22,7 +22,10 @@ Eigen::Vector3d weighted_translation(const Eigen::Matrix3d& R, const std::vector
                                      const std::vector<Eigen::Vector3d>& to,
                                      const std::vector<double>& weights);
 
-enum class MotionStatus { ok, too_few_points, degenerate };
+// Why a motion estimate failed: too few points to start from; too few of
+// them agreeing on one motion; an estimate too uncertain to use (the keyframe
+// method's limit on its 1-sigma); a geometry that fixes no motion at all.
+enum class MotionStatus { ok, too_few_points, too_few_inliers, uncertain, degenerate };
 const char* to_string(MotionStatus status);
 
 struct MotionEstimate {

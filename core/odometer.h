@@ -46,6 +46,11 @@ struct OdometryResult {
   double residual_px = 0.0;     // keyframe method: reprojection error of the inliers
   double sigma_m = 0.0;         // keyframe method: estimated 1-sigma of the position, this frame
   bool keyframe = false;        // keyframe method: this frame became the reference
+  // Keyframe method, of the reference keyframe: the sensor noise measured in
+  // its left image (grey levels, 1-sigma) and the share of the detection
+  // grid's cells that hold one of its features (0..1).
+  double noise_sigma = 0.0;
+  double cells_covered = 0.0;
   bool segment_start = false;   // after a gap in the stream: a new start from the held pose
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;

@@ -53,9 +53,35 @@ struct MotionParams {
 struct GridParams {
   int cells_x = 40;
   int cells_y = 32;
-  int fast_threshold = 12;  // grey levels
-  double min_eigen = 2e-4;  // Shi-Tomasi score (OpenCV's normalisation) below which a corner is flat
+  int fast_threshold = 12;  // grey levels, at least ...
+  double fast_noise_factor = 6.0;  // ... and at least this many times the image's noise deviation
+  // Shi-Tomasi score (gradients in full scale per pixel) below which a corner
+  // is flat; at least weak_noise_factor times the noise's.
+  double min_eigen = 2e-4;
   int border_px = 12;       // no feature this close to the valid image border
+  // When a keyframe has fewer features than weak_below, the cells without a
+  // clear corner are searched at this pyramid level (0: not at all), where
+  // weak texture stands out of the averaged noise ...
+  int weak_below = 300;
+  int weak_level = 2;
+  // ... and their best point is taken when its Shi-Tomasi score is this many
+  // times that of the noise there ...
+  double weak_noise_factor = 4.0;
+  // ... which is this many times the base image's noise variance (grey
+  // levels squared over 255^2): the median over the cells of the best
+  // point's score on white noise, measured at level 2 with 16-pixel cells
+  // (largest 0.0194; the pyramid's smoothing correlates the noise, so no
+  // simple formula gives it). Held by GridDetection.NoiseIs... in the tests.
+  double weak_noise_score = 0.0096;
+  // The information of a weak feature's measurements relative to a clear
+  // corner's: weak texture is matched about four times less precisely
+  // (RectifiedStereo.NoDisparityBias... measures a median error of 0.30 px
+  // on plaster against 0.07 px on a pattern), so it weighs 1/16 in the
+  // motion estimate, its uncertainty and the bundle adjustment.
+  double weak_weight = 1.0 / 16.0;
+  // A weak feature's smaller gradient eigenvalue is at least this share of
+  // its larger one: a blotch, not the edge of a shadow or a wall.
+  double weak_isotropy = 0.25;
 };
 
 // Consistency checks of the keyframe method, in pixels of the full image.

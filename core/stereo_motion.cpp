@@ -125,7 +125,7 @@ int mark_inliers(const RectifiedRig& rig, const std::vector<StereoCorrespondence
 
 struct Refinement {
   Pose T_cur_ref;
-  Matrix6 H = Matrix6::Zero();  // unweighted normal matrix of the inliers at the solution
+  Matrix6 H = Matrix6::Zero();  // normal matrix of the inliers at the solution (their weights, no Huber)
   bool ok = false;
 };
 
@@ -144,11 +144,13 @@ Refinement refine(const RectifiedRig& rig, const std::vector<StereoCorrespondenc
       if (!residuals(rig, cs[i], m, r)) continue;
       const Matrix36 Jc = pose_jacobian(rig, r.q);
       const Matrix36 Jr = inverse_pose_jacobian(rig, R, cs[i].point_cur, r.s);
-      const double ec = r.cur.norm(), er = r.ref.norm();
-      const double wc = ec <= params.huber_px ? 1.0 : params.huber_px / ec;
-      const double wr = er <= params.huber_px ? 1.0 : params.huber_px / er;
+      // Huber on the residuals in units of the correspondence's own noise.
+      const double w = cs[i].weight, root = std::sqrt(w);
+      const double ec = root * r.cur.norm(), er = root * r.ref.norm();
+      const double wc = w * (ec <= params.huber_px ? 1.0 : params.huber_px / ec);
+      const double wr = w * (er <= params.huber_px ? 1.0 : params.huber_px / er);
       H.noalias() += wc * Jc.transpose() * Jc + wr * Jr.transpose() * Jr;
-      H_plain.noalias() += Jc.transpose() * Jc + Jr.transpose() * Jr;
+      H_plain.noalias() += w * (Jc.transpose() * Jc + Jr.transpose() * Jr);
       g.noalias() += wc * Jc.transpose() * r.cur + wr * Jr.transpose() * r.ref;
     }
     const Eigen::LDLT<Matrix6> solver(H);
@@ -248,7 +250,10 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   Refinement refined;
   std::vector<unsigned char> use(cs.size(), 0);
   for (int round = 0; round < 2; ++round) {
-    if (mark_inliers(rig, cs, T, params.inlier_px, use) < std::max(3, params.min_inliers)) return out;
+    if (mark_inliers(rig, cs, T, params.inlier_px, use) < std::max(3, params.min_inliers)) {
+      out.status = MotionStatus::too_few_inliers;
+      return out;
+    }
     refined = refine(rig, cs, use, T, params);
     if (!refined.ok) {
       out.status = MotionStatus::degenerate;
@@ -278,11 +283,16 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   out.T_ref_cur = T.inverse(Eigen::Isometry);
   out.rms_px = out.inliers > 0 ? std::sqrt(sum2 / (6.0 * out.inliers)) : 0.0;
   if (out.inliers < params.min_inliers || out.inliers < params.min_inlier_ratio * n) {
-    out.status = MotionStatus::too_few_points;
+    out.status = MotionStatus::too_few_inliers;
     return out;
   }
   const Eigen::LDLT<Matrix6> solver(refined.H);
-  const Matrix6 covariance = solver.solve(Matrix6::Identity()) * params.pixel_sigma * params.pixel_sigma;
+  // Each correspondence enters the normal equations twice (its residual in
+  // the current frame and in the reference), and each residual carries the
+  // noise of two observations, that of the point's triangulation and that
+  // of its sighting: counted once with both noises, its information is a
+  // quarter of H's.
+  const Matrix6 covariance = solver.solve(Matrix6::Identity()) * (4.0 * params.pixel_sigma * params.pixel_sigma);
   if (!covariance.allFinite() || covariance.diagonal().minCoeff() < 0.0) {
     out.status = MotionStatus::degenerate;
     return out;
@@ -294,7 +304,7 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   // "lost" where a small room with the same evidence is not.
   out.status = out.translation_sigma_m <= params.max_sigma_depth_ratio * out.median_depth_m
                    ? MotionStatus::ok
-                   : MotionStatus::degenerate;
+                   : MotionStatus::uncertain;
   return out;
 }
 

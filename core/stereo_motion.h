@@ -61,6 +61,9 @@ Matrix36 inverse_pose_jacobian(const RectifiedRig& rig, const Eigen::Matrix3d& R
 struct StereoCorrespondence {
   StereoObservation ref, cur;
   Eigen::Vector3d point_ref, point_cur;  // triangulated in each frame
+  // Information of its measurements relative to RobustParams::pixel_sigma's
+  // (a feature matched k times less precisely: 1 / k^2).
+  double weight = 1.0;
 };
 
 struct RobustMotionEstimate {

@@ -80,18 +80,20 @@ int cmd_synth(const std::vector<std::string>& args) {
   double baseline = 0.12, noise = 1.0, hfov = 79.0;
   bool no_distortion = false;
   po::options_description o("vodom synth options");
-  o.add_options()("help,h", "this help")("scenario", po::value(&scenario)->required(),
-                                         "line, turntable, promenade, static, stations, textureless")(
+  std::string scenarios;
+  for (const std::string& n : synth::scenario_names()) scenarios += (scenarios.empty() ? "" : ", ") + n;
+  o.add_options()("help,h", "this help")("scenario", po::value(&scenario)->required(), scenarios.c_str())(
       "out", po::value(&out)->required(), "output folder (a vodom sequence)")(
       "size", po::value(&size), "image size WxH (default 1280x1024)")(
       "frames", po::value(&frames), "number of frames (default: the scenario's)")(
       "seed", po::value(&seed), "random seed for noise and exposure (default 1)")(
       "baseline", po::value(&baseline), "stereo baseline in metres (default 0.12)")(
       "hfov", po::value(&hfov), "horizontal field of view in degrees (default 79)")(
-      "noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1)")(
+      "noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1, or the scenario's own)")(
       "no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
-  parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
+  const po::variables_map vm = parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
   synth::SynthOptions options;
+  options.noise_given = vm.count("noise") > 0;
   options.scenario = scenario;
   options.rig.size = parse_size(size);
   options.rig.baseline_m = baseline;
@@ -176,7 +178,7 @@ int cmd_run(const std::vector<std::string>& args) {
     log.open(log_out);
     if (!log) throw SourceError(log_out + ": cannot write the frame log");
     log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-           "segment_start,quality\n";
+           "segment_start,quality,noise_sigma,cells_covered\n";
   }
   Trajectory trajectory;
   std::map<TrackingState, int> states;
@@ -194,7 +196,8 @@ int cmd_run(const std::vector<std::string>& args) {
       log << result.index << ',' << format_seconds(result.t_ns) << ',' << to_string(result.state) << ','
           << to_string(result.motion) << ',' << result.features << ',' << result.tracked << ',' << result.inliers
           << ',' << result.residual_px << ',' << result.residual_rms_m << ',' << result.sigma_m << ','
-          << (result.keyframe ? 1 : 0) << ',' << (result.segment_start ? 1 : 0) << ',' << result.quality << '\n';
+          << (result.keyframe ? 1 : 0) << ',' << (result.segment_start ? 1 : 0) << ',' << result.quality << ','
+          << result.noise_sigma << ',' << result.cells_covered << '\n';
     }
     if (tty) {
       std::fprintf(stderr, "\rframe %zu/%zu  %-12s features %4d  tracked %4d  inliers %4d", trajectory.size(),
@@ -236,8 +239,25 @@ int cmd_run(const std::vector<std::string>& args) {
   return 0;
 }
 
+// The `state` column of a `vodom run --log` file, as lost or not per frame.
+std::vector<bool> lost_frames(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw SourceError(path + ": cannot read the frame log");
+  std::string line;
+  if (!std::getline(in, line) || line.rfind("frame,t_s,state,", 0) != 0)
+    throw SourceError(path + ": not a frame log of `vodom run --log` (its header is missing)");
+  std::vector<bool> lost;
+  for (int number = 2; std::getline(in, line); ++number) {
+    const std::size_t a = line.find(','), b = a == std::string::npos ? a : line.find(',', a + 1);
+    const std::size_t c = b == std::string::npos ? b : line.find(',', b + 1);
+    if (c == std::string::npos) throw SourceError(path + ":" + std::to_string(number) + ": no state column");
+    lost.push_back(line.compare(b + 1, c - b - 1, "lost") == 0);
+  }
+  return lost;
+}
+
 int cmd_eval(const std::vector<std::string>& args) {
-  std::string gt_path, sequence, trajectory_path, format = "tum", gt_format, plot, lengths_text;
+  std::string gt_path, sequence, trajectory_path, format = "tum", gt_format, plot, lengths_text, frames_log;
   double max_gap_ms = 20.0;
   bool json = false;
   po::options_description o("vodom eval options");
@@ -249,9 +269,10 @@ int cmd_eval(const std::vector<std::string>& args) {
       "lengths", po::value(&lengths_text), "segment lengths in metres, e.g. 1,2,4 (default: by path length)")(
       "max-gap-ms", po::value(&max_gap_ms), "largest time gap for ground truth interpolation (default 20)")(
       "json", po::bool_switch(&json), "print one JSON object")("plot", po::value(&plot),
-                                                               "write a PNG of both trajectories");
+                                                               "write a PNG of both trajectories")(
+      "frames", po::value(&frames_log), "the frame log of `vodom run --log`: the plot marks the lost frames");
   parse(args, o,
-        "vodom eval --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]");
+        "vodom eval --groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png [--frames FRAMES.csv]]");
   if (gt_path.empty() == sequence.empty())
     throw UsageError("give exactly one of --groundtruth and --sequence");
   TrajectoryFormat fmt, gt_fmt;
@@ -289,8 +310,18 @@ int cmd_eval(const std::vector<std::string>& args) {
     print_evaluation(std::cout, ev);
   }
   if (!plot.empty()) {
+    std::vector<bool> lost;
+    if (!frames_log.empty()) {
+      lost = lost_frames(frames_log);
+      if (lost.size() != estimate.size() || a.dropped > 0) {
+        throw UsageError(frames_log + ": " + std::to_string(lost.size()) + " frames for " +
+                         std::to_string(estimate.size()) + " poses" +
+                         (a.dropped > 0 ? " (" + std::to_string(a.dropped) + " without ground truth)" : "") +
+                         ": not the log of this trajectory");
+      }
+    }
     plot_trajectories(plot, a.groundtruth, a.estimate,
-                      std::filesystem::path(trajectory_path).filename().string());
+                      std::filesystem::path(trajectory_path).filename().string(), lost);
     if (!json) std::printf("plot written to %s\n", plot.c_str());
   }
   return 0;
@@ -882,7 +913,7 @@ const std::vector<Subcommand>& subcommands() {
   static const std::vector<Subcommand> all = {
       {"synth", "--scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]", cmd_synth},
       {"run", "--sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]", cmd_run},
-      {"eval", "--groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png]", cmd_eval},
+      {"eval", "--groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png [--frames FRAMES.csv]]", cmd_eval},
       {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--json]",
        cmd_bench},
       {"cameras", "(the connected cameras: serial, node, formats, controls)", cmd_cameras},

@@ -86,7 +86,53 @@ double value_noise(double u, double v, double size, std::uint32_t seed, double f
   return value + (0.5 - value) * w;
 }
 
+// Value noise of unit standard deviation (about: the smoothed uniform
+// values of value_noise have a deviation of 0.21), zero mean.
+double unit_noise(double u, double v, double size, std::uint32_t seed, double footprint) {
+  return (value_noise(u, v, size, seed, footprint) - 0.5) / 0.21;
+}
+
+// The weak-texture surfaces: albedo = base + contrast * (a zero-mean pattern
+// of unit deviation up close).
+double weak_texture(const Material& m, double u, double v, double footprint) {
+  const double t = m.tile_m;
+  double pattern = 0.0;
+  switch (m.surface) {
+    case Surface::plaster:
+    case Surface::polished:
+      // Blotches, a finer mottle, the marks of the trowel and the grain of the sand.
+      pattern = 0.55 * unit_noise(u, v, t, m.seed, footprint) + 0.45 * unit_noise(u, v, 0.2 * t, m.seed + 1, footprint) +
+                0.5 * unit_noise(u, v, 0.015, m.seed + 2, footprint) +
+                0.5 * unit_noise(u, v, 0.004, m.seed + 3, footprint);
+      break;
+    case Surface::whitewash:
+      // Long strokes of the brush along u, over a fine grain.
+      pattern = 0.7 * unit_noise(0.15 * u, v, 0.1 * t, m.seed, footprint) +
+                0.5 * unit_noise(u, v, 0.012, m.seed + 1, footprint) +
+                0.5 * unit_noise(u, v, 0.003, m.seed + 2, footprint);
+      break;
+    case Surface::stone: {
+      // Courses of blocks (each its own tone), joints a little darker, rough grain.
+      const double row = std::floor(v / t);
+      const double shifted = u / (1.6 * t) + 0.5 * unit(hash3(static_cast<std::int32_t>(row), 3, m.seed));
+      const double column = std::floor(shifted);
+      const double tone = unit(hash3(static_cast<std::int32_t>(column), static_cast<std::int32_t>(row), m.seed)) - 0.5;
+      const double fu = shifted - column, fv = v / t - row;
+      const double joint_width = 0.012 / t;  // 12 mm joints
+      const double joint = (fu < joint_width || fv < joint_width) ? 1.0 : 0.0;
+      // The joints fade like any detail smaller than a pixel.
+      const double fade = std::clamp(1.0 - footprint / 0.012, 0.0, 1.0);
+      pattern = 1.2 * tone - 1.5 * joint * fade + 0.6 * unit_noise(u, v, 0.01, m.seed + 1, footprint);
+      break;
+    }
+    case Surface::patterned:
+      break;
+  }
+  return std::clamp(m.base + m.contrast * pattern, 0.02, 1.0);
+}
+
 double albedo(const Material& m, double u, double v, double footprint) {
+  if (m.surface != Surface::patterned) return weak_texture(m, u, v, footprint);
   if (m.contrast <= 0.0f) {
     // Bare: a faint, very smooth shading variation and nothing to track.
     return m.base + 0.04 * (value_noise(u, v, 1.5, m.seed, footprint) - 0.5);
@@ -354,11 +400,37 @@ Scene make_room(bool bare_wall) {
   return s;
 }
 
+Material weak(Surface surface, std::uint32_t seed, float base, float contrast, float size, float gloss = 0.0f) {
+  return Material{seed, base, contrast, size, surface, gloss};
+}
+
+// A plastered hall: plaster walls of a few grey levels, a whitewashed vault,
+// a polished floor that mirrors the light, stone pillars, and one painting
+// in a corner of the end wall.
+Scene make_plaster_hall() {
+  Scene s;
+  s.materials = {weak(Surface::plaster, 51, 0.70f, 0.050f, 0.35f),
+                 weak(Surface::plaster, 52, 0.72f, 0.045f, 0.40f),
+                 weak(Surface::whitewash, 53, 0.85f, 0.045f, 0.50f),
+                 weak(Surface::polished, 54, 0.45f, 0.040f, 0.30f, 0.5f),
+                 weak(Surface::plaster, 55, 0.74f, 0.050f, 0.30f),
+                 weak(Surface::plaster, 56, 0.70f, 0.050f, 0.35f),
+                 textured(57, 0.5f, 0.85f, 0.05f),
+                 weak(Surface::stone, 58, 0.55f, 0.060f, 0.30f)};
+  s.room = Box{{-2.5, -2.2, -2.0}, {2.5, 1.4, 10.0}, {0, 1, 2, 3, 5, 4}};
+  s.solids.push_back(box({1.3, -1.2, 9.96}, {2.3, -0.3, 10.0}, 6));  // the painting
+  for (double z : {2.0, 6.0}) {
+    s.solids.push_back(box({-2.5, -2.2, z - 0.25}, {-2.15, 1.4, z + 0.25}, 7));
+    s.solids.push_back(box({2.15, -2.2, z - 0.25}, {2.5, 1.4, z + 0.25}, 7));
+  }
+  return s;
+}
+
 }  // namespace
 
 const std::vector<std::string>& scenario_names() {
-  static const std::vector<std::string> names = {"line",     "turntable",   "promenade", "static",
-                                                 "stations", "textureless", "chessboard"};
+  static const std::vector<std::string> names = {"line",        "turntable", "promenade", "static", "stations",
+                                                 "textureless", "plaster",   "chessboard"};
   return names;
 }
 
@@ -445,6 +517,24 @@ Scenario make_scenario(const std::string& name) {
         a = 1.0 - smoothstep((s - 0.6) / 0.4);
       }
       return make_pose(start + a * (wall - start), a * kPi / 2, -0.02);
+    };
+  } else if (name == "plaster") {
+    sc.description =
+        "along a plastered hall and up to its plain end wall, to 0.6 m, then standing still (sensor noise 2)";
+    sc.scene = make_plaster_hall();
+    sc.default_frames = 300;
+    sc.noise_sigma = 2.0;
+    sc.T_world_left = [](double s) {
+      // 230 frames of walking (9.4 m at about 0.8 m/s, slowing down at the
+      // end), then 70 standing; the view turns from the left wall to the
+      // end wall, which at 0.6 m fills it with plaster alone.
+      const double walk = std::min(1.0, s * 300.0 / 230.0);
+      const double a = smoothstep(walk);
+      const double z = -1.2 + 10.0 * a;  // the end wall is at z = 10
+      const double x = -1.3 + 0.8 * a;
+      const double yaw = -0.45 * (1.0 - smoothstep(std::min(1.0, walk / 0.8)));
+      const double distance = 10.0 * a;
+      return walking(Eigen::Vector3d(x, 0.0, z), yaw, distance, 1.0 - smoothstep((walk - 0.7) / 0.3));
     };
   } else if (name == "chessboard") {
     sc.description = "a 9x6 chessboard of 40 mm squares held still in twelve poses in front of the rig";
@@ -549,7 +639,15 @@ cv::Mat Renderer::render_camera(const Pose& T_world_cam, bool right_camera, doub
     const double footprint = hit.t * pixel_angle / cos_incidence;
     const Material& m = scene_.materials[static_cast<std::size_t>(hit.material)];
     const double shade = 0.45 + 0.55 * std::max(0.0, hit.normal_towards_viewer.dot(scene_.light_dir));
-    return 255.0 * gain * (0.06 + 0.88 * albedo(m, u, v, footprint) * shade);
+    double value = 0.06 + 0.88 * albedo(m, u, v, footprint) * shade;
+    if (m.gloss > 0.0f) {
+      // The light mirrored by the surface: where the reflected ray meets it.
+      const Eigen::Vector3d& n = hit.normal_towards_viewer;
+      const Eigen::Vector3d reflected = d - 2.0 * d.dot(n) * n;
+      const double c = reflected.dot(scene_.light_dir);
+      value += m.gloss * std::pow(std::max(0.0, c), 400.0);
+    }
+    return 255.0 * gain * value;
   });
   if (noise_sigma > 0) {
     // Shot-noise-like: the deviation grows with the square root of the signal.
@@ -722,9 +820,18 @@ double Renderer::depth_rectified(const Pose& T_world_left, cv::Point2d pixel) co
   return hit.t * ray_rect.normalized().z();
 }
 
+namespace {
+
+RigOptions rig_for(const Scenario& scenario, RigOptions rig, bool noise_given) {
+  if (scenario.noise_sigma && !noise_given) rig.noise_sigma = *scenario.noise_sigma;
+  return rig;
+}
+
+}  // namespace
+
 SyntheticSource::SyntheticSource(const SynthOptions& options)
     : scenario_(make_scenario(options.scenario)),
-      renderer_(scenario_.scene, options.rig, options.seed),
+      renderer_(scenario_.scene, rig_for(scenario_, options.rig, options.noise_given), options.seed),
       frames_(options.frames > 0 ? options.frames : scenario_.default_frames) {}
 
 std::string SyntheticSource::describe() const {

@@ -9,6 +9,7 @@
 #include <functional>
 #include <memory>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -16,11 +17,26 @@
 
 namespace vodom::synth {
 
+// What a surface is made of. `patterned` is what paintings, furniture and
+// brick look like (tiles and grain of high contrast); the others are the
+// walls a heritage crew scans all day, whose texture is a few grey levels:
+//  * plaster: soft blotches of a few grey levels and fine grain;
+//  * whitewash: long faint brush strokes over grain;
+//  * stone: blocks of slightly different tone, darker joints, rough grain;
+//  * polished: a low-contrast floor that also mirrors the light: a
+//    highlight that moves with the viewer and belongs to no surface point.
+enum class Surface { patterned, plaster, whitewash, stone, polished };
+
 struct Material {
   std::uint32_t seed = 1;
-  float base = 0.5f;      // mean albedo
-  float contrast = 0.8f;  // 0: bare surface
-  float tile_m = 0.09f;   // size of the finest pattern element
+  float base = 0.5f;  // mean albedo
+  // patterned: the pattern's amplitude (0: a bare surface, nothing to track);
+  // the others: the albedo's standard deviation up close (the finest grain
+  // fades with distance, as the pixel footprint outgrows it).
+  float contrast = 0.8f;
+  float tile_m = 0.09f;  // patterned: the finest pattern element; others: blotch, stroke or block size
+  Surface surface = Surface::patterned;
+  float gloss = 0.0f;  // polished: brightness of the mirrored light, share of full scale
 };
 
 // An axis-aligned box. Faces in the order -x +x -y +y -z +z.
@@ -55,6 +71,9 @@ struct Scenario {
   double fps = 20.0;
   // Pose of the raw left camera in the world at normalised time s in [0, 1].
   std::function<Pose(double)> T_world_left;
+  // Sensor noise of the scenario (grey levels at mid-grey), when it asks for
+  // its own; otherwise the rig's.
+  std::optional<double> noise_sigma;
   // Set for calibration scenarios: a chessboard in front of the rig instead
   // of the scene, its pose in the raw left camera frame at time s.
   std::function<Pose(double)> T_left_board;
@@ -109,6 +128,9 @@ class Renderer {
 struct SynthOptions {
   std::string scenario = "line";
   RigOptions rig;
+  // Whether rig.noise_sigma was chosen by the caller; if not, a scenario
+  // that asks for its own sensor noise gets it.
+  bool noise_given = false;
   int frames = 0;  // 0: the scenario's default
   std::uint64_t seed = 1;
 };

@@ -1,6 +1,8 @@
 // `vodom eval` and `vodom run` as a user calls them: the binary on real files.
 #include <gtest/gtest.h>
 
+#include <opencv2/imgcodecs.hpp>
+
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -93,13 +95,13 @@ TEST(RunCli, SynthRunEvalChain) {
   ASSERT_TRUE(std::getline(log, header));
   EXPECT_EQ(header,
             "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-            "segment_start,quality");
+            "segment_start,quality,noise_sigma,cells_covered");
   int lines = 0, tracking = 0, keyframes = 0;
   while (std::getline(log, line)) {
     std::vector<std::string> cells;
     std::istringstream in(line);
     for (std::string cell; std::getline(in, cell, ',');) cells.push_back(cell);
-    ASSERT_EQ(cells.size(), 13u) << line;
+    ASSERT_EQ(cells.size(), 15u) << line;
     EXPECT_EQ(std::stoi(cells[0]), lines) << line;
     tracking += cells[2] == "tracking";
     keyframes += cells[10] == "1";
@@ -107,6 +109,14 @@ TEST(RunCli, SynthRunEvalChain) {
       EXPECT_EQ(cells[3], "ok") << line;
       EXPECT_GT(std::stoi(cells[6]), 40) << line;  // inliers
     }
+    // The line renders sensor noise of 1 grey level at mid-grey, growing
+    // with the square root of the signal: in its dim hall (a mean near 40)
+    // about 0.55. Its 8-pixel grid cells at this size hold a feature in a
+    // fifth of the cells.
+    EXPECT_GT(std::stod(cells[13]), 0.4) << line;
+    EXPECT_LT(std::stod(cells[13]), 0.8) << line;
+    EXPECT_GT(std::stod(cells[14]), 0.1) << line;
+    EXPECT_LE(std::stod(cells[14]), 1.0) << line;
     ++lines;
   }
   EXPECT_EQ(lines, 40);
@@ -119,6 +129,19 @@ TEST(RunCli, SynthRunEvalChain) {
   const auto j = nlohmann::json::parse(out);
   EXPECT_EQ(j["poses"].get<int>(), 40);
   EXPECT_LT(j["end_error_pct"].get<double>(), 20.0);
+  // The plot marks the lost frames of the run's own log, and refuses another's.
+  const std::string eval = vodom + " eval --sequence " + seq + " --trajectory " + seq + "/est.txt --plot " + seq;
+  ASSERT_EQ(test::run_command(eval + "/plot.png --frames " + seq + "/frames.csv 2>&1", &out), 0) << out;
+  EXPECT_FALSE(cv::imread(seq + "/plot.png").empty());
+  {
+    std::ofstream shorter(seq + "/short.csv");
+    std::ifstream full(seq + "/frames.csv");
+    for (int i = 0; i < 10 && std::getline(full, line); ++i) shorter << line << '\n';
+  }
+  EXPECT_EQ(test::run_command(eval + "/plot2.png --frames " + seq + "/short.csv 2>&1", &out), 2) << out;
+  EXPECT_NE(out.find("9 frames for 40 poses"), std::string::npos) << out;
+  EXPECT_NE(test::run_command(eval + "/plot2.png --frames " + seq + "/est.txt 2>&1", &out), 0) << out;
+  EXPECT_NE(out.find("not a frame log"), std::string::npos) << out;
   EXPECT_EQ(test::run_command(vodom + " run --sequence " + seq + " --profile turbo 2>&1", &out), 2);
   EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
 }

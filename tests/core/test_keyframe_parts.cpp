@@ -16,6 +16,7 @@
 #include "core/bundle_adjustment.h"
 #include "core/features.h"
 #include "core/image.h"
+#include "core/keyframe_odometer.h"
 #include "core/metrics.h"
 #include "core/stereo_motion.h"
 #include "drivers/synthetic.h"
@@ -362,7 +363,8 @@ Rendered render(const std::string& scenario, double s, double noise, std::uint64
 TEST(GridDetection, OneCornerPerEmptyCellInsideTheValidImage) {
   const Rendered r = render("promenade", 0.1, 1.0);
   const GridParams grid;
-  const std::vector<cv::Point2f> all = detect_grid(r.left, r.valid_left, {}, grid);
+  const double noise = estimate_noise_sigma(r.left, r.valid_left);
+  const std::vector<cv::Point2f> all = detect_grid(r.left_pyramid, r.valid_left, {}, grid, noise);
   ASSERT_GT(all.size(), 100u);  // 164 of the 1280 cells here
   const double cw = 640.0 / grid.cells_x, ch = 512.0 / grid.cells_y;
   std::set<int> cells;
@@ -373,40 +375,60 @@ TEST(GridDetection, OneCornerPerEmptyCellInsideTheValidImage) {
   }
   // Cells that hold an existing feature get nothing new.
   const std::vector<cv::Point2f> existing(all.begin(), all.begin() + static_cast<std::ptrdiff_t>(all.size() / 2));
-  const std::vector<cv::Point2f> more = detect_grid(r.left, r.valid_left, existing, grid);
+  const std::vector<cv::Point2f> more = detect_grid(r.left_pyramid, r.valid_left, existing, grid, noise);
   std::set<int> taken;
   for (const cv::Point2f& p : existing) taken.insert(static_cast<int>(p.y / ch) * grid.cells_x + static_cast<int>(p.x / cw));
   EXPECT_EQ(more.size(), all.size() - existing.size());
   for (const cv::Point2f& p : more) {
     EXPECT_FALSE(taken.count(static_cast<int>(p.y / ch) * grid.cells_x + static_cast<int>(p.x / cw))) << p;
   }
-  // Bands of cell rows together find what one pass finds.
-  std::vector<cv::Point2f> banded;
-  for (int band = 0; band < 4; ++band) {
-    const auto part = detect_grid(r.left, r.valid_left, {}, grid, cv::Range(band * 8, band * 8 + 8));
-    banded.insert(banded.end(), part.begin(), part.end());
+  // Bands of cell rows together find what one pass finds, in either pass.
+  for (const GridPass pass : {GridPass::clear, GridPass::weak}) {
+    const std::vector<cv::Point2f> whole = detect_grid(r.left_pyramid, r.valid_left, {}, grid, noise, pass);
+    std::vector<cv::Point2f> banded;
+    for (int band = 0; band < 4; ++band) {
+      const auto part =
+          detect_grid(r.left_pyramid, r.valid_left, {}, grid, noise, pass, cv::Range(band * 8, band * 8 + 8));
+      banded.insert(banded.end(), part.begin(), part.end());
+    }
+    auto key = [](const cv::Point2f& p) { return std::make_pair(p.y, p.x); };
+    std::vector<std::pair<float, float>> a, b;
+    for (const auto& p : whole) a.push_back(key(p));
+    for (const auto& p : banded) b.push_back(key(p));
+    std::sort(a.begin(), a.end());
+    std::sort(b.begin(), b.end());
+    EXPECT_EQ(a, b);
+    EXPECT_FALSE(a.empty());
   }
-  auto key = [](const cv::Point2f& p) { return std::make_pair(p.y, p.x); };
-  std::vector<std::pair<float, float>> a, b;
-  for (const auto& p : all) a.push_back(key(p));
-  for (const auto& p : banded) b.push_back(key(p));
-  std::sort(a.begin(), a.end());
-  std::sort(b.begin(), b.end());
-  EXPECT_EQ(a, b);
 }
 
-TEST(GridDetection, NoiseAloneGivesNoCorner) {
-  cv::Mat flat(512, 640, CV_8U, cv::Scalar(128)), noise(512, 640, CV_8U);
-  cv::randn(noise, 0, 2.0);
-  cv::Mat image = flat + noise;
+TEST(GridDetection, NoiseIsMeasuredAndAloneGivesNoCorner) {
   const cv::Mat valid(512, 640, CV_8U, cv::Scalar(255));
-  EXPECT_TRUE(detect_grid(image, valid, {}, GridParams{}).empty());
+  for (const double sigma : {1.0, 2.0, 4.0}) {
+    cv::Mat noise(512, 640, CV_32F), image;
+    cv::RNG(7).fill(noise, cv::RNG::NORMAL, 128.0, sigma);
+    noise.convertTo(image, CV_8U);
+    const double measured = estimate_noise_sigma(image, valid);
+    EXPECT_NEAR(measured, sigma, 0.1 * sigma + 0.1) << "sigma " << sigma;
+    Pyramid pyramid;
+    build_pyramid(image, LkParams{.max_level = 3, .window_px = 11}, pyramid);
+    const auto clear = detect_grid(pyramid, valid, {}, GridParams{}, measured, GridPass::clear);
+    const auto weak = detect_grid(pyramid, valid, {}, GridParams{}, measured, GridPass::weak);
+    std::printf("[ figures  ] noise %.1f: measured %.3f, %zu clear and %zu weak corners of 1280 cells\n", sigma,
+                measured, clear.size(), weak.size());
+    EXPECT_LT(clear.size(), 13u) << "sigma " << sigma;  // under 1 % of the cells
+    EXPECT_LT(weak.size(), 13u) << "sigma " << sigma;
+  }
+  // A flat image is flat: no noise, no corner.
+  const cv::Mat flat(512, 640, CV_8U, cv::Scalar(128));
+  EXPECT_LT(estimate_noise_sigma(flat, valid), 0.1);
 }
 
 TEST(RectifiedStereo, MatchesHaveTheTrueDisparityAndRespectTheRange) {
   const Rendered r = render("promenade", 0.1, 0.0);
   const RectifiedRig rig = RectifiedRig::from(r.source->calibration());
-  const std::vector<cv::Point2f> points = detect_grid(r.left, r.valid_left, {}, GridParams{});
+  const std::vector<cv::Point2f> points =
+      detect_grid(r.left_pyramid, r.valid_left, {}, GridParams{}, estimate_noise_sigma(r.left, r.valid_left));
   const CheckParams checks;
   const LkParams lk{.max_level = 1, .window_px = 11, .max_iterations = 15, .epsilon_px = 0.02, .max_error = std::nullopt};
   const double offset = rig.cx - rig.cx_right;
@@ -450,7 +472,8 @@ TEST(CheckedTracking, TracksLandOnTheTrueProjectionAndBadOnesAreRejected) {
   const RectifiedRig rig = RectifiedRig::from(a.source->calibration());
   const Pose T_left_rect = a.source->renderer().T_left_rect();
   const Pose T_b_a = (b.T_world_left * T_left_rect).inverse() * (a.T_world_left * T_left_rect);
-  const std::vector<cv::Point2f> points = detect_grid(a.left, a.valid_left, {}, GridParams{});
+  const std::vector<cv::Point2f> points =
+      detect_grid(a.left_pyramid, a.valid_left, {}, GridParams{}, estimate_noise_sigma(a.left, a.valid_left));
   std::vector<cv::Point2f> truth, guesses, kept;
   std::vector<float> scales;
   for (const cv::Point2f& p : points) {
@@ -497,6 +520,113 @@ TEST(CheckedTracking, TracksLandOnTheTrueProjectionAndBadOnesAreRejected) {
   std::printf("[ figures  ] checked tracking from 11 px off without a pyramid: %d of %zu accepted wrong\n",
               wrong_accepted, kept.size());
   EXPECT_LT(wrong_accepted, static_cast<int>(0.055 * static_cast<double>(kept.size()))) << "of " << kept.size();
+}
+
+
+// A systematic sub-pixel error of the disparity is a scale error of every
+// step (0.05 px at 20 px is 0.25 %). Planes rendered with their exact depth:
+// the walls of a box room, seen frontally from several places; the matches'
+// signed disparity error is averaged per tenth of a pixel of the true
+// disparity's fraction, where pixel locking would show as a pattern.
+TEST(RectifiedStereo, NoDisparityBiasAtAnySubpixelOffset) {
+  for (const synth::Surface surface : {synth::Surface::patterned, synth::Surface::plaster}) {
+    synth::Scene scene;
+    scene.room = {Eigen::Vector3d(-3.0, -2.0, -1.0), Eigen::Vector3d(3.0, 2.0, 6.0), {}};
+    synth::Material m;
+    m.surface = surface;
+    m.seed = 11;
+    if (surface == synth::Surface::plaster) m.contrast = 0.05f, m.tile_m = 0.25f;
+    scene.materials = {m};
+    synth::RigOptions options;
+    options.size = {640, 512};
+    options.noise_sigma = surface == synth::Surface::plaster ? 2.0 : 1.0;
+    options.exposure_variation = 0.0;
+    const synth::Renderer renderer(scene, options, 5);
+    const RectifiedRig rig = RectifiedRig::from(renderer.calibration());
+    const RectificationMaps maps = make_rectification_maps(renderer.calibration(), options.size);
+    const cv::Mat valid_left = valid_mask(maps, false, 12), valid_right = valid_mask(maps, true, 12);
+    const KeyframeParams kp;
+    const double offset = rig.cx - rig.cx_right;
+    const double d_min = rig.disparity_at_depth(kp.checks.max_depth_m) + offset;
+    const double d_max = rig.disparity_at_depth(kp.checks.min_depth_m) + offset;
+    constexpr int kBins = 10;
+    std::vector<double> bin_errors[kBins];
+    std::vector<double> all;
+    for (int place = 0; place < 12; ++place) {
+      // From 4.5 m to 1 m before the end wall, looking at it; disparities 8 to 47 px.
+      const Pose T_world_left = test::make_pose(Eigen::Vector3d(0.02 * (place % 3), 0.1 * std::sin(place), 0.0),
+                                                Eigen::Vector3d(0.15 * std::sin(place), 0.1 * (place % 3), place * 0.3));
+      cv::Mat raw_left, raw_right;
+      renderer.render(T_world_left, place, raw_left, raw_right);
+      const cv::Mat left = rectify_left(maps, raw_left), right = rectify_right(maps, raw_right);
+      Pyramid lp, rp;
+      build_pyramid(left, LkParams{.max_level = 3, .window_px = 11}, lp);
+      build_pyramid(right, LkParams{.max_level = 3, .window_px = 11}, rp);
+      // What the odometer's keyframe takes: clear corners, and if they are
+      // too few the weak texture of the cells still empty.
+      const double noise = estimate_noise_sigma(left, valid_left);
+      std::vector<cv::Point2f> points = detect_grid(lp, valid_left, {}, kp.grid, noise, GridPass::clear);
+      const std::size_t clear = points.size();
+      if (static_cast<int>(clear) < kp.grid.weak_below) {
+        const auto weak = detect_grid(lp, valid_left, points, kp.grid, noise, GridPass::weak);
+        points.insert(points.end(), weak.begin(), weak.end());
+      }
+      if (surface == synth::Surface::plaster) {
+        EXPECT_LT(clear, 100u) << "place " << place;  // plaster has few clear corners ...
+        EXPECT_GT(points.size(), 500u) << "place " << place;  // ... and weak texture in most cells
+      }
+      const FlowResult match =
+          match_stereo_rectified(lp, rp, points, d_min, d_max, kp.checks, kp.stereo, valid_right);
+      for (std::size_t i = 0; i < points.size(); ++i) {
+        if (!match.ok[i]) continue;
+        // On one plane only: the same depth slope on both sides of the point.
+        const cv::Point2f p = points[i];
+        const double z = renderer.depth_rectified(T_world_left, p);
+        const double zl = renderer.depth_rectified(T_world_left, p - cv::Point2f(8, 0));
+        const double zr = renderer.depth_rectified(T_world_left, p + cv::Point2f(8, 0));
+        const double zu = renderer.depth_rectified(T_world_left, p - cv::Point2f(0, 8));
+        const double zd = renderer.depth_rectified(T_world_left, p + cv::Point2f(0, 8));
+        if (!std::isfinite(zl + zr + zu + zd) || std::abs(zl + zr - 2 * z) > 1e-3 * z ||
+            std::abs(zu + zd - 2 * z) > 1e-3 * z)
+          continue;
+        const double truth = rig.disparity_at_depth(z) + offset;
+        const double error = (p.x - match.points[i].x) - truth;
+        const double fraction = truth - std::floor(truth);
+        bin_errors[std::min(kBins - 1, static_cast<int>(fraction * kBins))].push_back(error);
+        all.push_back(error);
+      }
+    }
+    const char* name = surface == synth::Surface::plaster ? "plaster" : "patterned";
+    ASSERT_GT(all.size(), 2000u) << name;
+    // Plaster's matches are four times noisier than the pattern's: there a
+    // tenth's mean is held to 0.02 px plus three of its standard errors, and
+    // the mean of all of them to 0.02 px.
+    const bool noisy = surface == synth::Surface::plaster;
+    std::string line;
+    for (int b = 0; b < kBins; ++b) {
+      ASSERT_GT(bin_errors[b].size(), 100u) << name << " bin " << b;
+      double sum = 0, sum2 = 0;
+      for (double e : bin_errors[b]) sum += e, sum2 += e * e;
+      const double count = static_cast<double>(bin_errors[b].size());
+      const double mean = sum / count;
+      const double standard_error = std::sqrt(std::max(0.0, sum2 / count - mean * mean) / count);
+      EXPECT_LT(std::abs(mean), 0.02 + (noisy ? 3.0 * standard_error : 0.0))
+          << name << ", true disparities " << b << "/10 to " << b + 1 << "/10 past a whole pixel";
+      char text[32];
+      std::snprintf(text, sizeof text, " %+.4f", mean);
+      line += text;
+    }
+    double total = 0;
+    for (double e : all) total += e;
+    EXPECT_LT(std::abs(total / static_cast<double>(all.size())), 0.02) << name;
+    std::printf("[ figures  ] disparity bias, %s: %zu matches on planes, mean error by tenth of a pixel:%s px; "
+                "mean %+.4f px, |error| median %.3f px\n",
+                name, all.size(), line.c_str(), total / static_cast<double>(all.size()), [&] {
+                  std::vector<double> a;
+                  for (double e : all) a.push_back(std::abs(e));
+                  return median(a);
+                }());
+  }
 }
 
 }  // namespace

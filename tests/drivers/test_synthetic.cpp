@@ -2,9 +2,12 @@
 // with the calibration it writes.
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
+
 #include <filesystem>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "core/image.h"
 #include "core/metrics.h"
@@ -108,6 +111,79 @@ TEST(Synthetic, StationsWalkComesToRestAtTheStationPose) {
     EXPECT_LT(rotation_angle_deg(step(i).rotation()), 0.02) << "arrival at frame " << i;
   }
   EXPECT_EQ(arrivals, 4);
+}
+
+TEST(Synthetic, WeakTexturesHaveAFewGreyLevels) {
+  // The plastered hall's walls, seen square on from 1.5 m and from 0.6 m
+  // (without sensor noise): the texture's deviation within a patch is a few
+  // grey levels, like real plaster, stone and whitewash; nearer, the grain
+  // shows and it grows a little.
+  synth::SynthOptions o = test::small_options("plaster", 2, {640, 512});
+  o.rig.noise_sigma = 0.0;
+  o.noise_given = true;
+  synth::SyntheticSource source(o);
+  const synth::Renderer& renderer = source.renderer();
+  auto deviation = [&](const Eigen::Vector3d& position, double yaw, double pitch) {
+    Pose T = Pose::Identity();
+    T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitX()))
+                     .toRotationMatrix();
+    T.translation() = position;
+    const cv::Mat image = renderer.render_camera(T, false, 1.0, 0, 0.0);
+    // The centre of the view (a flat wall: its shading is even): the
+    // deviation of all of it, and of what a 15x15 box blur does not keep.
+    cv::Mat centre, smooth;
+    image(cv::Rect(256, 192, 128, 128)).convertTo(centre, CV_32F);
+    cv::blur(centre, smooth, cv::Size(15, 15));
+    cv::Scalar mean, dev, fine_mean, fine_dev;
+    cv::meanStdDev(centre, mean, dev);
+    cv::meanStdDev(centre - smooth, fine_mean, fine_dev);
+    return std::make_pair(dev[0], fine_dev[0]);
+  };
+  struct View {
+    const char* what;
+    Eigen::Vector3d position;
+    double yaw, pitch;
+  };
+  // The left wall (plaster) is at x = -2.5, the end wall (plaster) at z = 10,
+  // the vault (whitewash) at y = -2.2, a stone pillar's face at x = -2.15 (z = 6).
+  const View views[] = {{"plaster, left wall, 1.5 m", {-1.0, 0.0, 4.0}, -M_PI / 2, 0.0},
+                        {"plaster, end wall, 1.5 m", {-0.5, 0.0, 8.5}, 0.0, 0.0},
+                        {"plaster, end wall, 0.6 m", {-0.5, 0.0, 9.4}, 0.0, 0.0},
+                        {"whitewash, vault, 1.5 m", {0.0, -0.7, 4.0}, 0.0, M_PI / 2},
+                        {"stone, pillar, 1.0 m", {-1.15, 0.0, 6.0}, -M_PI / 2, 0.0}};
+  for (const View& v : views) {
+    const auto [all, fine] = deviation(v.position, v.yaw, v.pitch);
+    std::printf("[ figures  ] %s: texture deviation %.2f grey levels, %.2f of it fine\n", v.what, all, fine);
+    EXPECT_GE(all, 3.0) << v.what;
+    EXPECT_LE(all, 8.0) << v.what;
+    EXPECT_GE(fine, 0.5) << v.what << ": no fine texture at all";
+  }
+}
+
+TEST(Synthetic, PolishedFloorMirrorsALightThatMovesWithTheViewer) {
+  // A highlight is not a mark on the floor: step sideways, and it moves in
+  // the image by a different amount than the floor under it.
+  synth::SynthOptions o = test::small_options("plaster", 2, {320, 256});
+  o.rig.noise_sigma = 0.0;
+  o.noise_given = true;
+  synth::SyntheticSource source(o);
+  auto brightest = [&](double x) {
+    Pose T = Pose::Identity();
+    // Looking down at the floor, towards the light.
+    T.linear() = (Eigen::AngleAxisd(0.6, Eigen::Vector3d::UnitY()) * Eigen::AngleAxisd(-0.9, Eigen::Vector3d::UnitX()))
+                     .toRotationMatrix();
+    T.translation() = Eigen::Vector3d(x, 0.0, 3.0);
+    const cv::Mat image = source.renderer().render_camera(T, false, 1.0, 0, 0.0);
+    double max_value = 0;
+    cv::Point at;
+    cv::minMaxLoc(image, nullptr, &max_value, nullptr, &at);
+    return std::make_pair(max_value, at);
+  };
+  const auto a = brightest(0.0), b = brightest(0.3);
+  EXPECT_GT(a.first, 200.0) << "no highlight";
+  // Moving the camera by 0.3 m sideways moves floor points 1.4 m away by
+  // tens of pixels; a light at infinity stays put in the image.
+  EXPECT_LT(cv::norm(a.second - b.second), 3.0) << a.second << " " << b.second;
 }
 
 }  // namespace

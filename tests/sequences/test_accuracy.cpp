@@ -145,6 +145,12 @@ const std::vector<Case>& cases() {
       return b;
     };
     // Between consecutive stations (mm, deg) and while standing (mm, deg).
+    // While standing only (one station: there is no step between stations).
+    auto standing = [](Bounds b, double hold_mm, double hold_deg) {
+      b.hold_position_m = 1e-3 * hold_mm;
+      b.hold_rotation_deg = hold_deg;
+      return b;
+    };
     auto stations = [](Bounds b, double step_mm, double step_deg, double hold_mm, double hold_deg) {
       b.station_position_m = 1e-3 * step_mm;
       b.station_rotation_deg = step_deg;
@@ -223,6 +229,16 @@ const std::vector<Case>& cases() {
     c.standard = scaled(bounds(15.8, 0.30, 3.5, 15.8, 0.30, 0.28), 1.0, 0.0046);
     // seed measured: 161 mm, 2.88 deg, ATE 24.5 mm, end 155 mm, 2.78 deg, turned 1.62 deg off; scale 1.00548
     c.seed = scaled(seed_band(bounds(214, 3.84, 32.7, 206.6, 3.71, 2.15)), 1.00548, 0.004);
+    v.push_back(c);
+
+    c = named("plaster");
+    // One station, at the end: standing there is judged, no step between stations.
+    // default measured: 47.0 mm, 1.11 deg, ATE 12.4 mm, end 29.8 mm, 1.06 deg, turned 0.97 deg off;
+    // scale 1.00243; standing 1.57 mm, 0.065 deg
+    c.standard = scaled(standing(bounds(70.5, 1.66, 18.6, 44.7, 1.59, 1.45), 2.36, 0.098), 1.0, 0.0036);
+    // seed measured: 362 mm, 6.29 deg, ATE 117 mm, end 309 mm, 6.19 deg, turned 0.35 deg off;
+    // scale 1.02965; standing 3.09 mm, 0.123 deg
+    c.seed = scaled(seed_band(standing(bounds(483, 8.39, 156, 412, 8.26, 0.47), 4.13, 0.164)), 1.02965, 0.004);
     v.push_back(c);
 
     c = named("kitti-turn");
@@ -325,6 +341,14 @@ TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
   }
 }
 
+// Plaster walls of a few grey levels under sensor noise 2, walked along and
+// up to 0.6 m from the end wall, then standing still: the product's daily
+// scene. No frame may be lost (the thesis' method tracks it too).
+TEST(Accuracy, PlasterToTheWallAndStill) {
+  const Both b = run_case(case_named("plaster"));
+  EXPECT_GT(b.standard.errors.path_length_m, 9.0);
+}
+
 TEST(Accuracy, KittiTurn) {
   SKIP_WITHOUT("kitti-turn");
   const Both b = run_case(case_named("kitti-turn"));
@@ -379,7 +403,7 @@ TEST_P(NegativeControl, EveryBoundRejectsAFrozenAndADriftingOdometer) {
 
 INSTANTIATE_TEST_SUITE_P(Cases, NegativeControl,
                          ::testing::Values("line", "turntable", "promenade", "stations", "textureless",
-                                           "kitti-turn", "euroc-static"),
+                                           "plaster", "kitti-turn", "euroc-static"),
                          [](const auto& info) {
                            std::string n = info.param;
                            for (char& ch : n)
