@@ -336,13 +336,16 @@ std::vector<cv::Point2f> detect_grid(const Pyramid& pyramid, const cv::Mat& vali
 
   constexpr int kHalf = 3;  // of the Shi-Tomasi window
   if (pass == GridPass::weak) {
-    if (params.weak_level <= 0 || noise_sigma <= 0.0) return out;
+    // The noise score is measured at weak_level: no other level will do.
+    if (params.weak_level <= 0 || noise_sigma <= 0.0 || pyramid.max_level < params.weak_level) return out;
     // Weak texture (plaster, whitewash, stone), whose gradients are lost in
     // the noise of single pixels: a coarser level of the pyramid averages
     // the noise away and sharpens the texture; there, the best-scoring
     // point of each empty cell is taken when its score stands out of the
     // noise's by weak_noise_factor.
-    const int level = std::min(params.weak_level, pyramid.max_level);
+    const int level = params.weak_level;
+    // The window and its gradients at that level, in pixels of the base image.
+    const float reach = static_cast<float>((kHalf + 1) * (1 << level));
     const cv::Mat& coarse = pyramid.image(level);
     const int scale = 1 << level;
     const double floor =
@@ -357,7 +360,10 @@ std::vector<cv::Point2f> detect_grid(const Pyramid& pyramid, const cv::Mat& vali
         for (int y = ya; y < yb; ++y) {
           for (int x = xa; x < xb; ++x) {
             const cv::Point2f p(static_cast<float>((x + 0.5) * scale - 0.5), static_cast<float>((y + 0.5) * scale - 0.5));
-            if (!window_inside(coarse, x, y, kHalf) || !valid_at(valid, p)) continue;
+            if (!window_inside(coarse, x, y, kHalf) || !valid_at(valid, p) ||
+                !valid_at(valid, p + cv::Point2f(-reach, -reach)) || !valid_at(valid, p + cv::Point2f(reach, -reach)) ||
+                !valid_at(valid, p + cv::Point2f(-reach, reach)) || !valid_at(valid, p + cv::Point2f(reach, reach)))
+              continue;
             double largest = 0.0;
             const double score = min_eigen_at(coarse, x, y, kHalf, &largest);
             // A blotch, not an edge: an edge's texture along it is the noise's.

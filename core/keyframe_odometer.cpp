@@ -300,7 +300,10 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     // Before the first keyframe the odometer is starting; after, it has lost the scene.
     result.state = started_ && !result.segment_start ? TrackingState::lost : TrackingState::initializing;
     started_ = true;
-    result.motion = have_keyframe_ ? MotionStatus::ok : MotionStatus::too_few_points;
+    // Lost: there was no keyframe to measure this frame against (the last
+    // one had too few features).
+    result.motion = have_keyframe_ && result.state != TrackingState::lost ? MotionStatus::ok
+                                                                           : MotionStatus::too_few_points;
     result.keyframe = have_keyframe_;
     return finish(result);
   }

@@ -106,8 +106,14 @@ struct RobustParams {
   int min_inliers = 40;            // fewer: lost
   double min_inlier_ratio = 0.25;  // of the tracked features; fewer: lost
   // Estimated 1-sigma of the translation over the inliers' median depth;
-  // larger: lost (0.003 = 9 mm in a room 3 m deep, 6 cm at 20 m).
-  double max_sigma_depth_ratio = 0.003;
+  // larger: lost (0.0045 = 13.5 mm in a room 3 m deep, 9 cm at 20 m). The
+  // 1-sigma counts each correspondence once with the noise of both its
+  // observations (stereo_motion.cpp), twice what the normal equations alone
+  // say. Between the bare wall, where views of a few dozen features in a
+  // corner must be lost (Accuracy.Textureless...: steps 12-14 mm off at
+  // 0.006), and plaster at 0.6 m, whose weak features must not be
+  // (Accuracy.Plaster...: a frame lost at 0.003).
+  double max_sigma_depth_ratio = 0.0045;
   double pixel_sigma = 0.25;  // assumed matching noise, for the covariance
 };
 

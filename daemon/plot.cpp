@@ -113,7 +113,7 @@ void plot_trajectories(const std::string& png_path, const std::vector<Pose>& gro
       cv::drawMarker(img, panel->map(point.x, point.y), {0, 0, 0}, cv::MARKER_CROSS, 9, 1);
   }
   char text[160];
-  std::snprintf(text, sizeof text, "%s  (%zu poses, %.2f m, %d stations as squares, %d lost frames as crosses)",
+  std::snprintf(text, sizeof text, "%s  (%zu poses, %.2f m, %d stations [], %d lost x)",
                 title.c_str(), n, distance, stations, lost_count);
   cv::putText(img, text, {80, 25}, cv::FONT_HERSHEY_SIMPLEX, 0.6, {0, 0, 0}, 1, cv::LINE_AA);
   if (!cv::imwrite(png_path, img)) throw std::runtime_error(png_path + ": cannot write the plot");

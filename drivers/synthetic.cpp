@@ -525,15 +525,15 @@ Scenario make_scenario(const std::string& name) {
     sc.default_frames = 300;
     sc.noise_sigma = 2.0;
     sc.T_world_left = [](double s) {
-      // 230 frames of walking (9.4 m at about 0.8 m/s, slowing down at the
+      // 230 frames of walking (10.6 m at about 0.9 m/s, slowing down at the
       // end), then 70 standing; the view turns from the left wall to the
       // end wall, which at 0.6 m fills it with plaster alone.
       const double walk = std::min(1.0, s * 300.0 / 230.0);
       const double a = smoothstep(walk);
-      const double z = -1.2 + 10.0 * a;  // the end wall is at z = 10
+      const double z = -1.2 + 10.6 * a;  // the end wall is at z = 10
       const double x = -1.3 + 0.8 * a;
       const double yaw = -0.45 * (1.0 - smoothstep(std::min(1.0, walk / 0.8)));
-      const double distance = 10.0 * a;
+      const double distance = 10.6 * a;
       return walking(Eigen::Vector3d(x, 0.0, z), yaw, distance, 1.0 - smoothstep((walk - 0.7) / 0.3));
     };
   } else if (name == "chessboard") {

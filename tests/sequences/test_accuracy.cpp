@@ -224,21 +224,21 @@ const std::vector<Case>& cases() {
     // (the default profile at frame 60, the seed at 64); the rest is judged
     // by the test itself (lost, no phantom motion, recovery).
     c.judged_frames = 55;
-    // default measured: 10.5 mm, 0.203 deg, ATE 2.34 mm, end 10.5 mm, 0.203 deg, turned 0.187 deg off;
-    // scale 0.99694
-    c.standard = scaled(bounds(15.8, 0.30, 3.5, 15.8, 0.30, 0.28), 1.0, 0.0046);
+    // default measured: 6.60 mm, 0.120 deg, ATE 1.97 mm, end 6.60 mm, 0.120 deg, turned 0.099 deg off;
+    // scale 0.99731
+    c.standard = scaled(bounds(9.9, 0.18, 2.95, 9.9, 0.18, 0.15), 1.0, 0.004);
     // seed measured: 161 mm, 2.88 deg, ATE 24.5 mm, end 155 mm, 2.78 deg, turned 1.62 deg off; scale 1.00548
     c.seed = scaled(seed_band(bounds(214, 3.84, 32.7, 206.6, 3.71, 2.15)), 1.00548, 0.004);
     v.push_back(c);
 
     c = named("plaster");
     // One station, at the end: standing there is judged, no step between stations.
-    // default measured: 47.0 mm, 1.11 deg, ATE 12.4 mm, end 29.8 mm, 1.06 deg, turned 0.97 deg off;
-    // scale 1.00243; standing 1.57 mm, 0.065 deg
-    c.standard = scaled(standing(bounds(70.5, 1.66, 18.6, 44.7, 1.59, 1.45), 2.36, 0.098), 1.0, 0.0036);
-    // seed measured: 362 mm, 6.29 deg, ATE 117 mm, end 309 mm, 6.19 deg, turned 0.35 deg off;
-    // scale 1.02965; standing 3.09 mm, 0.123 deg
-    c.seed = scaled(seed_band(standing(bounds(483, 8.39, 156, 412, 8.26, 0.47), 4.13, 0.164)), 1.02965, 0.004);
+    // default measured: 43.2 mm, 1.29 deg, ATE 15.2 mm, end 30.5 mm, 1.21 deg, turned 1.20 deg off;
+    // scale 1.00296; standing 0.45 mm, 0.044 deg
+    c.standard = scaled(standing(bounds(64.7, 1.94, 22.7, 45.7, 1.81, 1.80), 0.67, 0.066), 1.0, 0.0044);
+    // seed measured: 317 mm, 6.72 deg, ATE 110 mm, end 271 mm, 5.91 deg, turned 0.084 deg off;
+    // scale 1.02488; standing 27.4 mm, 2.65 deg
+    c.seed = scaled(seed_band(standing(bounds(423, 8.96, 146.4, 361.6, 7.88, 0.112), 36.6, 3.53)), 1.02488, 0.004);
     v.push_back(c);
 
     c = named("kitti-turn");
@@ -247,9 +247,9 @@ const std::vector<Case>& cases() {
     // about 12 % (../shared/data/README.md): position bounds catch a broken
     // odometer, rotation and the angle turned measure this one, and the scale
     // is held where it is measured, not at 1.
-    // default measured: 4141 mm, 1.07 deg, ATE 1378 mm, end 4141 mm, 1.07 deg, turned 0.28 deg off;
-    // scale 0.91243
-    c.standard = scaled(bounds(6200, 1.6, 2070, 6200, 1.6, 0.42), 0.91243, 0.002);
+    // default measured: 4213 mm, 1.07 deg, ATE 1408 mm, end 4213 mm, 1.07 deg, turned 0.22 deg off;
+    // scale 0.91058
+    c.standard = scaled(bounds(6300, 1.6, 2110, 6300, 1.6, 0.33), 0.91058, 0.002);
     // seed measured: 22369 mm, 12.8 deg, ATE 6040 mm, end 22369 mm, 12.46 deg, turned 12.49 deg off;
     // scale 1.57491
     c.seed = scaled(seed_band(bounds(29825, 17.07, 8053, 29825, 16.61, 16.65)), 1.57491, 0.004);
