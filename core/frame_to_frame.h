@@ -28,6 +28,10 @@ class FrameToFrameOdometer final : public Odometer {
 
   OdometryResult process(const StereoFrame& frame) override;
   void reset_origin() override { T_origin_cam_ = Pose::Identity(); }
+  void start_from(const Pose& T_origin_cam) override {
+    T_origin_cam_ = T_origin_cam;
+    prev_left_.release();
+  }
   const Pose& pose() const override { return T_origin_cam_; }
   const StereoCalibration& calibration() const override { return calibration_; }
   const FrameToFrameParams& params() const { return params_; }

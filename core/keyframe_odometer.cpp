@@ -34,6 +34,12 @@ void KeyframeOdometer::reset_origin() {
   T_origin_cam_ = Pose::Identity();
 }
 
+void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
+  forget_reference();
+  T_last_cur_ = Pose::Identity();
+  T_origin_cam_ = T_origin_cam;
+}
+
 void KeyframeOdometer::forget_reference() {
   have_keyframe_ = false;
   window_.clear();

@@ -42,6 +42,7 @@ class KeyframeOdometer final : public Odometer {
 
   OdometryResult process(const StereoFrame& frame) override;
   void reset_origin() override;
+  void start_from(const Pose& T_origin_cam) override;
   const Pose& pose() const override { return T_origin_cam_; }
   const StereoCalibration& calibration() const override { return calibration_; }
   const KeyframeParams& params() const { return params_; }

@@ -16,8 +16,6 @@ double rotation_angle_deg(const Eigen::Matrix3d& R) {
   return std::atan2(0.5 * axis.norm(), c) * 180.0 / M_PI;
 }
 
-namespace {
-
 Pose interpolate(const Pose& a, const Pose& b, double s) {
   Pose T = Pose::Identity();
   const Eigen::Quaterniond qa(a.linear()), qb(b.linear());
@@ -25,8 +23,6 @@ Pose interpolate(const Pose& a, const Pose& b, double s) {
   T.translation() = (1.0 - s) * a.translation() + s * b.translation();
   return T;
 }
-
-}  // namespace
 
 Association associate_by_time(const Trajectory& groundtruth, const Trajectory& estimate,
                               std::int64_t max_gap_ns) {

@@ -53,6 +53,9 @@ std::vector<double> default_segment_lengths(double path_length_m);
 Evaluation evaluate(const std::vector<Pose>& groundtruth, const std::vector<Pose>& estimate,
                     std::vector<double> lengths = {});
 
+// Between two poses at s in [0, 1]: linear in position, SLERP in rotation.
+Pose interpolate(const Pose& a, const Pose& b, double s);
+
 double rotation_angle_deg(const Eigen::Matrix3d& R);
 
 // The q-quantile (0..1) of `values` by the nearest-rank rule; 0 when empty.

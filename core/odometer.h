@@ -80,6 +80,10 @@ class Odometer {
   // The current pose becomes the new origin; tracking continues.
   virtual void reset_origin() = 0;
 
+  // The next frame starts a new segment at this pose, as after a gap: what
+  // the rig moved in between is not seen (vodomd resuming after a restart).
+  virtual void start_from(const Pose& T_origin_cam) = 0;
+
   virtual const Pose& pose() const = 0;
   virtual const StereoCalibration& calibration() const = 0;
 };

@@ -13,7 +13,7 @@ install(TARGETS vodom RUNTIME DESTINATION bin)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
-add_library(vodom_daemon STATIC config.cpp journal.cpp log.cpp pipeline.cpp server.cpp)
+add_library(vodom_daemon STATIC config.cpp history.cpp journal.cpp log.cpp pipeline.cpp server.cpp state.cpp)
 target_link_libraries(vodom_daemon
   PUBLIC vodom_core vodom_drivers vodom_proto Boost::boost Threads::Threads opencv_imgcodecs
   PRIVATE vodom_warnings)

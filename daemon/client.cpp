@@ -12,7 +12,10 @@
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <Eigen/Geometry>
+#include <cmath>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <thread>
 
 #include "core/metrics.h"
@@ -65,10 +68,21 @@ std::string vec3(const json& v) {
 }
 
 void print_pose(const json& j) {
-  std::printf("frame %-7lld %-12s position %s m  quality %.2f  features %d  age %.0f ms  epoch %lld\n",
+  if (j.contains("interpolated")) {
+    const json& i = j["interpolated"];
+    std::printf("between frames %lld and %lld (%.3f)  position %s m  epoch %lld\n", i["from"].value("frame", -1LL),
+                i["to"].value("frame", -1LL), i.value("alpha", 0.0), vec3(j["position"]).c_str(), j.value("epoch", 0LL));
+  } else {
+    std::printf("frame %-7lld %-12s position %s m  quality %.2f  features %d  age %.0f ms  epoch %lld\n",
               j.value("frame", -1LL), j.value("state", "?").c_str(), vec3(j["position"]).c_str(),
               j.value("quality", 0.0), j.value("features", 0), j.value("age_ms", -1.0),
               j.value("epoch", 0LL));
+  }
+  if (j.contains("T_site")) {
+    const json& T = j["T_site"];
+    std::printf("  site position %.4f %.4f %.4f m\n", T[0][3].get<double>(), T[1][3].get<double>(),
+                T[2][3].get<double>());
+  }
   if (j.contains("reason")) std::printf("  (%s)\n", j.value("reason", "").c_str());
 }
 
@@ -167,9 +181,11 @@ int load_command(const std::vector<std::string>& args) {
 
 int client_command(const std::string& command, const std::vector<std::string>& args) {
   if (command == "load") return load_command(args);
-  std::string host = "127.0.0.1", unix_path, token, out, label;
+  std::string host = "127.0.0.1", unix_path, token, out, label, clock_name = "wall";
   int port = 7460;
-  bool as_json = false, text = false;
+  bool as_json = false, text = false, now = false;
+  std::optional<double> at;
+  std::vector<double> site;
   long long since = 0;
   double rate = 10;
   po::options_description o("vodom " + command + " options");
@@ -178,7 +194,20 @@ int client_command(const std::string& command, const std::vector<std::string>& a
                                                               "use this Unix socket")(
       "json", po::bool_switch(&as_json), "print the replies as JSON lines")("token", po::value(&token),
                                                                             "token for snapshot/reset");
-  if (command == "snapshot") o.add_options()("label", po::value(&label), "scan label");
+  if (command == "snapshot") {
+    o.add_options()("label", po::value(&label), "scan label")(
+        "now", po::bool_switch(&now), "store the current pose at once instead of waiting for the rig to stand still");
+  }
+  if (command == "pose") {
+    o.add_options()("at", po::value<double>()->notifier([&](double t) { at = t; }),
+                    "the pose at this time (seconds) instead of the latest")(
+        "clock", po::value(&clock_name), "the clock of --at: wall (Unix time, default), monotonic or source");
+  }
+  if (command == "set-origin") {
+    o.add_options()("pose", po::value(&site)->multitoken(),
+                    "the scanner's site pose now: X Y Z [YAW_DEG] (metres, degrees about the site's vertical z), "
+                    "or 16 numbers, the 4x4 matrix row by row");
+  }
   if (command == "snapshots") {
     o.add_options()("since", po::value(&since), "only snapshots after this sequence number")(
         "text", po::bool_switch(&text), "ScannerPose.txt format");
@@ -187,6 +216,7 @@ int client_command(const std::string& command, const std::vector<std::string>& a
   if (command == "view") o.add_options()("out", po::value(&out)->required(), "JPEG file to write");
   po::positional_options_description positional;
   if (command == "snapshot") positional.add("label", 1);
+  if (command == "set-origin") positional.add("pose", -1);
   po::variables_map vm;
   try {
     po::store(po::command_line_parser(args).options(o).positional(positional).run(), vm);
@@ -195,6 +225,14 @@ int client_command(const std::string& command, const std::vector<std::string>& a
       return 0;
     }
     po::notify(vm);
+    if (command == "set-origin" && site.size() != 3 && site.size() != 4 && site.size() != 16)
+      throw po::error("give X Y Z, X Y Z YAW_DEG, or the 16 numbers of a 4x4 matrix");
+    if (clock_name != "wall" && clock_name != "monotonic" && clock_name != "source")
+      throw po::error("--clock is wall, monotonic or source");
+    if (command == "set-origin" && site.size() != 3 && site.size() != 4 && site.size() != 16)
+      throw po::error("give X Y Z, X Y Z YAW_DEG, or the 16 numbers of a 4x4 matrix");
+    if (clock_name != "wall" && clock_name != "monotonic" && clock_name != "source")
+      throw po::error("--clock is wall, monotonic or source");
   } catch (const po::error& e) {
     std::cerr << "vodom " << command << ": " << e.what() << "\n" << o << "\n";
     return 2;
@@ -207,9 +245,24 @@ int client_command(const std::string& command, const std::vector<std::string>& a
       std::cerr << "vodom " << command << ": " << banner["error"].value("message", "refused") << "\n";
       return 1;
     }
-    json request = {{"cmd", command}, {"id", 1}};
+    json request = {{"cmd", command == "set-origin" ? "set_origin" : command}, {"id", 1}};
     if (!token.empty()) request["token"] = token;
     if (command == "snapshot" && !label.empty()) request["scan"] = label;
+    if (command == "snapshot" && now) request["wait"] = false;
+    if (command == "pose" && at) request["t_" + clock_name] = *at;
+    if (command == "set-origin") {
+      Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+      if (site.size() == 16) {
+        for (int i = 0; i < 16; ++i) T(i / 4, i % 4) = site[static_cast<std::size_t>(i)];
+      } else {
+        const double yaw = site.size() == 4 ? site[3] * M_PI / 180.0 : 0.0;
+        T.block<3, 3>(0, 0) = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+        T.block<3, 1>(0, 3) = Eigen::Vector3d(site[0], site[1], site[2]);
+      }
+      json rows = json::array();
+      for (int r = 0; r < 4; ++r) rows.push_back({T(r, 0), T(r, 1), T(r, 2), T(r, 3)});
+      request["T_site_scanner"] = rows;
+    }
     if (command == "snapshots") {
       if (since > 0) request["since"] = since;
       if (text) request["format"] = "text";
@@ -256,6 +309,9 @@ int client_command(const std::string& command, const std::vector<std::string>& a
           c.send(request);
           continue;
         }
+      } else if (cls == "set_origin") {
+        std::printf("site origin set at frame %lld (epoch %lld): poses and snapshots now carry T_site\n",
+                    reply["frame"].get<long long>(), reply["epoch"].get<long long>());
       } else if (cls == "reset") {
         std::printf("origin reset; epoch %lld\n", reply["epoch"].get<long long>());
       } else if (cls == "view") {

@@ -42,6 +42,12 @@ struct Config {
   double stall_timeout_s = 5;              // no progress for this long: no_camera, and no watchdog
   std::size_t view_max_bytes = 1 << 20;    // JPEG size limit of `view`
   double view_range_m = 9.0;               // `view` draws features farther than this as out of range
+  double history_s = 600;                  // poses kept for `pose` at a given time
+  double snapshot_settle_s = 2;            // a snapshot waits this long at most for the rig to be still
+  double snapshot_still_s = 0.3;           // still: this long, every frame tracking and within
+  double snapshot_still_mm = 3;            //   this distance and
+  double snapshot_still_deg = 0.2;         //   this angle of the mean pose
+  double resume_within_s = 60;             // a restart this soon after the last pose continues from it
   // Cameras (source = v4l2).
   std::string calibration = "/etc/vodom/stereoCalibration.yml";
   std::string left_camera, right_camera;  // serial, VID:PID:SERIAL, or a /dev/v4l/by-id path

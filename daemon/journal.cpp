@@ -21,26 +21,6 @@ std::uint32_t crc32(const std::string& text) {
   return crc.checksum();
 }
 
-nlohmann::json matrix_json(const Pose& T) {
-  nlohmann::json rows = nlohmann::json::array();
-  for (int r = 0; r < 4; ++r) {
-    nlohmann::json row = nlohmann::json::array();
-    for (int c = 0; c < 4; ++c) row.push_back(T.matrix()(r, c));
-    rows.push_back(row);
-  }
-  return rows;
-}
-
-Pose matrix_from_json(const nlohmann::json& j) {
-  Pose T = Pose::Identity();
-  if (!j.is_array() || j.size() != 4) throw JournalError("matrix is not 4x4");
-  for (int r = 0; r < 4; ++r) {
-    if (!j[r].is_array() || j[r].size() != 4) throw JournalError("matrix is not 4x4");
-    for (int c = 0; c < 4; ++c) T.matrix()(r, c) = j[r][c].get<double>();
-  }
-  return T;
-}
-
 std::string errno_text() { return std::strerror(errno); }
 
 void sync_directory(const std::string& dir) {
@@ -53,10 +33,39 @@ void sync_directory(const std::string& dir) {
 
 }  // namespace
 
+nlohmann::json pose_json(const Pose& T) {
+  nlohmann::json rows = nlohmann::json::array();
+  for (int r = 0; r < 4; ++r) {
+    nlohmann::json row = nlohmann::json::array();
+    for (int c = 0; c < 4; ++c) row.push_back(T.matrix()(r, c));
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+Pose pose_from_json(const nlohmann::json& j) {
+  Pose T = Pose::Identity();
+  if (!j.is_array() || j.size() != 4) throw JournalError("matrix is not 4x4");
+  for (int r = 0; r < 4; ++r) {
+    if (!j[r].is_array() || j[r].size() != 4) throw JournalError("matrix is not 4x4");
+    for (int c = 0; c < 4; ++c) {
+      if (!j[r][c].is_number()) throw JournalError("matrix holds something else than numbers");
+      T.matrix()(r, c) = j[r][c].get<double>();
+    }
+  }
+  return T;
+}
+
 nlohmann::json to_json(const Snapshot& s) {
-  return {{"seq", s.seq},         {"epoch", s.epoch},   {"scan", s.label},
-          {"wall_time", s.wall_time_s}, {"frame", s.frame}, {"state", s.state},
-          {"quality", s.quality}, {"T", matrix_json(s.T_origin_cam)}, {"T_scanner", matrix_json(s.T_scanner)}};
+  nlohmann::json j = {{"seq", s.seq},         {"epoch", s.epoch},   {"scan", s.label},
+                      {"wall_time", s.wall_time_s}, {"frame", s.frame}, {"state", s.state},
+                      {"quality", s.quality}, {"T", pose_json(s.T_origin_cam)}, {"T_scanner", pose_json(s.T_scanner)}};
+  if (s.T_site) j["T_site"] = pose_json(*s.T_site);
+  if (s.still_frames > 0) {
+    j["still"] = {{"frames", s.still_frames}, {"spread_mm", s.spread_mm}, {"spread_deg", s.spread_deg},
+                  {"waited_s", s.waited_s}};
+  }
+  return j;
 }
 
 Snapshot snapshot_from_json(const nlohmann::json& j) {
@@ -69,8 +78,17 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
     s.frame = j.at("frame").get<std::int64_t>();
     s.state = j.at("state").get<std::string>();
     s.quality = j.at("quality").get<double>();
-    s.T_origin_cam = matrix_from_json(j.at("T"));
-    s.T_scanner = matrix_from_json(j.at("T_scanner"));
+    s.T_origin_cam = pose_from_json(j.at("T"));
+    s.T_scanner = pose_from_json(j.at("T_scanner"));
+    // Fields of protocol 1.1; older records have none.
+    if (j.contains("T_site")) s.T_site = pose_from_json(j.at("T_site"));
+    if (j.contains("still")) {
+      const nlohmann::json& still = j.at("still");
+      s.still_frames = still.at("frames").get<int>();
+      s.spread_mm = still.at("spread_mm").get<double>();
+      s.spread_deg = still.at("spread_deg").get<double>();
+      s.waited_s = still.at("waited_s").get<double>();
+    }
   } catch (const nlohmann::json::exception& e) {
     throw JournalError(std::string("malformed record: ") + e.what());
   }
@@ -190,6 +208,68 @@ std::int64_t Journal::last_seq() const {
 std::int64_t Journal::last_epoch() const {
   std::lock_guard lock(mutex_);
   return records_.empty() ? 0 : records_.back().epoch;
+}
+
+void replace_state_file(const std::string& path, const std::string& text, bool sync) {
+  const std::string dir = std::filesystem::path(path).parent_path().string();
+  const std::string temporary = path + ".new";
+  const int fd = ::open(temporary.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0640);
+  if (fd < 0) throw JournalError(temporary + ": cannot create: " + errno_text());
+  std::string failure;
+  std::size_t written = 0;
+  while (failure.empty() && written < text.size()) {
+    const ssize_t n = ::write(fd, text.data() + written, text.size() - written);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) failure = "write failed: " + errno_text();
+    if (n > 0) written += static_cast<std::size_t>(n);
+  }
+  if (failure.empty() && sync && ::fsync(fd) != 0) failure = "fsync failed: " + errno_text();
+  ::close(fd);
+  if (!failure.empty()) {
+    ::unlink(temporary.c_str());
+    throw JournalError(path + ": not replaced: " + failure);
+  }
+  if (::rename(temporary.c_str(), path.c_str()) != 0) {
+    const std::string why = errno_text();
+    ::unlink(temporary.c_str());
+    throw JournalError(path + ": not replaced: rename failed: " + why);
+  }
+  if (sync) sync_directory(dir);
+}
+
+void remove_state_file(const std::string& path) {
+  if (::unlink(path.c_str()) != 0) {
+    if (errno == ENOENT) return;
+    throw JournalError(path + ": cannot remove: " + errno_text());
+  }
+  sync_directory(std::filesystem::path(path).parent_path().string());
+}
+
+std::optional<std::string> read_state_file(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) {
+    if (errno == ENOENT) return std::nullopt;
+    throw JournalError(path + ": cannot open: " + errno_text());
+  }
+  std::string content;
+  char buffer[4096];
+  for (;;) {
+    const ssize_t n = ::read(fd, buffer, sizeof buffer);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) {
+      const std::string why = errno_text();
+      ::close(fd);
+      throw JournalError(path + ": read failed: " + why);
+    }
+    if (n == 0) break;
+    content.append(buffer, static_cast<std::size_t>(n));
+    if (content.size() > (1 << 20)) {
+      ::close(fd);
+      throw JournalError(path + ": larger than a state file can be");
+    }
+  }
+  ::close(fd);
+  return content;
 }
 
 std::string scanner_pose_text(const std::vector<Snapshot>& snapshots, bool millimetres) {

@@ -28,7 +28,18 @@ struct Snapshot {
   double quality = 0;
   Pose T_origin_cam = Pose::Identity();      // odometer pose, metres
   Pose T_scanner = Pose::Identity();         // Tlv * T * Tvl, metres
+  std::optional<Pose> T_site;                // the scanner in the site frame, when an origin was set
+  // A snapshot at rest: the mean over this many still frames, and how far
+  // they spread around it (largest distance, largest angle). 0 frames: the
+  // pose of one frame, taken at once.
+  int still_frames = 0;
+  double spread_mm = 0, spread_deg = 0;
+  double waited_s = 0;  // from the request to the stored pose
 };
+
+// A 4x4 pose as JSON rows, and back (throws JournalError if it is not 4x4 numbers).
+nlohmann::json pose_json(const Pose& T);
+Pose pose_from_json(const nlohmann::json& j);
 
 nlohmann::json to_json(const Snapshot& s);
 Snapshot snapshot_from_json(const nlohmann::json& j);  // throws on a malformed record
@@ -62,6 +73,13 @@ class Journal {
   std::vector<Snapshot> records_;
   std::vector<std::string> report_;
 };
+
+// Small state files beside the journal (the site origin, the held pose),
+// replaced whole: a reader finds the old content or the new, never a mix.
+// With `sync` the new content is on disk when this returns. Throw JournalError.
+void replace_state_file(const std::string& path, const std::string& text, bool sync);
+void remove_state_file(const std::string& path);     // durably; absent is fine
+std::optional<std::string> read_state_file(const std::string& path);  // nullopt: absent
 
 // The thesis' ScannerPose.txt: "Scan: N" and the 4x4 scanner pose, 15
 // significant digits; lengths in mm or m.

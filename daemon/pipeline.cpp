@@ -76,9 +76,14 @@ Pipeline::Pipeline(std::unique_ptr<FrameSource> source, const Profile& profile, 
       alignment_(alignment),
       options_(options),
       odometer_(make_odometer(source_->calibration(), profile)),
-      epoch_(first_epoch) {
+      epoch_(first_epoch),
+      history_(options.history_s) {
   latest_.epoch = epoch_;
-  latest_.T_scanner = alignment_.T_scanner_odometer * alignment_.T_odometer_scanner;
+  if (options_.start_pose) {
+    odometer_->start_from(*options_.start_pose);
+    latest_.T_origin_cam = *options_.start_pose;
+  }
+  latest_.T_scanner = alignment_.T_scanner_odometer * latest_.T_origin_cam * alignment_.T_odometer_scanner;
   latencies_ms_.reserve(256);
 }
 
@@ -240,10 +245,16 @@ void Pipeline::worker_loop() {
     l.latency_ms = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
     l.feature_views = std::move(result.feature_views);
     l.image = result.rectified_left;
+    const PoseSample sample{l.frame,    l.t_source_ns, l.t_monotonic_ns,  l.t_wall_ns, l.tracking,
+                            result.segment_start, l.epoch, l.T_origin_cam, l.T_scanner};
     {
       std::lock_guard lock(slot_mutex_);
       // A result computed before a reset must not overwrite the reset pose.
       if (l.epoch >= latest_.epoch) latest_ = std::move(l);
+    }
+    {
+      std::lock_guard lock(history_mutex_);
+      history_.add(sample);
     }
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_processed;
@@ -302,6 +313,23 @@ double Pipeline::capture_idle_s() const {
 }
 double Pipeline::worker_idle_s() const {
   return 1e-9 * static_cast<double>(monotonic_ns() - worker_heartbeat_ns_);
+}
+
+std::variant<InterpolatedPose, HistoryMiss> Pipeline::pose_at(TimeBase base, std::int64_t t_ns) const {
+  std::lock_guard lock(history_mutex_);
+  return history_.at(base, t_ns);
+}
+
+std::vector<PoseSample> Pipeline::recent(std::size_t count, std::int64_t after_monotonic_ns) const {
+  std::lock_guard lock(history_mutex_);
+  const auto& samples = history_.samples();
+  std::vector<PoseSample> out;
+  for (auto it = samples.rbegin(); it != samples.rend() && out.size() < count; ++it) {
+    if (it->t_monotonic_ns <= after_monotonic_ns) break;
+    out.push_back(*it);
+  }
+  std::reverse(out.begin(), out.end());
+  return out;
 }
 
 std::vector<std::string> Pipeline::recent_errors() const {

@@ -9,6 +9,7 @@
 #include <deque>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -16,6 +17,7 @@
 #include "core/calibration.h"
 #include "core/odometer.h"
 #include "core/profile.h"
+#include "daemon/history.h"
 #include "drivers/frame_source.h"
 
 namespace vodom {
@@ -74,6 +76,10 @@ struct PipelineOptions {
   bool realtime = false;
   bool live = false;            // a camera: drop the oldest frame when the worker lags
   double stall_timeout_s = 5;   // no frame this long: no_camera
+  double history_s = 600;       // poses kept for `pose` at a time and for snapshots at rest
+  // Where the first frame starts (in the epoch given to the pipeline): a
+  // restart resuming the held pose; identity otherwise.
+  std::optional<Pose> start_pose;
 };
 
 class Pipeline {
@@ -97,6 +103,11 @@ class Pipeline {
   double capture_idle_s() const;
   double worker_idle_s() const;
   std::vector<std::string> recent_errors() const;
+  // The pose at a time on one of the three clocks, from the history.
+  std::variant<InterpolatedPose, HistoryMiss> pose_at(TimeBase base, std::int64_t t_ns) const;
+  // The newest samples, oldest first: at most `count`, and only those after
+  // `after_monotonic_ns`.
+  std::vector<PoseSample> recent(std::size_t count, std::int64_t after_monotonic_ns = 0) const;
 
  private:
   struct Captured {
@@ -117,6 +128,8 @@ class Pipeline {
   mutable std::mutex slot_mutex_;
   Latest latest_;
   std::int64_t epoch_;
+  mutable std::mutex history_mutex_;
+  PoseHistory history_;
 
   std::mutex queue_mutex_;
   std::condition_variable queue_cv_;

@@ -4,11 +4,17 @@
 #include "daemon/server.h"
 
 #include <sys/stat.h>
+#include <sys/timex.h>
 #include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include <Eigen/Geometry>
 #include <deque>
+#include <iomanip>
 #include <optional>
+#include <sstream>
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -205,14 +211,18 @@ class Session : public SessionBase {
   typename Protocol::socket socket_;
 };
 
-json matrix_json(const Pose& T) {
-  json rows = json::array();
-  for (int r = 0; r < 4; ++r) {
-    json row = json::array();
-    for (int c = 0; c < 4; ++c) row.push_back(T.matrix()(r, c));
-    rows.push_back(row);
-  }
-  return rows;
+json matrix_json(const Pose& T) { return json(pose_json(T)); }
+
+// Whether the system clock is kept in step (NTP or PTP through the kernel's
+// discipline): adjtimex with no change asks it.
+json clock_fields() {
+  timex tx{};
+  const int state = ::adjtimex(&tx);
+  if (state < 0) return {{"synchronised", nullptr}, {"reason", std::string("adjtimex: ") + std::strerror(errno)}};
+  const bool synced = state != TIME_ERROR && (tx.status & STA_UNSYNC) == 0;
+  return {{"synchronised", synced},
+          {"max_error_ms", 1e-3 * static_cast<double>(tx.maxerror)},
+          {"estimated_error_ms", 1e-3 * static_cast<double>(tx.esterror)}};
 }
 
 std::pair<std::string, int> split_host_port(const std::string& text) {
@@ -234,13 +244,15 @@ std::pair<std::string, int> split_host_port(const std::string& text) {
 }  // namespace
 
 Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal,
-               std::string version)
+               std::string version, std::optional<SiteOrigin> site)
     : io_(io),
       config_(config),
       pipeline_(pipeline),
       journal_(journal),
       version_(std::move(version)),
-      started_ns_(monotonic_ns()) {
+      started_ns_(monotonic_ns()),
+      site_(std::move(site)),
+      held_timer_(io) {
   for (const std::string& a : config_.allow) allow_.push_back(parse_network(a));
 }
 
@@ -281,6 +293,30 @@ void Server::listen() {
     accept<asio::local::stream_protocol>(unix_acceptor_, true);
     log::info("listening on " + config_.unix_socket);
   }
+  save_held_pose_soon();
+}
+
+void Server::save_held_pose_soon() {
+  held_timer_.expires_after(std::chrono::seconds(1));
+  held_timer_.async_wait([this](const boost::system::error_code& ec) {
+    if (ec || stopped_) return;
+    const Latest l = pipeline_.latest();
+    if (l.has_frame && (l.frame != held_frame_ || l.epoch != held_epoch_) && !held_saving_) {
+      held_frame_ = l.frame;
+      held_epoch_ = l.epoch;
+      held_saving_ = true;
+      const HeldPose held{l.epoch, l.frame, seconds(l.t_wall_ns), l.T_origin_cam};
+      asio::post(pool_, [this, held] {
+        try {
+          save_held_pose(config_.state_dir, held);
+        } catch (const std::exception& e) {
+          log::warning(std::string("held pose not saved: ") + e.what());
+        }
+        asio::post(io_, [this] { held_saving_ = false; });
+      });
+    }
+    save_held_pose_soon();
+  });
 }
 
 template <typename Protocol>
@@ -314,6 +350,15 @@ void Server::leave(const std::shared_ptr<SessionBase>& session) { sessions_.eras
 void Server::stop() {
   if (stopped_) return;
   stopped_ = true;
+  held_timer_.cancel();
+  const Latest l = pipeline_.latest();
+  if (l.has_frame) {
+    try {
+      save_held_pose(config_.state_dir, {l.epoch, l.frame, seconds(l.t_wall_ns), l.T_origin_cam});
+    } catch (const std::exception& e) {
+      log::warning(std::string("held pose not saved: ") + e.what());
+    }
+  }
   boost::system::error_code ec;
   for (auto& a : tcp_acceptors_) a->close(ec);
   if (unix_acceptor_) {
@@ -334,28 +379,56 @@ bool Server::allowed(const SessionBase& session) const {
 
 PoseReport Server::report() const { return pipeline_.report(); }
 
+json Server::placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const Pose& T_scanner) const {
+  const Eigen::Quaterniond q(T_scanner.linear());
+  const Eigen::Vector3d p = T_scanner.translation();
+  json j = {{"T", matrix_json(T_origin_cam)},
+            {"T_scanner", matrix_json(T_scanner)},
+            {"position", {p.x(), p.y(), p.z()}},
+            {"quaternion", {{"w", q.w()}, {"x", q.x()}, {"y", q.y()}, {"z", q.z()}}}};
+  if (site_ && site_->epoch == epoch) j["T_site"] = matrix_json(site_->T_site_origin * T_scanner);
+  return j;
+}
+
 json Server::pose_fields(const PoseReport& report) const {
   const Latest& l = report.latest;
-
-  const Eigen::Quaterniond q(l.T_scanner.linear());
-  const Eigen::Vector3d p = l.T_scanner.translation();
   json j = {{"frame", l.frame},
             {"state", to_string(report.state)},
             {"epoch", l.epoch},
             {"t_source", seconds(l.t_source_ns)},
             {"t_monotonic", seconds(l.t_monotonic_ns)},
             {"t_wall", seconds(l.t_wall_ns)},
-            {"age_ms", l.has_frame ? 1e-6 * static_cast<double>(monotonic_ns() - l.t_monotonic_ns) : -1.0},
-            {"T", matrix_json(l.T_origin_cam)},
-            {"T_scanner", matrix_json(l.T_scanner)},
-            {"position", {p.x(), p.y(), p.z()}},
-            {"quaternion", {{"w", q.w()}, {"x", q.x()}, {"y", q.y()}, {"z", q.z()}}},
-            {"features", l.features},
-            {"tracked", l.tracked},
-            {"inliers", l.inliers},
-            {"quality", l.quality}};
+            {"age_ms", l.has_frame ? 1e-6 * static_cast<double>(monotonic_ns() - l.t_monotonic_ns) : -1.0}};
+  const json placed = placed_fields(l.epoch, l.T_origin_cam, l.T_scanner);
+  for (auto it = placed.begin(); it != placed.end(); ++it) j[it.key()] = it.value();
+  j["features"] = l.features;
+  j["tracked"] = l.tracked;
+  j["inliers"] = l.inliers;
+  j["quality"] = l.quality;
   if (!report.reason.empty()) j["reason"] = report.reason;
   return j;
+}
+
+json Server::pose_at_reply(const proto::Request& r) const {
+  const TimeBase base = *r.time_base == "t_source"      ? TimeBase::source
+                        : *r.time_base == "t_monotonic" ? TimeBase::monotonic
+                                                        : TimeBase::wall;
+  const auto found = pipeline_.pose_at(base, r.t_ns);
+  if (const auto* miss = std::get_if<HistoryMiss>(&found)) return proto::error_reply({miss->code, miss->message, r.id});
+  const InterpolatedPose& p = std::get<InterpolatedPose>(found);
+  auto frame = [](const PoseSample& s) {
+    return json{{"frame", s.frame},
+                {"t_source", seconds(s.t_source_ns)},
+                {"t_monotonic", seconds(s.t_monotonic_ns)},
+                {"t_wall", seconds(s.t_wall_ns)}};
+  };
+  json j = {{"state", "tracking"},
+            {"epoch", p.before.epoch},
+            {*r.time_base, seconds(r.t_ns)},
+            {"interpolated", {{"from", frame(p.before)}, {"to", frame(p.after)}, {"alpha", p.alpha}}}};
+  const json placed = placed_fields(p.before.epoch, p.T_origin_cam, p.T_scanner);
+  for (auto it = placed.begin(); it != placed.end(); ++it) j[it.key()] = it.value();
+  return proto::ok_reply("pose", r.id, j);
 }
 
 json Server::health_fields() const {
@@ -402,6 +475,12 @@ json Server::health_fields() const {
           {"version", version_},
           {"clients", sessions_.size()},
           {"snapshots", journal_.last_seq()},
+          {"site_origin", site_ ? json{{"epoch", site_->epoch},
+                                       {"frame", site_->frame},
+                                       {"wall_time", site_->wall_time_s},
+                                       {"T_site_origin", matrix_json(site_->T_site_origin)}}
+                                : json(nullptr)},
+          {"clock", clock_fields()},
           {"errors", pipeline_.recent_errors()}};
 }
 
@@ -459,22 +538,13 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       return true;
     }
   }
-  // Work that may block (disk, encoding) runs on the pool; the reply comes
-  // back here, and only then does the session read its next request.
-  bool answered = true;
-  auto later = [this, session, &answered](std::function<json()> work) {
-    answered = false;
-    asio::post(pool_, [this, session, work = std::move(work)] {
-      json reply = work();
-      asio::post(io_, [session, reply = std::move(reply)] {
-        session->send(reply);
-        session->resume();
-      });
-    });
-  };
   switch (r.command) {
     case proto::Command::pose:
-      session->send(proto::ok_reply("pose", r.id, pose_fields(report())));
+      if (r.time_base) {
+        session->send(pose_at_reply(r));
+      } else {
+        session->send(proto::ok_reply("pose", r.id, pose_fields(report())));
+      }
       break;
     case proto::Command::health:
       session->send(proto::ok_reply("health", r.id, health_fields()));
@@ -517,49 +587,204 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       break;
     }
     case proto::Command::snapshot: {
-      const PoseReport report = pipeline_.report();
-      const Latest& l = report.latest;
-      if (report.state != PublicState::tracking) {
+      const PoseReport now = pipeline_.report();
+      if (now.state != PublicState::tracking) {
         proto::Error refusal{"not_tracking",
-                             std::string("state ") + to_string(report.state) + ": " + report.reason +
-                                 "; no pose to store",
+                             std::string("state ") + to_string(now.state) + ": " + now.reason + "; no pose to store",
                              r.id};
-        refusal.details = {{"state", to_string(report.state)}};
+        refusal.details = {{"state", to_string(now.state)}};
         session->send(proto::error_reply(refusal));
         break;
       }
-      Snapshot s;
-      s.epoch = l.epoch;
-      s.label = r.label.value_or("");
-      s.wall_time_s = seconds(l.t_wall_ns);
-      s.frame = l.frame;
-      s.state = to_string(report.state);
-      s.quality = l.quality;
-      s.T_origin_cam = l.T_origin_cam;
-      s.T_scanner = l.T_scanner;
-      later([this, s, id = r.id]() -> json {
-        try {
-          const Snapshot stored = journal_.append(s);
-          return proto::ok_reply("snapshot", id, json(to_json(stored)));
-        } catch (const std::exception& e) {
-          log::error(e.what());
-          return proto::error_reply({"journal_failed", std::string("not stored: ") + e.what(), id});
-        }
-      });
-      break;
+      if (r.wait && config_.snapshot_settle_s > 0) {
+        snapshot_at_rest(session, r, monotonic_ns());
+      } else {
+        snapshot_now(session, r);
+      }
+      return false;
     }
+    case proto::Command::set_origin:
+      set_origin(session, r);
+      return false;
     case proto::Command::reset:
-      later([this, id = r.id]() -> json {
+      answer_later(session, [this, id = r.id]() -> json {
         const std::int64_t epoch = pipeline_.reset();
         log::info("origin reset; epoch " + std::to_string(epoch));
-        return proto::ok_reply("reset", id, {{"epoch", epoch}});
+        json fields = {{"epoch", epoch}};
+        try {
+          clear_site_origin(config_.state_dir);
+        } catch (const std::exception& e) {
+          // The origin no longer holds (the epoch changed), whatever the disk says.
+          log::warning(e.what());
+          fields["warning"] = std::string("the old site origin file could not be removed: ") + e.what();
+        }
+        return proto::ok_reply("reset", id, fields);
       });
-      break;
+      // The site origin held in the old epoch only.
+      site_.reset();
+      return false;
     case proto::Command::view:
-      later([this, id = r.id]() -> json { return view_fields(id); });
-      break;
+      answer_later(session, [this, id = r.id]() -> json { return view_fields(id); });
+      return false;
   }
-  return answered;
+  return true;
+}
+
+void Server::reply_and_resume(const std::shared_ptr<SessionBase>& session, const json& reply) {
+  session->send(reply);
+  session->resume();
+}
+
+void Server::answer_later(const std::shared_ptr<SessionBase>& session, std::function<json()> work) {
+  // Work that may block (disk, encoding) runs on the pool; the reply comes
+  // back here, and only then does the session read its next request.
+  asio::post(pool_, [this, session, work = std::move(work)] {
+    json reply = work();
+    asio::post(io_, [this, session, reply = std::move(reply)] { reply_and_resume(session, reply); });
+  });
+}
+
+void Server::store_snapshot(const std::shared_ptr<SessionBase>& session, Snapshot s, const json& id) {
+  if (site_ && site_->epoch == s.epoch) s.T_site = site_->T_site_origin * s.T_scanner;
+  answer_later(session, [this, s, id]() -> json {
+    try {
+      const Snapshot stored = journal_.append(s);
+      return proto::ok_reply("snapshot", id, json(to_json(stored)));
+    } catch (const std::exception& e) {
+      log::error(e.what());
+      return proto::error_reply({"journal_failed", std::string("not stored: ") + e.what(), id});
+    }
+  });
+}
+
+void Server::snapshot_now(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
+  const PoseReport report = pipeline_.report();
+  const Latest& l = report.latest;
+  Snapshot s;
+  s.epoch = l.epoch;
+  s.label = r.label.value_or("");
+  s.wall_time_s = seconds(l.t_wall_ns);
+  s.frame = l.frame;
+  s.state = to_string(report.state);
+  s.quality = l.quality;
+  s.T_origin_cam = l.T_origin_cam;
+  s.T_scanner = l.T_scanner;
+  store_snapshot(session, s, r.id);
+}
+
+void Server::snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const proto::Request& r,
+                              std::int64_t asked_ns) {
+  const PoseReport report = pipeline_.report();
+  const double waited_s = 1e-9 * static_cast<double>(monotonic_ns() - asked_ns);
+  if (report.state != PublicState::tracking) {
+    proto::Error refusal{"not_tracking",
+                         std::string("state ") + to_string(report.state) + " while waiting for the rig to stand still: " +
+                             report.reason + "; no pose to store",
+                         r.id};
+    refusal.details = {{"state", to_string(report.state)}, {"waited_s", waited_s}};
+    reply_and_resume(session, proto::error_reply(refusal));
+    return;
+  }
+  // The frames captured in the snapshot_still_s up to the newest.
+  const auto window_ns = static_cast<std::int64_t>(1e9 * config_.snapshot_still_s);
+  const std::vector<PoseSample> newest = pipeline_.recent(1);
+  const std::vector<PoseSample> window =
+      newest.empty() ? newest : pipeline_.recent(100000, newest.back().t_monotonic_ns - window_ns);
+  const MeanPose mean = mean_pose(window);
+  const bool still = mean.usable && mean.frames >= 3 && mean.spread_mm <= config_.snapshot_still_mm &&
+                     mean.spread_deg <= config_.snapshot_still_deg;
+  if (still) {
+    const PoseSample& last = window.back();
+    Snapshot s;
+    s.epoch = last.epoch;
+    s.label = r.label.value_or("");
+    s.wall_time_s = seconds(last.t_wall_ns);
+    s.frame = last.frame;
+    s.state = "tracking";
+    s.quality = report.latest.quality;
+    s.T_origin_cam = mean.T_origin_cam;
+    s.T_scanner = mean.T_scanner;
+    s.still_frames = mean.frames;
+    s.spread_mm = mean.spread_mm;
+    s.spread_deg = mean.spread_deg;
+    s.waited_s = waited_s;
+    store_snapshot(session, s, r.id);
+    return;
+  }
+  if (waited_s >= config_.snapshot_settle_s) {
+    std::ostringstream text;
+    text << std::fixed << std::setprecision(1) << "the rig did not stand still within " << config_.snapshot_settle_s
+         << " s (";
+    if (!mean.usable) {
+      text << "a frame of the last " << config_.snapshot_still_s << " s was not tracking";
+    } else if (mean.frames < 3) {
+      text << "only " << mean.frames << " frame(s) in the last " << config_.snapshot_still_s
+           << " s: too few to tell";
+    } else {
+      text << "the last " << config_.snapshot_still_s << " s spread " << mean.spread_mm << " mm, "
+           << std::setprecision(2) << mean.spread_deg << " deg; still is within " << config_.snapshot_still_mm
+           << " mm and " << config_.snapshot_still_deg << " deg";
+    }
+    text << "); not stored";
+    proto::Error refusal{"moving", text.str(), r.id};
+    refusal.details = {{"waited_s", waited_s},
+                       {"frames", mean.frames},
+                       {"spread_mm", mean.spread_mm},
+                       {"spread_deg", mean.spread_deg}};
+    reply_and_resume(session, proto::error_reply(refusal));
+    return;
+  }
+  // Look again after about a frame.
+  auto timer = std::make_shared<asio::steady_timer>(io_, std::chrono::milliseconds(15));
+  timer->async_wait([this, session, r, asked_ns, timer](const boost::system::error_code& ec) {
+    if (ec || stopped_) return;
+    snapshot_at_rest(session, r, asked_ns);
+  });
+}
+
+void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
+  Pose T_site_scanner = Pose::Identity();
+  for (int row = 0; row < 4; ++row)
+    for (int col = 0; col < 4; ++col) T_site_scanner.matrix()(row, col) = (*r.T_site_scanner)[4 * row + col];
+  if (!rigid_transform(T_site_scanner)) {
+    reply_and_resume(session, proto::error_reply({"bad_argument",
+                                                  "\"T_site_scanner\" is not a rigid transform (an orthonormal "
+                                                  "rotation with determinant +1 and a last row 0 0 0 1)",
+                                                  r.id}));
+    return;
+  }
+  const PoseReport report = pipeline_.report();
+  if (report.state != PublicState::tracking) {
+    proto::Error refusal{"not_tracking",
+                         std::string("state ") + to_string(report.state) + ": " + report.reason +
+                             "; no pose to tie the site to",
+                         r.id};
+    refusal.details = {{"state", to_string(report.state)}};
+    reply_and_resume(session, proto::error_reply(refusal));
+    return;
+  }
+  const Latest& l = report.latest;
+  const SiteOrigin origin{l.epoch, T_site_scanner * l.T_scanner.inverse(Eigen::Isometry), l.frame, seconds(wall_ns())};
+  asio::post(pool_, [this, session, origin, id = r.id] {
+    json reply;
+    bool stored = false;
+    try {
+      save_site_origin(config_.state_dir, origin);
+      stored = true;
+      reply = proto::ok_reply("set_origin", id,
+                              {{"epoch", origin.epoch},
+                               {"frame", origin.frame},
+                               {"T_site_origin", matrix_json(origin.T_site_origin)}});
+    } catch (const std::exception& e) {
+      log::error(e.what());
+      reply = proto::error_reply({"journal_failed", std::string("site origin not stored: ") + e.what(), id});
+    }
+    asio::post(io_, [this, session, origin, stored, reply = std::move(reply)] {
+      // A reset while it was being written wins: the origin belongs to the old epoch.
+      if (stored) site_ = origin;
+      reply_and_resume(session, reply);
+    });
+  });
 }
 
 }  // namespace vodom

@@ -13,6 +13,8 @@
 #include "daemon/config.h"
 #include "daemon/journal.h"
 #include "daemon/pipeline.h"
+#include "proto/protocol.h"
+#include "daemon/state.h"
 
 namespace vodom {
 
@@ -21,13 +23,13 @@ class SessionBase;
 class Server {
  public:
   Server(boost::asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal,
-         std::string version);
+         std::string version, std::optional<SiteOrigin> site = std::nullopt);
   ~Server();
 
   // Binds every listen address and the Unix socket; throws std::runtime_error
-  // naming the address that failed.
+  // naming the address that failed. Starts saving the held pose every second.
   void listen();
-  // Closes the acceptors and every session.
+  // Closes the acceptors and every session; saves the held pose a last time.
   void stop();
 
   std::size_t sessions() const { return sessions_.size(); }
@@ -49,6 +51,20 @@ class Server {
   bool allowed(const SessionBase& session) const;
   nlohmann::ordered_json health_fields() const;
   nlohmann::ordered_json view_fields(const nlohmann::ordered_json& id) const;
+  nlohmann::ordered_json pose_at_reply(const proto::Request& request) const;
+  // The fields every pose carries: T, T_scanner (and T_site), position, quaternion.
+  nlohmann::ordered_json placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const Pose& T_scanner) const;
+  // Runs `work` on the pool; its reply is sent from the network thread, then
+  // the session reads on.
+  void answer_later(const std::shared_ptr<SessionBase>& session, std::function<nlohmann::ordered_json()> work);
+  void reply_and_resume(const std::shared_ptr<SessionBase>& session, const nlohmann::ordered_json& reply);
+  // snapshot: now, or once the rig is still (polling the history each frame).
+  void snapshot_now(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
+  void snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const proto::Request& request,
+                        std::int64_t asked_ns);
+  void store_snapshot(const std::shared_ptr<SessionBase>& session, Snapshot snapshot, const nlohmann::ordered_json& id);
+  void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
+  void save_held_pose_soon();
 
   boost::asio::io_context& io_;
   Config config_;
@@ -62,6 +78,11 @@ class Server {
   std::set<std::shared_ptr<SessionBase>> sessions_;
   std::int64_t started_ns_;
   bool stopped_ = false;
+  std::optional<SiteOrigin> site_;  // read and written on the network thread only
+  boost::asio::steady_timer held_timer_;
+  std::int64_t held_frame_ = -2;    // the frame last saved as the held pose
+  std::int64_t held_epoch_ = -1;
+  bool held_saving_ = false;
 };
 
 }  // namespace vodom

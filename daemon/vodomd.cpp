@@ -16,6 +16,7 @@
 #include "daemon/log.h"
 #include "daemon/pipeline.h"
 #include "daemon/server.h"
+#include "daemon/state.h"
 #include "drivers/source_spec.h"
 #include "drivers/stereo_cameras.h"
 
@@ -129,10 +130,14 @@ int run(int argc, char** argv) {
     options.realtime = config.realtime;
     options.live = src->live();
     options.stall_timeout_s = config.stall_timeout_s;
-    Pipeline pipeline(std::move(src), profile, alignment, options, journal.last_epoch() + 1);
+    options.history_s = config.history_s;
+    StartState start = decide_start(config.state_dir, journal.last_epoch(), config.resume_within_s, seconds(wall_ns()));
+    for (const std::string& note : start.notes) log::info(note);
+    options.start_pose = start.pose;
+    Pipeline pipeline(std::move(src), profile, alignment, options, start.epoch);
 
     asio::io_context io;
-    Server server(io, config, pipeline, journal, VODOM_VERSION);
+    Server server(io, config, pipeline, journal, VODOM_VERSION, start.site);
     server.listen();
     pipeline.start();
     notify("READY=1\nSTATUS=running: " + pipeline.source_description());

@@ -15,6 +15,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <stdexcept>
 
+#include "core/metrics.h"
 #include "drivers/recorded.h"
 
 namespace vodom::synth {
@@ -567,11 +568,7 @@ Scenario make_scenario(const std::string& name) {
       const double local = unit - 25.0 * k;
       if (local < 15.0 || k == 11) return pose_of(k);
       const double a = smoothstep((local - 15.0) / 10.0);
-      const Pose A = pose_of(k), B = pose_of(k + 1);
-      Pose T = Pose::Identity();
-      T.linear() = Eigen::Quaterniond(A.linear()).slerp(a, Eigen::Quaterniond(B.linear())).toRotationMatrix();
-      T.translation() = (1 - a) * A.translation() + a * B.translation();
-      return T;
+      return interpolate(pose_of(k), pose_of(k + 1), a);
     };
   } else {
     std::string known;
@@ -832,7 +829,9 @@ RigOptions rig_for(const Scenario& scenario, RigOptions rig, bool noise_given) {
 SyntheticSource::SyntheticSource(const SynthOptions& options)
     : scenario_(make_scenario(options.scenario)),
       renderer_(scenario_.scene, rig_for(scenario_, options.rig, options.noise_given), options.seed),
-      frames_(options.frames > 0 ? options.frames : scenario_.default_frames) {}
+      frames_(options.frames > 0 ? options.frames : scenario_.default_frames) {
+  if (options.fps > 0) scenario_.fps = options.fps;
+}
 
 std::string SyntheticSource::describe() const {
   return "synthetic:" + scenario_.name + " (" + scenario_.description + ", " + std::to_string(frames_) +
@@ -843,8 +842,8 @@ std::int64_t SyntheticSource::t_ns(int frame) const {
   return std::llround(static_cast<double>(frame) * 1e9 / scenario_.fps);
 }
 
-Pose SyntheticSource::T_world_rect(int frame) const {
-  const double s = frames_ > 1 ? static_cast<double>(frame) / (frames_ - 1) : 0.0;
+Pose SyntheticSource::T_world_rect(double frame) const {
+  const double s = frames_ > 1 ? frame / (frames_ - 1) : 0.0;
   return scenario_.T_world_left(s) * renderer_.T_left_rect();
 }
 

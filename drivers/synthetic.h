@@ -132,6 +132,7 @@ struct SynthOptions {
   // that asks for its own sensor noise gets it.
   bool noise_given = false;
   int frames = 0;  // 0: the scenario's default
+  double fps = 0;  // 0: the scenario's own rate (the same path, walked in more or less time)
   std::uint64_t seed = 1;
 };
 
@@ -154,8 +155,9 @@ class SyntheticSource : public FrameSource {
 
   const Scenario& scenario() const { return scenario_; }
   const Renderer& renderer() const { return renderer_; }
-  // Ground truth pose of the rectified left camera at frame i.
-  Pose T_world_rect(int frame) const;
+  // Ground truth pose of the rectified left camera at frame i, or between
+  // frames (the scenario's motion is continuous).
+  Pose T_world_rect(double frame) const;
   std::int64_t t_ns(int frame) const;
 
  private:

@@ -15,7 +15,7 @@ constexpr Name kNames[] = {{"pose", Command::pose},       {"snapshot", Command::
                            {"snapshots", Command::snapshots}, {"reset", Command::reset},
                            {"health", Command::health},   {"watch", Command::watch},
                            {"version", Command::version}, {"help", Command::help},
-                           {"view", Command::view}};
+                           {"view", Command::view},       {"set_origin", Command::set_origin}};
 
 std::optional<Command> command_named(const std::string& name) {
   for (const Name& n : kNames)
@@ -87,6 +87,9 @@ ParseResult parse_words(std::string_view line) {
         return error("bad_argument", "snapshots takes nothing or 'text'");
       }
       break;
+    case Command::set_origin:
+      return error("bad_argument",
+                   "set_origin takes a pose: {\"cmd\":\"set_origin\",\"T_site_scanner\":[[...],[...],[...],[...]]}");
     default:
       if (!rest.empty()) return error("bad_argument", std::string(to_string(r.command)) + " takes no argument");
   }
@@ -101,7 +104,9 @@ const char* to_string(Command command) {
   return "unknown";
 }
 
-bool is_control(Command command) { return command == Command::snapshot || command == Command::reset; }
+bool is_control(Command command) {
+  return command == Command::snapshot || command == Command::reset || command == Command::set_origin;
+}
 
 ParseResult parse_request(std::string_view line) {
   while (!line.empty() && (line.back() == '\r' || line.back() == ' ' || line.back() == '\t')) line.remove_suffix(1);
@@ -149,6 +154,28 @@ ParseResult parse_request(std::string_view line) {
         return error("bad_argument", "\"format\" must be \"json\" or \"text\"", id);
       }
       r.format = v.get<std::string>();
+    } else if (key == "wait" && r.command == Command::snapshot) {
+      if (!v.is_boolean()) return error("bad_argument", "\"wait\" must be true or false", id);
+      r.wait = v.get<bool>();
+    } else if ((key == "t_source" || key == "t_monotonic" || key == "t_wall") && r.command == Command::pose) {
+      if (r.time_base) return error("bad_argument", "give one of \"t_source\", \"t_monotonic\", \"t_wall\"", id);
+      // Seconds; within 1e9 s (2001 to 2033 for t_wall) nanoseconds fit and keep their precision.
+      if (!v.is_number() || !std::isfinite(v.get<double>()) || std::abs(v.get<double>()) > 4e9)
+        return error("bad_argument", "\"" + key + "\" must be a time in seconds", id);
+      r.time_base = key;
+      r.t_ns = static_cast<std::int64_t>(std::llround(v.get<double>() * 1e9));
+    } else if (key == "T_site_scanner" && r.command == Command::set_origin) {
+      std::array<double, 16> m{};
+      bool good = v.is_array() && v.size() == 4;
+      for (std::size_t row = 0; good && row < 4; ++row) {
+        good = v[row].is_array() && v[row].size() == 4;
+        for (std::size_t col = 0; good && col < 4; ++col) {
+          good = v[row][col].is_number() && std::isfinite(v[row][col].get<double>());
+          if (good) m[4 * row + col] = v[row][col].get<double>();
+        }
+      }
+      if (!good) return error("bad_argument", "\"T_site_scanner\" must be a 4x4 array of numbers (rows)", id);
+      r.T_site_scanner = m;
     } else if (key == "enable" && r.command == Command::watch) {
       if (!v.is_boolean()) return error("bad_argument", "\"enable\" must be true or false", id);
       r.enable = v.get<bool>();
@@ -161,6 +188,8 @@ ParseResult parse_request(std::string_view line) {
       return error("bad_argument", "unknown field \"" + key + "\" for " + to_string(r.command), id);
     }
   }
+  if (r.command == Command::set_origin && !r.T_site_scanner)
+    return error("bad_argument", "set_origin needs \"T_site_scanner\"", id);
   return r;
 }
 
@@ -191,10 +220,13 @@ std::string to_line(const nlohmann::ordered_json& reply) {
 }
 
 std::vector<std::pair<std::string, std::string>> command_help() {
-  return {{"pose", "current pose: frame, time stamps, state, T, T_scanner, position, quaternion, features, quality"},
-          {"snapshot", "store the current scanner pose durably; optional \"scan\" label (control)"},
+  return {{"pose", "current pose: frame, time stamps, state, T, T_scanner, position, quaternion, features, quality; "
+                   "with \"t_source\", \"t_monotonic\" or \"t_wall\": the pose at that time"},
+          {"snapshot", "store the scanner pose durably, once the rig is still (\"wait\": false: at once); "
+                       "optional \"scan\" label (control)"},
           {"snapshots", "stored snapshots; optional \"since\": N, \"limit\": N (500), \"format\": \"json\" | \"text\""},
-          {"reset", "the current pose becomes the new origin (control)"},
+          {"reset", "the current pose becomes the new origin; clears the site origin (control)"},
+          {"set_origin", "\"T_site_scanner\": 4x4: the current scanner pose is that pose of the site (control)"},
           {"health", "cameras, sync, pipeline rate and latency, state, uptime, recent errors"},
           {"watch", "stream pose reports: \"enable\": true|false, \"rate\": Hz (default 10)"},
           {"view", "latest left image with the tracked features, JPEG in base64"},

@@ -3,6 +3,7 @@
 // are built here. No sockets, no threads.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -15,9 +16,9 @@
 namespace vodom::proto {
 
 constexpr int kProtocolMajor = 1;
-constexpr int kProtocolMinor = 0;
+constexpr int kProtocolMinor = 1;
 
-enum class Command { pose, snapshot, snapshots, reset, health, watch, version, help, view };
+enum class Command { pose, snapshot, snapshots, reset, health, watch, version, help, view, set_origin };
 
 const char* to_string(Command command);
 // Commands that change state: allowed only to trusted clients.
@@ -33,6 +34,12 @@ struct Request {
   bool enable = true;                // watch
   double rate_hz = 10.0;             // watch
   std::optional<std::string> token;  // for control commands when a token is configured
+  bool wait = true;                  // snapshot: wait until the rig is still
+  // pose: the time asked for, on this clock ("t_source", "t_monotonic" or
+  // "t_wall"), in integer nanoseconds; unset: the latest pose.
+  std::optional<std::string> time_base;
+  std::int64_t t_ns = 0;
+  std::optional<std::array<double, 16>> T_site_scanner;  // set_origin: row-major 4x4
 };
 
 struct Error {

@@ -41,6 +41,7 @@ add_dependencies(test_cli vodom)
 target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)
 
 vodom_test(test_daemon unit daemon/daemon_harness.cpp daemon/test_vodomd.cpp daemon/test_journal.cpp daemon/test_packaging.cpp
+  daemon/test_time_and_site.cpp
   daemon/test_camera_pipeline.cpp)
 target_compile_definitions(test_daemon PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_dependencies(test_daemon vodomd vodom)

@@ -25,6 +25,13 @@
 
 namespace vodom::test {
 
+Pose pose_of(const nlohmann::json& m) {
+  Pose T = Pose::Identity();
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) T.matrix()(r, c) = m[r][c].get<double>();
+  return T;
+}
+
 int free_port() {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in a{};

@@ -7,6 +7,8 @@
 #include <chrono>
 #include <functional>
 #include <nlohmann/json.hpp>
+
+#include "core/types.h"
 #include <string>
 #include <vector>
 
@@ -63,6 +65,8 @@ class Daemon {
 };
 
 int free_port();
+// A 4x4 pose of a reply (rows of numbers).
+Pose pose_of(const nlohmann::json& rows);
 // Polls `done` every few milliseconds until it holds or `timeout_s` passes;
 // true when it held. Callers assert on it, so that a timeout fails loudly.
 bool wait_until(const std::function<bool()>& done, double timeout_s);

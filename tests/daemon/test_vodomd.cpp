@@ -28,12 +28,7 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-Pose pose_of(const json& m) {
-  Pose T = Pose::Identity();
-  for (int r = 0; r < 4; ++r)
-    for (int c = 0; c < 4; ++c) T.matrix()(r, c) = m[r][c].get<double>();
-  return T;
-}
+using test::pose_of;
 
 // Every stored snapshot, page by page.
 json all_snapshots(test::LineClient& c) {
@@ -75,7 +70,7 @@ TEST(Vodomd, SnapshotsAtStationsMatchTheOdometerAndGroundTruth) {
   for (int target : station_frames) {
     const json pose = test::wait_for_pose(client, [&](const json& p) { return p["frame"].get<int>() >= target; }, 20);
     ASSERT_GE(pose["frame"].get<int>(), target);
-    const json reply = client.request(R"({"cmd":"snapshot","scan":"station )" + std::to_string(target) + R"(","id":5})");
+    const json reply = client.request(R"({"cmd":"snapshot","wait":false,"scan":"station )" + std::to_string(target) + R"(","id":5})");
     ASSERT_TRUE(reply["ok"].get<bool>()) << reply.dump();
     EXPECT_EQ(reply["id"], 5);
     taken.emplace_back(reply["frame"].get<int>(), reply);
@@ -527,7 +522,7 @@ TEST(Vodomd, ScannerPoseGoesThroughTheAlignment) {
                                  pose["position"][2].get<double>());
   EXPECT_LT((position - T_scanner.translation()).norm(), 1e-9);
   // Snapshots export the scanner pose, here in metres.
-  const json snap = c.request("snapshot");
+  const json snap = c.request(R"({"cmd":"snapshot","wait":false})");  // the rig is walking
   ASSERT_TRUE(snap["ok"].get<bool>()) << snap.dump();
   const json text = c.request(R"({"cmd":"snapshots","format":"text"})");
   EXPECT_EQ(text["units"], "m");

@@ -30,6 +30,33 @@ TEST(Protocol, JsonAndBareWordsAreTheSameRequest) {
   EXPECT_EQ(ok("snapshots text").format, "text");
 }
 
+TEST(Protocol, PoseAtATimeSnapshotWaitAndSiteOrigin) {
+  const Request at = ok(R"({"cmd":"pose","t_wall":1765800000.123456789})");
+  EXPECT_EQ(at.time_base.value(), "t_wall");
+  EXPECT_NEAR(static_cast<double>(at.t_ns), 1765800000.123456789e9, 300.0);  // a double's precision there
+  EXPECT_EQ(ok(R"({"cmd":"pose","t_source":3.75})").t_ns, 3'750'000'000);
+  EXPECT_FALSE(ok("pose").time_base);
+  EXPECT_EQ(bad(R"({"cmd":"pose","t_source":1,"t_monotonic":2})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"pose","t_source":null})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"pose","t_source":1e300})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"health","t_source":1})").code, "bad_argument");
+
+  EXPECT_TRUE(ok("snapshot hall").wait);
+  EXPECT_FALSE(ok(R"({"cmd":"snapshot","wait":false})").wait);
+  EXPECT_EQ(bad(R"({"cmd":"snapshot","wait":"no"})").code, "bad_argument");
+
+  const Request origin = ok(R"({"cmd":"set_origin","T_site_scanner":[[1,0,0,10],[0,1,0,20],[0,0,1,3.5],[0,0,0,1]]})");
+  ASSERT_TRUE(origin.T_site_scanner);
+  EXPECT_EQ((*origin.T_site_scanner)[3], 10.0);
+  EXPECT_EQ((*origin.T_site_scanner)[11], 3.5);
+  EXPECT_TRUE(is_control(Command::set_origin));
+  EXPECT_EQ(bad("set_origin").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"set_origin"})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"set_origin","T_site_scanner":[[1,0,0],[0,1,0],[0,0,1]]})").code, "bad_argument");
+  EXPECT_EQ(bad(R"({"cmd":"set_origin","T_site_scanner":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,"x"]]})").code,
+            "bad_argument");
+}
+
 TEST(Protocol, IdIsEchoedEvenOnErrors) {
   EXPECT_EQ(ok(R"({"cmd":"pose","id":17})").id, 17);
   EXPECT_EQ(ok(R"({"cmd":"pose","id":"abc"})").id, "abc");

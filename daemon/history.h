@@ -1,0 +1,76 @@
+// The poses of the last minutes, for "the pose at time t" and for snapshots
+// at rest: one sample per processed frame with its three time stamps. Pure
+// data: the pipeline adds, the server asks; the caller locks.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <string>
+#include <vector>
+#include <variant>
+
+#include "core/odometer.h"
+#include "core/types.h"
+
+namespace vodom {
+
+struct PoseSample {
+  std::int64_t frame = 0;
+  std::int64_t t_source_ns = 0, t_monotonic_ns = 0, t_wall_ns = 0;
+  TrackingState tracking = TrackingState::initializing;
+  bool segment_start = false;  // the first frame after a gap or a restart
+  std::int64_t epoch = 0;
+  Pose T_origin_cam = Pose::Identity();
+  Pose T_scanner = Pose::Identity();
+};
+
+// Which of a sample's stamps a time refers to (docs/api.md, `pose`).
+enum class TimeBase { source, monotonic, wall };
+const char* to_string(TimeBase base);
+std::int64_t stamp(const PoseSample& sample, TimeBase base);
+
+// A pose between two consecutive samples: linear in position, SLERP in
+// rotation, at `alpha` (0 at `before`, 1 at `after`).
+struct InterpolatedPose {
+  PoseSample before, after;
+  double alpha = 0;
+  Pose T_origin_cam = Pose::Identity();
+  Pose T_scanner = Pose::Identity();
+};
+
+// Why a time has no pose: `out_of_history` (before the oldest or after the
+// newest sample), `not_tracking` (a sample around it is not tracking, or a
+// new segment starts between them), `reset` (a reset lies between them).
+struct HistoryMiss {
+  std::string code;
+  std::string message;
+};
+
+// The mean of a run of samples and how far they spread around it: for a
+// snapshot at rest. `usable` is false when the run is empty, or a sample is
+// not tracking, or a reset or a new segment lies inside it.
+struct MeanPose {
+  bool usable = false;
+  int frames = 0;
+  Pose T_origin_cam = Pose::Identity();
+  Pose T_scanner = Pose::Identity();
+  double spread_mm = 0, spread_deg = 0;  // of the scanner pose: largest distance and angle from the mean
+};
+MeanPose mean_pose(const std::vector<PoseSample>& samples);
+
+class PoseHistory {
+ public:
+  explicit PoseHistory(double span_s = 600) : span_ns_(static_cast<std::int64_t>(span_s * 1e9)) {}
+
+  // Appends the newest sample and forgets those older than the span (by the
+  // monotonic clock).
+  void add(const PoseSample& sample);
+  std::variant<InterpolatedPose, HistoryMiss> at(TimeBase base, std::int64_t t_ns) const;
+  const std::deque<PoseSample>& samples() const { return samples_; }
+
+ private:
+  std::int64_t span_ns_;
+  std::deque<PoseSample> samples_;
+};
+
+}  // namespace vodom
