@@ -32,12 +32,28 @@ void KeyframeOdometer::reset_origin() {
   keyframe_.T_origin_kf = T_new_old * keyframe_.T_origin_kf;
   for (WindowEntry& entry : window_) entry.T_origin_kf = T_new_old * entry.T_origin_kf;
   T_origin_cam_ = Pose::Identity();
+  // The current pose is exact by definition; the keyframe is as uncertain
+  // as the motion that leads from it to here.
+  covariance_cam_ = Matrix6::Zero();
+  covariance_kf_ = covariance_step_;
+  travelled_kf_m_ = travelled_m_ = turned_kf_rad_ = turned_rad_ = 0;
+}
+
+Matrix6 KeyframeOdometer::reported_covariance() const {
+  Matrix6 c = covariance_cam_;
+  const double position = params_.uncertainty.drift_per_metre * travelled_m_;
+  const double rotation = params_.uncertainty.drift_per_radian * turned_rad_;
+  c.topLeftCorner<3, 3>().diagonal().array() += position * position;
+  c.bottomRightCorner<3, 3>().diagonal().array() += rotation * rotation;
+  return c;
 }
 
 void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
   forget_reference();
   T_last_cur_ = Pose::Identity();
   T_origin_cam_ = T_origin_cam;
+  covariance_kf_ = covariance_cam_ = covariance_step_ = Matrix6::Zero();
+  travelled_kf_m_ = travelled_m_ = turned_kf_rad_ = turned_rad_ = 0;
 }
 
 void KeyframeOdometer::forget_reference() {
@@ -169,6 +185,10 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   kf.left = std::move(left);
   kf.right = std::move(right);
   kf.T_origin_kf = T_origin_cam_;
+  covariance_kf_ = covariance_cam_;
+  covariance_step_ = Matrix6::Zero();
+  travelled_kf_m_ = travelled_m_;
+  turned_kf_rad_ = turned_rad_;
   kf.initial_tracks = kf.tracks.size();
   cells_covered_ = grid_coverage(kf.tracks, kf.left.size);
   T_kf_last_ = Pose::Identity();
@@ -249,6 +269,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   cv::Mat grey[2];
   if (!grey_pair(frame, grey)) {
     result.state = started_ ? TrackingState::lost : TrackingState::initializing;
+    result.covariance = reported_covariance();
     return result;
   }
   ensure_maps(grey[0].size());
@@ -290,6 +311,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   });
   auto finish = [&](OdometryResult& r) {
     r.T_origin_cam = T_origin_cam_;
+    r.covariance = reported_covariance();
     r.noise_sigma = noise_sigma_;
     r.cells_covered = cells_covered_;
     r.features = static_cast<int>(keyframe_.tracks.size());
@@ -391,6 +413,12 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   T_last_cur_ = T_kf_last_.inverse(Eigen::Isometry) * T_kf_cur;
   T_kf_last_ = T_kf_cur;
   T_origin_cam_ = kf.T_origin_kf * T_kf_cur;
+  // First order: the keyframe's uncertainty carried to here, plus this motion's.
+  const Matrix6 carry = adjoint(T_kf_cur.inverse(Eigen::Isometry));
+  covariance_step_ = motion.covariance;
+  covariance_cam_ = carry * covariance_kf_ * carry.transpose() + motion.covariance;
+  travelled_m_ = travelled_kf_m_ + T_kf_cur.translation().norm();
+  turned_rad_ = turned_kf_rad_ + Eigen::AngleAxisd(T_kf_cur.rotation()).angle();
   result.T_prev_cur = T_last_cur_;
   result.state = TrackingState::tracking;
   result.quality = keyframe_quality(motion, result.tracked);

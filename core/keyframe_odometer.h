@@ -34,6 +34,7 @@ struct KeyframeParams {
   RobustParams robust;
   KeyframeSelection selection;
   WindowParams window;
+  UncertaintyParams uncertainty;
 };
 
 class KeyframeOdometer final : public Odometer {
@@ -114,6 +115,12 @@ class KeyframeOdometer final : public Odometer {
   Pose T_origin_cam_ = Pose::Identity();
   Pose T_kf_last_ = Pose::Identity();   // the last good estimate
   Pose T_last_cur_ = Pose::Identity();  // constant-velocity prediction of the next step
+  // Covariances of the keyframe's and the current pose (right increments,
+  // OdometryResult::covariance), and of the last keyframe-to-frame motion.
+  Matrix6 covariance_kf_ = Matrix6::Zero(), covariance_cam_ = Matrix6::Zero(), covariance_step_ = Matrix6::Zero();
+  // The path since the origin, up to the keyframe and up to the current frame.
+  double travelled_kf_m_ = 0, travelled_m_ = 0, turned_kf_rad_ = 0, turned_rad_ = 0;
+  Matrix6 reported_covariance() const;
   std::uint64_t frames_ = 0;            // seeds the RANSAC sampling
   std::uint64_t next_landmark_ = 0;
   double noise_sigma_ = 0.0;    // of the last keyframe's left image, grey levels

@@ -12,6 +12,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -45,6 +46,11 @@ struct OdometryResult {
   double residual_rms_m = 0.0;  // frame-to-frame method: 3D residual of the inliers
   double residual_px = 0.0;     // keyframe method: reprojection error of the inliers
   double sigma_m = 0.0;         // keyframe method: estimated 1-sigma of the position, this frame
+  // Keyframe method: the covariance of T_origin_cam, propagated along the
+  // keyframe chain from the origin: of an increment xi in the camera's own
+  // frame, T_origin_cam = estimate * exp(xi), xi = (translation m, rotation
+  // rad). Absent for a method that does not estimate it.
+  std::optional<Matrix6> covariance;
   bool keyframe = false;        // keyframe method: this frame became the reference
   // Keyframe method, of the reference keyframe: the sensor noise measured in
   // its left image (grey levels, 1-sigma) and the share of the detection

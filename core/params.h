@@ -114,7 +114,10 @@ struct RobustParams {
   // 0.006), and plaster at 0.6 m, whose weak features must not be
   // (Accuracy.Plaster...: a frame lost at 0.003).
   double max_sigma_depth_ratio = 0.0045;
-  double pixel_sigma = 0.25;  // assumed matching noise, for the covariance
+  double pixel_sigma = 0.25;  // assumed matching noise, for the loss limit (max_sigma_depth_ratio)
+  // The reported covariance uses the noise the residuals show, but never
+  // less than this (pixel locking and interpolation leave that much).
+  double min_pixel_sigma = 0.02;
 };
 
 // When the keyframe method takes a new keyframe.
@@ -123,6 +126,16 @@ struct KeyframeSelection {
   int min_tracked = 150;               // ... and at least this many
   double max_rotation_deg = 10.0;      // or until the view turned this far
   double max_translation_ratio = 0.2;  // or moved this share of the median scene depth
+};
+
+// The covariance the keyframe method reports: the noise of its estimates,
+// carried along the keyframe chain, plus what no single estimate shows —
+// the slow drift of calibration error and residual stereo bias — modelled as
+// a 1-sigma growing with the path: this share of the distance travelled
+// (isotropic in position) and of the angle turned (in rotation).
+struct UncertaintyParams {
+  double drift_per_metre = 0.0005;
+  double drift_per_radian = 0.001;
 };
 
 // The keyframe method's windowed bundle adjustment, at every new keyframe.

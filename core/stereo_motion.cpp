@@ -74,7 +74,6 @@ Matrix36 inverse_pose_jacobian(const RectifiedRig& rig, const Eigen::Matrix3d& R
 
 namespace {
 
-using Matrix6 = Eigen::Matrix<double, 6, 6>;
 using Vector6 = Eigen::Matrix<double, 6, 1>;
 
 // Both residuals of one correspondence under T_cur_ref; false when a point
@@ -297,6 +296,14 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
     out.status = MotionStatus::degenerate;
     return out;
   }
+  // H is of T_cur_ref <- se3_step(delta) * T_cur_ref, and then T_ref_cur <-
+  // T_ref_cur * se3_step(delta)^-1: to first order the same covariance.
+  // Reported with the noise the residuals show (each carries both
+  // observations' noise, so their mean square is 2 sigma^2) rather than the
+  // assumed one, which only sets the loss limit below: real images match
+  // less precisely than renders, and a blurred frame less than a sharp one.
+  const double residual2 = std::max(out.rms_px * out.rms_px, 0.5 * params.min_pixel_sigma * params.min_pixel_sigma);
+  out.covariance = solver.solve(Matrix6::Identity()) * (2.0 * residual2);
   out.translation_sigma_m = std::sqrt(covariance.topLeftCorner<3, 3>().trace());
   out.rotation_sigma_deg = std::sqrt(covariance.bottomRightCorner<3, 3>().trace()) * 180.0 / M_PI;
   // Stereo's translation uncertainty grows with the square of the depth: the

@@ -76,6 +76,9 @@ struct RobustMotionEstimate {
   // RobustParams::pixel_sigma per coordinate.
   double translation_sigma_m = 0.0;
   double rotation_sigma_deg = 0.0;
+  // The covariance itself, of an increment xi of the current frame's pose
+  // in the reference: T_ref_cur = T_ref_cur_estimate * exp(xi).
+  Matrix6 covariance = Matrix6::Zero();
   double median_depth_m = 0.0;  // of the inliers, in the reference frame
 };
 

@@ -12,6 +12,34 @@ namespace vodom {
 // expressed in frame b into frame a (p_a = T_a_b * p_b).
 using Pose = Eigen::Isometry3d;
 
+// Covariances of poses, ordered (translation, rotation vector): metres and radians.
+using Matrix6 = Eigen::Matrix<double, 6, 6>;
+
+// The adjoint of a pose for increments (translation, rotation):
+// T * exp(xi) * T^-1 = exp(adjoint(T) * xi).
+inline Matrix6 adjoint(const Pose& T) {
+  const Eigen::Matrix3d R = T.linear();
+  const Eigen::Vector3d t = T.translation();
+  Eigen::Matrix3d t_cross;
+  t_cross << 0, -t.z(), t.y(), t.z(), 0, -t.x(), -t.y(), t.x(), 0;
+  Matrix6 A = Matrix6::Zero();
+  A.topLeftCorner<3, 3>() = R;
+  A.topRightCorner<3, 3>() = t_cross * R;
+  A.bottomRightCorner<3, 3>() = R;
+  return A;
+}
+
+// A covariance of an increment in the pose's own frame (T = estimate *
+// exp(xi)) as the covariance of (position, rotation) errors along the axes of
+// the frame the pose is expressed in: p = p_estimate + dp, R = exp(dtheta) *
+// R_estimate. To first order dp = R xi_t and dtheta = R xi_r.
+inline Matrix6 covariance_on_fixed_axes(const Pose& T, const Matrix6& own_frame) {
+  Matrix6 J = Matrix6::Zero();
+  J.topLeftCorner<3, 3>() = T.linear();
+  J.bottomRightCorner<3, 3>() = T.linear();
+  return J * own_frame * J.transpose();
+}
+
 // Two images taken at (nearly) the same instant. Time stamps are integer
 // nanoseconds on the source's own clock; index is the source's frame number.
 struct StereoFrame {

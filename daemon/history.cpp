@@ -112,7 +112,7 @@ std::variant<InterpolatedPose, HistoryMiss> PoseHistory::at(TimeBase base, std::
     const PoseSample& b = samples_[i];
     if (stamp(b, base) == t_ns) {
       if (b.tracking != TrackingState::tracking) return not_tracking(b);
-      return InterpolatedPose{b, b, 0.0, b.T_origin_cam, b.T_scanner};
+      return InterpolatedPose{b, b, 0.0, b.T_origin_cam, b.T_scanner, b.covariance};
     }
     if (i == 0) break;
     const PoseSample& a = samples_[i - 1];
@@ -126,8 +126,10 @@ std::variant<InterpolatedPose, HistoryMiss> PoseHistory::at(TimeBase base, std::
       return HistoryMiss{"not_tracking", name + " " + seconds_text(t_ns) + " falls in a gap: frame " +
                                              std::to_string(b.frame) + " starts a new segment"};
     const double alpha = static_cast<double>(t_ns - stamp(a, base)) / static_cast<double>(stamp(b, base) - stamp(a, base));
+    std::optional<Matrix6> covariance;
+    if (a.covariance && b.covariance) covariance = (1 - alpha) * *a.covariance + alpha * *b.covariance;
     return InterpolatedPose{a, b, alpha, interpolate(a.T_origin_cam, b.T_origin_cam, alpha),
-                            interpolate(a.T_scanner, b.T_scanner, alpha)};
+                            interpolate(a.T_scanner, b.T_scanner, alpha), covariance};
   }
   return HistoryMiss{"out_of_history", name + " " + seconds_text(t_ns) + " is outside the history (" +
                                            seconds_text(stamp(samples_.front(), base)) + " to " +

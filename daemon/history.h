@@ -22,6 +22,7 @@ struct PoseSample {
   std::int64_t epoch = 0;
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
+  std::optional<Matrix6> covariance;  // of T_scanner, as Latest's
 };
 
 // Which of a sample's stamps a time refers to (docs/api.md, `pose`).
@@ -36,6 +37,7 @@ struct InterpolatedPose {
   double alpha = 0;
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
+  std::optional<Matrix6> covariance;  // between the two frames' (linear)
 };
 
 // Why a time has no pose: `out_of_history` (before the oldest or after the

@@ -43,6 +43,26 @@ nlohmann::json pose_json(const Pose& T) {
   return rows;
 }
 
+nlohmann::json covariance_json(const Matrix6& C) {
+  nlohmann::json rows = nlohmann::json::array();
+  for (int r = 0; r < 6; ++r) {
+    nlohmann::json row = nlohmann::json::array();
+    for (int c = 0; c < 6; ++c) row.push_back(C(r, c));
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+Matrix6 covariance_from_json(const nlohmann::json& j) {
+  Matrix6 C = Matrix6::Zero();
+  if (!j.is_array() || j.size() != 6) throw JournalError("covariance is not 6x6");
+  for (int r = 0; r < 6; ++r) {
+    if (!j[r].is_array() || j[r].size() != 6) throw JournalError("covariance is not 6x6");
+    for (int c = 0; c < 6; ++c) C(r, c) = j[r][c].get<double>();
+  }
+  return C;
+}
+
 Pose pose_from_json(const nlohmann::json& j) {
   Pose T = Pose::Identity();
   if (!j.is_array() || j.size() != 4) throw JournalError("matrix is not 4x4");
@@ -61,6 +81,7 @@ nlohmann::json to_json(const Snapshot& s) {
                       {"wall_time", s.wall_time_s}, {"frame", s.frame}, {"state", s.state},
                       {"quality", s.quality}, {"T", pose_json(s.T_origin_cam)}, {"T_scanner", pose_json(s.T_scanner)}};
   if (s.T_site) j["T_site"] = pose_json(*s.T_site);
+  if (s.covariance) j["covariance"] = covariance_json(*s.covariance);
   if (s.still_frames > 0) {
     j["still"] = {{"frames", s.still_frames}, {"spread_mm", s.spread_mm}, {"spread_deg", s.spread_deg},
                   {"waited_s", s.waited_s}};
@@ -82,6 +103,7 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
     s.T_scanner = pose_from_json(j.at("T_scanner"));
     // Fields of protocol 1.1; older records have none.
     if (j.contains("T_site")) s.T_site = pose_from_json(j.at("T_site"));
+    if (j.contains("covariance")) s.covariance = covariance_from_json(j.at("covariance"));
     if (j.contains("still")) {
       const nlohmann::json& still = j.at("still");
       s.still_frames = still.at("frames").get<int>();

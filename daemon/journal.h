@@ -29,6 +29,7 @@ struct Snapshot {
   Pose T_origin_cam = Pose::Identity();      // odometer pose, metres
   Pose T_scanner = Pose::Identity();         // Tlv * T * Tvl, metres
   std::optional<Pose> T_site;                // the scanner in the site frame, when an origin was set
+  std::optional<Matrix6> covariance;         // of T_scanner (docs/api.md, `pose`)
   // A snapshot at rest: the mean over this many still frames, and how far
   // they spread around it (largest distance, largest angle). 0 frames: the
   // pose of one frame, taken at once.
@@ -39,6 +40,8 @@ struct Snapshot {
 
 // A 4x4 pose as JSON rows, and back (throws JournalError if it is not 4x4 numbers).
 nlohmann::json pose_json(const Pose& T);
+nlohmann::json covariance_json(const Matrix6& C);  // six rows of six
+Matrix6 covariance_from_json(const nlohmann::json& j);
 Pose pose_from_json(const nlohmann::json& j);
 
 nlohmann::json to_json(const Snapshot& s);

@@ -238,6 +238,11 @@ void Pipeline::worker_loop() {
     l.epoch = epoch;
     l.T_origin_cam = result.T_origin_cam;
     l.T_scanner = alignment_.T_scanner_odometer * result.T_origin_cam * alignment_.T_odometer_scanner;
+    if (result.covariance) {
+      // T_scanner = A T B = (A T_estimate B) exp(adjoint(B^-1) xi).
+      const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
+      l.covariance = covariance_on_fixed_axes(l.T_scanner, carry * *result.covariance * carry.transpose());
+    }
     l.features = result.features;
     l.tracked = result.tracked;
     l.inliers = result.inliers;
@@ -245,8 +250,8 @@ void Pipeline::worker_loop() {
     l.latency_ms = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
     l.feature_views = std::move(result.feature_views);
     l.image = result.rectified_left;
-    const PoseSample sample{l.frame,    l.t_source_ns, l.t_monotonic_ns,  l.t_wall_ns, l.tracking,
-                            result.segment_start, l.epoch, l.T_origin_cam, l.T_scanner};
+    const PoseSample sample{l.frame, l.t_source_ns,         l.t_monotonic_ns, l.t_wall_ns,   l.tracking,
+                            result.segment_start, l.epoch, l.T_origin_cam, l.T_scanner, l.covariance};
     {
       std::lock_guard lock(slot_mutex_);
       // A result computed before a reset must not overwrite the reset pose.

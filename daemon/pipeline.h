@@ -38,6 +38,9 @@ struct Latest {
   std::int64_t epoch = 0;
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
+  // Of T_scanner, on the origin frame's axes (covariance_on_fixed_axes);
+  // absent for a method that gives none.
+  std::optional<Matrix6> covariance;
   int features = 0, tracked = 0, inliers = 0;
   double quality = 0;
   double latency_ms = 0;  // capture to result

@@ -379,7 +379,8 @@ bool Server::allowed(const SessionBase& session) const {
 
 PoseReport Server::report() const { return pipeline_.report(); }
 
-json Server::placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const Pose& T_scanner) const {
+json Server::placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const Pose& T_scanner,
+                           const std::optional<Matrix6>& covariance) const {
   const Eigen::Quaterniond q(T_scanner.linear());
   const Eigen::Vector3d p = T_scanner.translation();
   json j = {{"T", matrix_json(T_origin_cam)},
@@ -387,6 +388,7 @@ json Server::placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const P
             {"position", {p.x(), p.y(), p.z()}},
             {"quaternion", {{"w", q.w()}, {"x", q.x()}, {"y", q.y()}, {"z", q.z()}}}};
   if (site_ && site_->epoch == epoch) j["T_site"] = matrix_json(site_->T_site_origin * T_scanner);
+  if (covariance) j["covariance"] = json(covariance_json(*covariance));
   return j;
 }
 
@@ -399,7 +401,7 @@ json Server::pose_fields(const PoseReport& report) const {
             {"t_monotonic", seconds(l.t_monotonic_ns)},
             {"t_wall", seconds(l.t_wall_ns)},
             {"age_ms", l.has_frame ? 1e-6 * static_cast<double>(monotonic_ns() - l.t_monotonic_ns) : -1.0}};
-  const json placed = placed_fields(l.epoch, l.T_origin_cam, l.T_scanner);
+  const json placed = placed_fields(l.epoch, l.T_origin_cam, l.T_scanner, l.covariance);
   for (auto it = placed.begin(); it != placed.end(); ++it) j[it.key()] = it.value();
   j["features"] = l.features;
   j["tracked"] = l.tracked;
@@ -426,7 +428,7 @@ json Server::pose_at_reply(const proto::Request& r) const {
             {"epoch", p.before.epoch},
             {*r.time_base, seconds(r.t_ns)},
             {"interpolated", {{"from", frame(p.before)}, {"to", frame(p.after)}, {"alpha", p.alpha}}}};
-  const json placed = placed_fields(p.before.epoch, p.T_origin_cam, p.T_scanner);
+  const json placed = placed_fields(p.before.epoch, p.T_origin_cam, p.T_scanner, p.covariance);
   for (auto it = placed.begin(); it != placed.end(); ++it) j[it.key()] = it.value();
   return proto::ok_reply("pose", r.id, j);
 }
@@ -669,6 +671,7 @@ void Server::snapshot_now(const std::shared_ptr<SessionBase>& session, const pro
   s.quality = l.quality;
   s.T_origin_cam = l.T_origin_cam;
   s.T_scanner = l.T_scanner;
+  s.covariance = l.covariance;
   store_snapshot(session, s, r.id);
 }
 
@@ -704,6 +707,8 @@ void Server::snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const
     s.quality = report.latest.quality;
     s.T_origin_cam = mean.T_origin_cam;
     s.T_scanner = mean.T_scanner;
+    // The newest frame's: averaging still frames narrows their noise, not the drift that dominates.
+    s.covariance = last.covariance;
     s.still_frames = mean.frames;
     s.spread_mm = mean.spread_mm;
     s.spread_deg = mean.spread_deg;

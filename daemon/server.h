@@ -53,7 +53,8 @@ class Server {
   nlohmann::ordered_json view_fields(const nlohmann::ordered_json& id) const;
   nlohmann::ordered_json pose_at_reply(const proto::Request& request) const;
   // The fields every pose carries: T, T_scanner (and T_site), position, quaternion.
-  nlohmann::ordered_json placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const Pose& T_scanner) const;
+  nlohmann::ordered_json placed_fields(std::int64_t epoch, const Pose& T_origin_cam, const Pose& T_scanner,
+                                       const std::optional<Matrix6>& covariance) const;
   // Runs `work` on the pool; its reply is sent from the network thread, then
   // the session reads on.
   void answer_later(const std::shared_ptr<SessionBase>& session, std::function<nlohmann::ordered_json()> work);

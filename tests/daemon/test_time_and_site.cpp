@@ -265,6 +265,18 @@ TEST(Vodomd, PoseAtATimeIsTheTruthBetweenFrames) {
       ++checked;
     }
   }
+  // Every pose carries the covariance of the scanner pose; it grows with the walk.
+  auto sigma_mm = [&](int frame) {
+    const json p = at("t_source", frame / 30.0);
+    EXPECT_TRUE(p.contains("covariance")) << p.dump();
+    Matrix6 C = Matrix6::Zero();
+    for (int r = 0; r < 6; ++r)
+      for (int col = 0; col < 6; ++col) C(r, col) = p["covariance"][r][col].get<double>();
+    EXPECT_LT((C - C.transpose()).cwiseAbs().maxCoeff(), 1e-12 * C.cwiseAbs().maxCoeff());
+    EXPECT_GT(C.diagonal().minCoeff(), 0.0);
+    return 1e3 * std::sqrt(C.topLeftCorner<3, 3>().trace());
+  };
+  EXPECT_LT(sigma_mm(5), sigma_mm(85));
   RecordProperty("interpolation_error_mm", std::to_string(worst_mm));
   std::printf("[ figures ] pose at a time, %d instants at 30 Hz: %.4f mm from the interpolated truth beyond the "
               "frames' own error; capture clocks agree to %.4f mm; the rendered path strays %.2f mm from the chord\n",

@@ -35,7 +35,22 @@ struct ProfileRun {
   int lost = 0;
   bool all_finite = true;
   PathErrors errors;
+  // Of the frames tracked with a covariance: the mean normalised estimation
+  // error squared over its expected value (6), and how many frames; 0 frames
+  // for a method that gives no covariance.
+  double nees_ratio = 0, nees_translation = 0, nees_rotation = 0;  // also of each part alone
+  int nees_frames = 0;
 };
+
+// The error of an estimate as the increment xi of its covariance
+// (truth = estimate * exp(xi)), to first order.
+Eigen::Matrix<double, 6, 1> increment_to(const Pose& estimate, const Pose& truth) {
+  const Pose d = estimate.inverse(Eigen::Isometry) * truth;
+  const Eigen::AngleAxisd aa(d.rotation());
+  Eigen::Matrix<double, 6, 1> xi;
+  xi << d.translation(), aa.angle() * aa.axis();
+  return xi;
+}
 
 struct Case {
   std::string name;
@@ -69,8 +84,10 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
   ProfileRun r;
   const auto odometer = make_odometer(calibration, profile_named(profile));
   Trajectory trajectory;
+  std::vector<std::optional<Matrix6>> covariances;
   for (const StereoFrame& frame : frames) {
     const OdometryResult result = odometer->process(frame);
+    covariances.push_back(result.state == TrackingState::tracking ? result.covariance : std::nullopt);
     r.lost += result.state == TrackingState::lost;
     r.states.push_back(result.state);
     r.quality.push_back(result.quality);
@@ -84,6 +101,26 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
   r.estimate = a.estimate;
   r.truth = a.groundtruth;
   r.errors = test::path_errors(judged(c, r.truth), judged(c, r.estimate), vertical_in_first(c, r.truth));
+  if (a.dropped == 0 && a.estimate.size() == covariances.size()) {
+    const std::size_t n = judged(c, r.estimate).size();
+    double sum = 0, sum_t = 0, sum_r = 0;
+    for (std::size_t i = 1; i < n; ++i) {
+      if (!covariances[i] || covariances[i]->diagonal().minCoeff() <= 0) continue;
+      const Pose truth_i = r.truth.front().inverse(Eigen::Isometry) * r.truth[i];
+      const Pose estimate_i = r.estimate.front().inverse(Eigen::Isometry) * r.estimate[i];
+      const Eigen::Matrix<double, 6, 1> xi = increment_to(estimate_i, truth_i);
+      sum += xi.dot(covariances[i]->ldlt().solve(xi));
+      const Eigen::Vector3d t = xi.head<3>(), w = xi.tail<3>();
+      sum_t += t.dot(covariances[i]->topLeftCorner<3, 3>().ldlt().solve(t));
+      sum_r += w.dot(covariances[i]->bottomRightCorner<3, 3>().ldlt().solve(w));
+      ++r.nees_frames;
+    }
+    if (r.nees_frames > 0) {
+      r.nees_ratio = sum / (6.0 * r.nees_frames);
+      r.nees_translation = sum_t / (3.0 * r.nees_frames);
+      r.nees_rotation = sum_r / (3.0 * r.nees_frames);
+    }
+  }
   return r;
 }
 
@@ -105,9 +142,24 @@ void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
     if (r.states[i] == TrackingState::lost) first_lost = static_cast<int>(i);
   std::printf("[ figures  ] %-12s %-7s lost %3d (first %d)  %s\n", c.name.c_str(), profile.c_str(), r.lost,
               first_lost, test::describe(r.errors).c_str());
+  if (r.nees_frames > 0)
+    std::printf("[ figures  ] %-12s %-7s covariance: mean NEES %.2f of its expected value (position alone %.2f, "
+                "rotation alone %.2f), %d frames\n",
+                c.name.c_str(), profile.c_str(), r.nees_ratio, r.nees_translation, r.nees_rotation, r.nees_frames);
   ::testing::Test::RecordProperty(profile + "_max_position_mm", std::to_string(1e3 * r.errors.max_position_m));
   ::testing::Test::RecordProperty(profile + "_ate_mm", std::to_string(1e3 * r.errors.ate_m));
   EXPECT_TRUE(r.all_finite) << profile;
+  // The reported covariance is honest where the rendered truth is exact:
+  // the normalised estimation error squared averages within [0.5, 2] of its
+  // expected value (the criterion; measured 0.51 turntable, 0.53 line,
+  // 0.83 stations, 0.95 static, 0.98 promenade, 1.30 plaster, 1.41 the bare
+  // wall's tracked frames). Not on the recordings: there the error is
+  // dominated by what the model does not know (README, uncertainty).
+  if (profile == "default" && !c.recording) {
+    EXPECT_GT(r.nees_frames, 0) << c.name << ": no covariance";
+    EXPECT_GE(r.nees_ratio, 0.5) << c.name << ": the covariance is too large";
+    EXPECT_LE(r.nees_ratio, 2.0) << c.name << ": the covariance is too small";
+  }
   for (const std::string& v : test::violations(r.errors, bounds)) ADD_FAILURE() << c.name << " " << profile << ": " << v;
   if (c.expect_lost) {
     EXPECT_GT(r.lost, 0) << c.name << " " << profile << ": a bare wall filling the view must be reported";
