@@ -13,7 +13,20 @@ install(TARGETS vodom RUNTIME DESTINATION bin)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
-add_library(vodom_daemon STATIC config.cpp history.cpp journal.cpp log.cpp pipeline.cpp server.cpp state.cpp)
+# The status page's files, built in (cmake/embed.cmake).
+set(VODOM_WWW index.html vodom.css vodom.js)
+list(TRANSFORM VODOM_WWW PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/www/ OUTPUT_VARIABLE VODOM_WWW_PATHS)
+list(JOIN VODOM_WWW "," VODOM_WWW_LIST)
+add_custom_command(
+  OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/www_assets.cpp
+  COMMAND ${CMAKE_COMMAND} -DDIR=${CMAKE_CURRENT_SOURCE_DIR}/www -DOUT=${CMAKE_CURRENT_BINARY_DIR}/www_assets.cpp
+          -DFILES=${VODOM_WWW_LIST} -P ${PROJECT_SOURCE_DIR}/cmake/embed.cmake
+  DEPENDS ${VODOM_WWW_PATHS} ${PROJECT_SOURCE_DIR}/cmake/embed.cmake
+  COMMENT "Embedding the status page"
+  VERBATIM)
+
+add_library(vodom_daemon STATIC config.cpp history.cpp http.cpp journal.cpp log.cpp pipeline.cpp server.cpp state.cpp
+  ${CMAKE_CURRENT_BINARY_DIR}/www_assets.cpp)
 target_link_libraries(vodom_daemon
   PUBLIC vodom_core vodom_drivers vodom_proto Boost::boost Threads::Threads opencv_imgcodecs
   PRIVATE vodom_warnings)

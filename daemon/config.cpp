@@ -122,6 +122,8 @@ const std::vector<ConfigKey>& config_keys() {
   static const std::vector<ConfigKey> keys = {
       text_key("source", &Config::source, "v4l2 | a sequence folder | synthetic:SCENARIO"),
       list_key("listen", &Config::listen, "comma-separated TCP addresses (use 0.0.0.0:7460 for the LAN)"),
+      list_key("http", &Config::http,
+               "the status page (a browser on the LAN: 0.0.0.0:7461); empty for none. Its snapshot button obeys 'allow'"),
       text_key("unix_socket", &Config::unix_socket, "empty for none"),
       text_key("state_dir", &Config::state_dir, "where the snapshot journal lives"),
       choice_key("profile", &Config::profile, {"default", "seed"},
@@ -225,6 +227,22 @@ std::string config_reference() {
          "#   listen = 127.0.0.1:7460, 192.168.10.2:7460\n"
          "#   allow = 127.0.0.0/8, ::1/128, 192.168.10.20/32\n";
   return out.str();
+}
+
+std::pair<std::string, int> split_host_port(const std::string& text) {
+  const auto colon = text.rfind(':');
+  if (colon == std::string::npos)
+    throw std::runtime_error("listen address '" + text + "' needs a port (HOST:PORT)");
+  std::string host = text.substr(0, colon);
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+  int port = 0;
+  try {
+    port = std::stoi(text.substr(colon + 1));
+  } catch (const std::exception&) {
+    port = -1;
+  }
+  if (port < 0 || port > 65535) throw std::runtime_error("listen address '" + text + "' has a bad port");
+  return {host, port};
 }
 
 Network parse_network(const std::string& text) {

@@ -25,6 +25,7 @@ class ConfigError : public std::runtime_error {
 struct Config {
   std::string source = "v4l2";  // v4l2 | DIR | synthetic:SCENARIO
   std::vector<std::string> listen = {"127.0.0.1:7460"};
+  std::vector<std::string> http = {"127.0.0.1:7461"};  // the status page; empty: none
   std::string unix_socket = "/run/vodomd/vodomd.sock";  // empty: none
   std::string state_dir = "/var/lib/vodomd";
   std::string profile = "default";
@@ -76,6 +77,9 @@ void set_config_value(Config& config, const std::string& key, const std::string&
 // Every key with its default and what it does, as a config file of comments:
 // what `vodomd --print-config` prints and systemd/vodomd.conf holds.
 std::string config_reference();
+
+// "HOST:PORT" or "[V6]:PORT"; throws std::runtime_error naming the address.
+std::pair<std::string, int> split_host_port(const std::string& text);
 
 // The `allow` list: addresses and networks (Asio's parsers); an address alone
 // is a network of one.

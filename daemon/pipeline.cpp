@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <ctime>
 #include <iomanip>
 #include <sstream>
@@ -260,6 +261,13 @@ void Pipeline::worker_loop() {
     {
       std::lock_guard lock(history_mutex_);
       history_.add(sample);
+      const Eigen::Vector3d p = sample.T_origin_cam.translation();
+      if (sample.tracking == TrackingState::tracking &&
+          (track_.empty() || track_.back().epoch != sample.epoch ||
+           std::hypot(p.x() - track_.back().x, p.z() - track_.back().z) > 0.02)) {
+        track_.push_back({sample.epoch, p.x(), p.z()});
+        if (track_.size() > 20000) track_.pop_front();
+      }
     }
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_processed;
@@ -334,6 +342,14 @@ std::vector<PoseSample> Pipeline::recent(std::size_t count, std::int64_t after_m
     out.push_back(*it);
   }
   std::reverse(out.begin(), out.end());
+  return out;
+}
+
+std::vector<std::array<double, 2>> Pipeline::track(std::int64_t epoch) const {
+  std::lock_guard lock(history_mutex_);
+  std::vector<std::array<double, 2>> out;
+  for (const TrackPoint& t : track_)
+    if (t.epoch == epoch) out.push_back({t.x, t.z});
   return out;
 }
 

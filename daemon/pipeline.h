@@ -3,6 +3,7 @@
 // reads. The worker never waits on a client; readers copy the slot and go.
 #pragma once
 
+#include <array>
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
@@ -111,6 +112,9 @@ class Pipeline {
   // The newest samples, oldest first: at most `count`, and only those after
   // `after_monotonic_ns`.
   std::vector<PoseSample> recent(std::size_t count, std::int64_t after_monotonic_ns = 0) const;
+  // The path of an epoch seen from above (the origin frame's x and z), a
+  // point each 2 cm at most, the newest 20 000: for the status page.
+  std::vector<std::array<double, 2>> track(std::int64_t epoch) const;
 
  private:
   struct Captured {
@@ -133,6 +137,11 @@ class Pipeline {
   std::int64_t epoch_;
   mutable std::mutex history_mutex_;
   PoseHistory history_;
+  struct TrackPoint {
+    std::int64_t epoch;
+    double x, z;
+  };
+  std::deque<TrackPoint> track_;  // under history_mutex_
 
   std::mutex queue_mutex_;
   std::condition_variable queue_cv_;

@@ -21,21 +21,50 @@ struct Panel {
   }
 };
 
+// A step of 1, 2 or 5 times a power of ten giving about `count` ticks over `span`.
+double tick_step(double span, int count) {
+  const double raw = span / count;
+  const double power = std::pow(10.0, std::floor(std::log10(raw)));
+  for (const double m : {1.0, 2.0, 5.0})
+    if (m * power >= raw) return m * power;
+  return 10.0 * power;
+}
+
+std::string tick_text(double value, double step) {
+  char text[32];
+  const int decimals = step >= 1 ? 0 : static_cast<int>(std::ceil(-std::log10(step) - 1e-9));
+  std::snprintf(text, sizeof text, "%.*f", decimals, std::abs(value) < 1e-12 ? 0.0 : value);
+  return text;
+}
+
+// The panel's box, a light grid with labelled ticks on both axes, and the axis names.
 void frame_panel(cv::Mat& img, const Panel& p, const std::string& xlabel, const std::string& ylabel) {
+  const cv::Scalar grid(225, 225, 225), ink(0, 0, 0);
+  const int bottom = p.area.y + p.area.height, right = p.area.x + p.area.width;
+  const double xstep = tick_step(p.x1 - p.x0, std::max(2, p.area.width / 100));
+  for (double x = std::ceil(p.x0 / xstep) * xstep; x <= p.x1 + 1e-9 * xstep; x += xstep) {
+    const int u = p.map(x, p.y0).x;
+    cv::line(img, {u, p.area.y}, {u, bottom}, grid, 1);
+    cv::line(img, {u, bottom}, {u, bottom + 5}, ink, 1);
+    const std::string t = tick_text(x, xstep);
+    int base = 0;
+    const cv::Size size = cv::getTextSize(t, cv::FONT_HERSHEY_SIMPLEX, 0.4, 1, &base);
+    cv::putText(img, t, {u - size.width / 2, bottom + 19}, cv::FONT_HERSHEY_SIMPLEX, 0.4, ink, 1, cv::LINE_AA);
+  }
+  const double ystep = tick_step(p.y1 - p.y0, std::max(2, p.area.height / 60));
+  for (double y = std::ceil(p.y0 / ystep) * ystep; y <= p.y1 + 1e-9 * ystep; y += ystep) {
+    const int v = p.map(p.x0, y).y;
+    cv::line(img, {p.area.x, v}, {right, v}, grid, 1);
+    cv::line(img, {p.area.x - 5, v}, {p.area.x, v}, ink, 1);
+    const std::string t = tick_text(y, ystep);
+    int base = 0;
+    const cv::Size size = cv::getTextSize(t, cv::FONT_HERSHEY_SIMPLEX, 0.4, 1, &base);
+    cv::putText(img, t, {p.area.x - 8 - size.width, v + 5}, cv::FONT_HERSHEY_SIMPLEX, 0.4, ink, 1, cv::LINE_AA);
+  }
   cv::rectangle(img, p.area, cv::Scalar(80, 80, 80), 1);
-  char text[64];
-  std::snprintf(text, sizeof text, "%.2f", p.x0);
-  cv::putText(img, text, {p.area.x, p.area.y + p.area.height + 18}, cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0});
-  std::snprintf(text, sizeof text, "%.2f", p.x1);
-  cv::putText(img, text, {p.area.x + p.area.width - 40, p.area.y + p.area.height + 18},
-              cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0});
-  std::snprintf(text, sizeof text, "%.2f", p.y0);
-  cv::putText(img, text, {p.area.x - 55, p.area.y + p.area.height}, cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0});
-  std::snprintf(text, sizeof text, "%.2f", p.y1);
-  cv::putText(img, text, {p.area.x - 55, p.area.y + 12}, cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0});
-  cv::putText(img, xlabel, {p.area.x + p.area.width / 2 - 40, p.area.y + p.area.height + 36},
-              cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0});
-  cv::putText(img, ylabel, {p.area.x, p.area.y - 8}, cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0});
+  cv::putText(img, xlabel, {p.area.x + p.area.width / 2 - 20, bottom + 38}, cv::FONT_HERSHEY_SIMPLEX, 0.5, ink, 1,
+              cv::LINE_AA);
+  cv::putText(img, ylabel, {p.area.x, p.area.y - 8}, cv::FONT_HERSHEY_SIMPLEX, 0.5, ink, 1, cv::LINE_AA);
 }
 
 void draw_curve(cv::Mat& img, const Panel& p, const std::vector<cv::Point2d>& pts, const cv::Scalar& colour) {

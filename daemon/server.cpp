@@ -225,23 +225,22 @@ json clock_fields() {
           {"estimated_error_ms", 1e-3 * static_cast<double>(tx.esterror)}};
 }
 
-std::pair<std::string, int> split_host_port(const std::string& text) {
-  const auto colon = text.rfind(':');
-  if (colon == std::string::npos)
-    throw std::runtime_error("listen address '" + text + "' needs a port (HOST:PORT)");
-  std::string host = text.substr(0, colon);
-  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
-  int port = 0;
-  try {
-    port = std::stoi(text.substr(colon + 1));
-  } catch (const std::exception&) {
-    port = -1;
-  }
-  if (port < 0 || port > 65535) throw std::runtime_error("listen address '" + text + "' has a bad port");
-  return {host, port};
-}
-
 }  // namespace
+
+std::shared_ptr<asio::ip::tcp::acceptor> bind_tcp(asio::io_context& io, const std::string& address) {
+  const auto [host, port] = split_host_port(address);
+  boost::system::error_code ec;
+  const auto ip = asio::ip::make_address(host, ec);
+  if (ec) throw std::runtime_error("listen address '" + address + "': '" + host + "' is not an IP address");
+  auto acceptor = std::make_shared<asio::ip::tcp::acceptor>(io);
+  const asio::ip::tcp::endpoint endpoint(ip, static_cast<unsigned short>(port));
+  acceptor->open(endpoint.protocol(), ec);
+  if (!ec) acceptor->set_option(asio::ip::tcp::acceptor::reuse_address(true), ec);
+  if (!ec) acceptor->bind(endpoint, ec);
+  if (!ec) acceptor->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) throw std::runtime_error("cannot listen on " + address + ": " + ec.message());
+  return acceptor;
+}
 
 Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, Journal& journal,
                std::string version, std::optional<SiteOrigin> site)
@@ -263,17 +262,7 @@ Server::~Server() {
 
 void Server::listen() {
   for (const std::string& address : config_.listen) {
-    const auto [host, port] = split_host_port(address);
-    boost::system::error_code ec;
-    const auto ip = asio::ip::make_address(host, ec);
-    if (ec) throw std::runtime_error("listen address '" + address + "': '" + host + "' is not an IP address");
-    auto acceptor = std::make_shared<asio::ip::tcp::acceptor>(io_);
-    const asio::ip::tcp::endpoint endpoint(ip, static_cast<unsigned short>(port));
-    acceptor->open(endpoint.protocol(), ec);
-    if (!ec) acceptor->set_option(asio::ip::tcp::acceptor::reuse_address(true), ec);
-    if (!ec) acceptor->bind(endpoint, ec);
-    if (!ec) acceptor->listen(asio::socket_base::max_listen_connections, ec);
-    if (ec) throw std::runtime_error("cannot listen on " + address + ": " + ec.message());
+    auto acceptor = bind_tcp(io_, address);
     tcp_acceptors_.push_back(acceptor);
     accept<asio::ip::tcp>(acceptor, false);
     log::info("listening on " + address);
@@ -369,11 +358,13 @@ void Server::stop() {
   for (const auto& s : all) s->close();
 }
 
-bool Server::allowed(const SessionBase& session) const {
-  if (session.trusted()) return true;
-  if (!session.address()) return false;
+bool Server::allowed(const SessionBase& session) const { return allowed(session.address(), session.trusted()); }
+
+bool Server::allowed(const std::optional<asio::ip::address>& address, bool trusted) const {
+  if (trusted) return true;
+  if (!address) return false;
   for (const Network& net : allow_)
-    if (network_contains(net, *session.address())) return true;
+    if (network_contains(net, *address)) return true;
   return false;
 }
 
@@ -486,9 +477,10 @@ json Server::health_fields() const {
           {"errors", pipeline_.recent_errors()}};
 }
 
-json Server::view_fields(const json& id) const {
+std::vector<unsigned char> Server::view_jpeg(std::size_t max_bytes, int* width, int* height,
+                                            std::int64_t* frame) const {
   const Latest l = pipeline_.latest();
-  if (l.image.empty()) return proto::error_reply({"no_image", "no frame has been processed yet", id});
+  if (l.image.empty()) return {};
   cv::Mat canvas;
   cv::cvtColor(l.image, canvas, cv::COLOR_GRAY2BGR);
   // The thesis' overlay: green near to red far, a white ring beyond range.
@@ -505,16 +497,29 @@ json Server::view_fields(const json& id) const {
   std::vector<unsigned char> jpeg;
   for (int attempt = 0; attempt < 6; ++attempt) {
     cv::imencode(".jpg", canvas, jpeg, {cv::IMWRITE_JPEG_QUALITY, 80});
-    if (jpeg.size() * 4 / 3 + 4 <= config_.view_max_bytes) break;
+    if (jpeg.size() <= max_bytes) break;
     cv::resize(canvas, canvas, cv::Size(), 0.5, 0.5, cv::INTER_AREA);
   }
-  if (jpeg.size() * 4 / 3 + 4 > config_.view_max_bytes) {
-    return proto::error_reply({"too_large", "the image does not fit view_max_bytes", id});
-  }
+  if (jpeg.size() > max_bytes) jpeg.clear();
+  if (width) *width = canvas.cols;
+  if (height) *height = canvas.rows;
+  if (frame) *frame = l.frame;
+  return jpeg;
+}
+
+json Server::view_fields(const json& id) const {
+  const Latest l = pipeline_.latest();
+  if (l.image.empty()) return proto::error_reply({"no_image", "no frame has been processed yet", id});
+  int width = 0, height = 0;
+  std::int64_t frame = -1;
+  // Base64 makes four characters of three bytes.
+  const std::size_t limit = config_.view_max_bytes > 4 ? (config_.view_max_bytes - 4) / 4 * 3 : 0;
+  const std::vector<unsigned char> jpeg = view_jpeg(limit, &width, &height, &frame);
+  if (jpeg.empty()) return proto::error_reply({"too_large", "the image does not fit view_max_bytes", id});
   return proto::ok_reply("view", id,
-                         {{"frame", l.frame},
-                          {"width", canvas.cols},
-                          {"height", canvas.rows},
+                         {{"frame", frame},
+                          {"width", width},
+                          {"height", height},
                           {"features", l.feature_views.size()},
                           {"format", "jpeg"},
                           {"data", proto::base64_encode(jpeg)}});
@@ -589,20 +594,7 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       break;
     }
     case proto::Command::snapshot: {
-      const PoseReport now = pipeline_.report();
-      if (now.state != PublicState::tracking) {
-        proto::Error refusal{"not_tracking",
-                             std::string("state ") + to_string(now.state) + ": " + now.reason + "; no pose to store",
-                             r.id};
-        refusal.details = {{"state", to_string(now.state)}};
-        session->send(proto::error_reply(refusal));
-        break;
-      }
-      if (r.wait && config_.snapshot_settle_s > 0) {
-        snapshot_at_rest(session, r, monotonic_ns());
-      } else {
-        snapshot_now(session, r);
-      }
+      take_snapshot(r, [this, session](const json& reply) { reply_and_resume(session, reply); });
       return false;
     }
     case proto::Command::set_origin:
@@ -646,20 +638,38 @@ void Server::answer_later(const std::shared_ptr<SessionBase>& session, std::func
   });
 }
 
-void Server::store_snapshot(const std::shared_ptr<SessionBase>& session, Snapshot s, const json& id) {
+void Server::take_snapshot(const proto::Request& r, Reply done) {
+  const PoseReport now = pipeline_.report();
+  if (now.state != PublicState::tracking) {
+    proto::Error refusal{"not_tracking",
+                         std::string("state ") + to_string(now.state) + ": " + now.reason + "; no pose to store", r.id};
+    refusal.details = {{"state", to_string(now.state)}};
+    done(proto::error_reply(refusal));
+    return;
+  }
+  if (r.wait && config_.snapshot_settle_s > 0) {
+    snapshot_at_rest(r, monotonic_ns(), std::move(done));
+  } else {
+    snapshot_now(r, std::move(done));
+  }
+}
+
+void Server::store_snapshot(Snapshot s, const json& id, Reply done) {
   if (site_ && site_->epoch == s.epoch) s.T_site = site_->T_site_origin * s.T_scanner;
-  answer_later(session, [this, s, id]() -> json {
+  asio::post(pool_, [this, s, id, done = std::move(done)] {
+    json reply;
     try {
       const Snapshot stored = journal_.append(s);
-      return proto::ok_reply("snapshot", id, json(to_json(stored)));
+      reply = proto::ok_reply("snapshot", id, json(to_json(stored)));
     } catch (const std::exception& e) {
       log::error(e.what());
-      return proto::error_reply({"journal_failed", std::string("not stored: ") + e.what(), id});
+      reply = proto::error_reply({"journal_failed", std::string("not stored: ") + e.what(), id});
     }
+    asio::post(io_, [done, reply = std::move(reply)] { done(reply); });
   });
 }
 
-void Server::snapshot_now(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
+void Server::snapshot_now(const proto::Request& r, Reply done) {
   const PoseReport report = pipeline_.report();
   const Latest& l = report.latest;
   Snapshot s;
@@ -672,11 +682,10 @@ void Server::snapshot_now(const std::shared_ptr<SessionBase>& session, const pro
   s.T_origin_cam = l.T_origin_cam;
   s.T_scanner = l.T_scanner;
   s.covariance = l.covariance;
-  store_snapshot(session, s, r.id);
+  store_snapshot(s, r.id, std::move(done));
 }
 
-void Server::snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const proto::Request& r,
-                              std::int64_t asked_ns) {
+void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Reply done) {
   const PoseReport report = pipeline_.report();
   const double waited_s = 1e-9 * static_cast<double>(monotonic_ns() - asked_ns);
   if (report.state != PublicState::tracking) {
@@ -685,7 +694,7 @@ void Server::snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const
                              report.reason + "; no pose to store",
                          r.id};
     refusal.details = {{"state", to_string(report.state)}, {"waited_s", waited_s}};
-    reply_and_resume(session, proto::error_reply(refusal));
+    done(proto::error_reply(refusal));
     return;
   }
   // The frames captured in the snapshot_still_s up to the newest.
@@ -713,7 +722,7 @@ void Server::snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const
     s.spread_mm = mean.spread_mm;
     s.spread_deg = mean.spread_deg;
     s.waited_s = waited_s;
-    store_snapshot(session, s, r.id);
+    store_snapshot(s, r.id, std::move(done));
     return;
   }
   if (waited_s >= config_.snapshot_settle_s) {
@@ -736,14 +745,14 @@ void Server::snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const
                        {"frames", mean.frames},
                        {"spread_mm", mean.spread_mm},
                        {"spread_deg", mean.spread_deg}};
-    reply_and_resume(session, proto::error_reply(refusal));
+    done(proto::error_reply(refusal));
     return;
   }
   // Look again after about a frame.
   auto timer = std::make_shared<asio::steady_timer>(io_, std::chrono::milliseconds(15));
-  timer->async_wait([this, session, r, asked_ns, timer](const boost::system::error_code& ec) {
+  timer->async_wait([this, r, asked_ns, timer, done = std::move(done)](const boost::system::error_code& ec) mutable {
     if (ec || stopped_) return;
-    snapshot_at_rest(session, r, asked_ns);
+    snapshot_at_rest(r, asked_ns, std::move(done));
   });
 }
 

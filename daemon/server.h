@@ -7,6 +7,8 @@
 #include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
 #include <boost/asio.hpp>
 #include <memory>
+#include <functional>
+#include <optional>
 #include <set>
 #include <string>
 
@@ -19,6 +21,10 @@
 namespace vodom {
 
 class SessionBase;
+
+// A TCP acceptor bound and listening on "HOST:PORT"; throws
+// std::runtime_error naming the address.
+std::shared_ptr<boost::asio::ip::tcp::acceptor> bind_tcp(boost::asio::io_context& io, const std::string& address);
 
 class Server {
  public:
@@ -33,6 +39,20 @@ class Server {
   void stop();
 
   std::size_t sessions() const { return sessions_.size(); }
+
+  // A snapshot as `snapshot` takes it (waiting for the rig to stand still
+  // unless the request says not to), for the status page too; `done` gets
+  // the reply on the network thread.
+  void take_snapshot(const proto::Request& request, std::function<void(const nlohmann::ordered_json&)> done);
+  // Whether a client at this address may send control commands.
+  bool allowed(const std::optional<boost::asio::ip::address>& address, bool trusted) const;
+  // The latest image with the tracked features, as a JPEG of at most max_bytes (empty: no image yet).
+  std::vector<unsigned char> view_jpeg(std::size_t max_bytes, int* width = nullptr, int* height = nullptr,
+                                       std::int64_t* frame = nullptr) const;
+  nlohmann::ordered_json health_fields() const;
+  Journal& journal() { return journal_; }
+  Pipeline& pipeline() { return pipeline_; }
+  boost::asio::thread_pool& pool() { return pool_; }
 
   // Used by sessions.
   // Answers one request line; false when the reply comes later (computed
@@ -49,7 +69,6 @@ class Server {
   void accept(std::shared_ptr<typename Protocol::acceptor> acceptor, bool trusted);
   void admit(const std::shared_ptr<SessionBase>& session);
   bool allowed(const SessionBase& session) const;
-  nlohmann::ordered_json health_fields() const;
   nlohmann::ordered_json view_fields(const nlohmann::ordered_json& id) const;
   nlohmann::ordered_json pose_at_reply(const proto::Request& request) const;
   // The fields every pose carries: T, T_scanner (and T_site), position, quaternion.
@@ -59,11 +78,12 @@ class Server {
   // the session reads on.
   void answer_later(const std::shared_ptr<SessionBase>& session, std::function<nlohmann::ordered_json()> work);
   void reply_and_resume(const std::shared_ptr<SessionBase>& session, const nlohmann::ordered_json& reply);
-  // snapshot: now, or once the rig is still (polling the history each frame).
-  void snapshot_now(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
-  void snapshot_at_rest(const std::shared_ptr<SessionBase>& session, const proto::Request& request,
-                        std::int64_t asked_ns);
-  void store_snapshot(const std::shared_ptr<SessionBase>& session, Snapshot snapshot, const nlohmann::ordered_json& id);
+  // snapshot: now, or once the rig is still (polling the history each
+  // frame); `done` gets the reply on the network thread.
+  using Reply = std::function<void(const nlohmann::ordered_json&)>;
+  void snapshot_now(const proto::Request& request, Reply done);
+  void snapshot_at_rest(const proto::Request& request, std::int64_t asked_ns, Reply done);
+  void store_snapshot(Snapshot snapshot, const nlohmann::ordered_json& id, Reply done);
   void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
   void save_held_pose_soon();
 

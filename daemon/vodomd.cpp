@@ -15,6 +15,7 @@
 #include "daemon/journal.h"
 #include "daemon/log.h"
 #include "daemon/pipeline.h"
+#include "daemon/http.h"
 #include "daemon/server.h"
 #include "daemon/state.h"
 #include "drivers/source_spec.h"
@@ -139,6 +140,8 @@ int run(int argc, char** argv) {
     asio::io_context io;
     Server server(io, config, pipeline, journal, VODOM_VERSION, start.site);
     server.listen();
+    HttpServer status_page(io, server);
+    status_page.listen();
     pipeline.start();
     notify("READY=1\nSTATUS=running: " + pipeline.source_description());
 
@@ -147,6 +150,7 @@ int run(int argc, char** argv) {
       if (ec) return;
       log::info(std::string("stopping on ") + (signal == SIGTERM ? "SIGTERM" : "SIGINT"));
       notify("STOPPING=1");
+      status_page.stop();
       server.stop();
       io.stop();
     });

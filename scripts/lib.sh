@@ -16,6 +16,7 @@ VODOM_PACKAGES=(
   clang libclang-rt-14-dev  # the parser fuzzer
   systemd  # systemd-analyze verify of the unit
   opencv-doc  # real chessboard pairs for the calibration tests
+  chromium  # the status page, tested in a real headless browser
 )
 
 vodom_install_deps() {

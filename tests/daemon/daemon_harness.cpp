@@ -148,8 +148,10 @@ Daemon::Daemon(const std::string& state_dir, std::vector<std::string> args, doub
   ::unlink(notify_path_.c_str());
   if (::bind(notify_fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) throw std::runtime_error("notify bind failed");
 
+  // No status page unless the test asks for one (its default port would be
+  // shared by the daemons of tests running side by side).
   std::vector<std::string> argv = {binary("vodomd").string(), "--listen", "127.0.0.1:" + std::to_string(port_),
-                                   "--unix-socket", unix_socket_, "--state-dir", state_dir};
+                                   "--unix-socket", unix_socket_, "--state-dir", state_dir, "--set", "http="};
   argv.insert(argv.end(), args.begin(), args.end());
   pid_ = ::fork();
   if (pid_ == 0) {

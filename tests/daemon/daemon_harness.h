@@ -39,7 +39,8 @@ class LineClient {
 
 class Daemon {
  public:
-  // Starts vodomd with these extra arguments; waits for READY=1.
+  // Starts vodomd with these extra arguments (and no status page unless they
+  // set `http`); waits for READY=1.
   Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s = 0);
   ~Daemon();
   Daemon(const Daemon&) = delete;
