@@ -290,6 +290,12 @@ int client_command(const std::string& command, const std::vector<std::string>& a
         std::printf("snapshot %lld stored (scan '%s', epoch %lld, frame %lld)\n",
                     reply["seq"].get<long long>(), reply.value("scan", "").c_str(),
                     reply["epoch"].get<long long>(), reply["frame"].get<long long>());
+        if (reply.contains("still")) {
+          const json& still = reply["still"];
+          std::printf("  the mean of %d still frames (spread %.1f mm, %.2f deg), after waiting %.2f s\n",
+                      still.value("frames", 0), still.value("spread_mm", 0.0), still.value("spread_deg", 0.0),
+                      still.value("waited_s", 0.0));
+        }
       } else if (cls == "snapshots") {
         if (reply.value("more", false)) {
           // Print this page, then ask for the next.
