@@ -760,12 +760,18 @@ void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto
   Pose T_site_scanner = Pose::Identity();
   for (int row = 0; row < 4; ++row)
     for (int col = 0; col < 4; ++col) T_site_scanner.matrix()(row, col) = (*r.T_site_scanner)[4 * row + col];
-  if (!rigid_transform(T_site_scanner)) {
+  // A surveyed pose typed with a few decimals is rigid to about 1e-4; it is
+  // made exactly rigid (the nearest rotation) before use.
+  if (!rigid_transform(T_site_scanner, 1e-4)) {
     reply_and_resume(session, proto::error_reply({"bad_argument",
                                                   "\"T_site_scanner\" is not a rigid transform (an orthonormal "
-                                                  "rotation with determinant +1 and a last row 0 0 0 1)",
+                                                  "rotation with determinant +1, to 1e-4, and a last row 0 0 0 1)",
                                                   r.id}));
     return;
+  }
+  {
+    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(T_site_scanner.linear(), Eigen::ComputeFullU | Eigen::ComputeFullV);
+    T_site_scanner.linear() = svd.matrixU() * svd.matrixV().transpose();
   }
   const PoseReport report = pipeline_.report();
   if (report.state != PublicState::tracking) {

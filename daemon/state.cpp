@@ -43,9 +43,9 @@ std::string seconds_text(double s) {
 
 }  // namespace
 
-bool rigid_transform(const Pose& T) {
+bool rigid_transform(const Pose& T, double tolerance) {
   const Eigen::Matrix3d R = T.linear();
-  return T.matrix().allFinite() && (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() < 1e-6 &&
+  return T.matrix().allFinite() && (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() < tolerance &&
          R.determinant() > 0 && T.matrix().row(3).isApprox(Eigen::RowVector4d(0, 0, 0, 1));
 }
 

@@ -30,8 +30,9 @@ struct SiteOrigin {
   double wall_time_s = 0;   // when it was set
 };
 
-// An orthonormal rotation with determinant +1 and a last row 0 0 0 1, all finite.
-bool rigid_transform(const Pose& T);
+// An orthonormal rotation with determinant +1 (to `tolerance`) and a last
+// row 0 0 0 1, all finite.
+bool rigid_transform(const Pose& T, double tolerance = 1e-6);
 
 // Each throws JournalError when the disk refuses; a load returns nullopt for
 // an absent file, and for an unreadable one after saying so in `warnings`.

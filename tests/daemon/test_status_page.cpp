@@ -9,7 +9,6 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
-#include <regex>
 #include <sstream>
 
 #include "tests/daemon/daemon_harness.h"
@@ -56,15 +55,27 @@ std::pair<std::string, std::string> http(int port, const std::string& method, co
   return {reply.substr(0, line_end), reply.substr(head_end + 4)};
 }
 
+// The number in name="N", or -1. (No std::regex: GCC 12's warns inside
+// itself under the sanitizers' -O1.)
 int attribute(const std::string& dom, const std::string& name) {
-  const std::regex pattern(name + "=\"([0-9]+)\"");
-  std::smatch m;
-  return std::regex_search(dom, m, pattern) ? std::stoi(m[1]) : -1;
+  const std::string key = name + "=\"";
+  const auto at = dom.find(key);
+  if (at == std::string::npos) return -1;
+  const auto begin = at + key.size(), end = dom.find('"', begin);
+  const std::string digits = dom.substr(begin, end == std::string::npos ? 0 : end - begin);
+  if (digits.empty() || digits.find_first_not_of("0123456789") != std::string::npos) return -1;
+  return std::stoi(digits);
 }
 
 TEST(StatusPage, ShowsTheStateTheImageAndTheTrackInARealBrowser) {
   const fs::path chromium = "/usr/bin/chromium";
   if (!fs::exists(chromium)) GTEST_SKIP() << "chromium is not installed (scripts/test installs it)";
+#if defined(__SANITIZE_ADDRESS__)
+  // The browser's load starves the sanitized daemons of the tests run beside
+  // it; the page's HTTP side is still tested here (the tests below), the
+  // browser in the main suite.
+  GTEST_SKIP() << "the browser run belongs to the main suite, not the sanitizer build";
+#endif
   test::TempDir dir;
   const int port = test::free_port();
   test::Daemon daemon((dir.path() / "state").string(),
@@ -90,10 +101,10 @@ TEST(StatusPage, ShowsTheStateTheImageAndTheTrackInARealBrowser) {
   EXPECT_NE(dom->find("data-image=\"loaded\""), std::string::npos) << "no image shown";
   EXPECT_GT(attribute(*dom, "data-points"), 10) << "no trajectory drawn";
   EXPECT_NE(dom->find("nave-west"), std::string::npos) << "the snapshot is not listed";
-  const std::regex button("<button id=\"snapshot\"[^>]*>");
-  std::smatch tag;
-  ASSERT_TRUE(std::regex_search(*dom, tag, button));
-  EXPECT_EQ(tag.str().find("disabled"), std::string::npos) << "the button is disabled for a loopback client: " << tag.str();
+  const auto button = dom->find("<button id=\"snapshot\"");
+  ASSERT_NE(button, std::string::npos);
+  const std::string tag = dom->substr(button, dom->find('>', button) - button + 1);
+  EXPECT_EQ(tag.find("disabled"), std::string::npos) << "the button is disabled for a loopback client: " << tag;
 
   // The screenshot, for the test log.
   const fs::path shot = fs::path(VODOM_TEST_OUTPUT_DIR) / "status_page.png";
