@@ -291,7 +291,8 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   // noise of two observations, that of the point's triangulation and that
   // of its sighting: counted once with both noises, its information is a
   // quarter of H's.
-  const Matrix6 covariance = solver.solve(Matrix6::Identity()) * (4.0 * params.pixel_sigma * params.pixel_sigma);
+  const Matrix6 H_inverse = solver.solve(Matrix6::Identity());
+  const Matrix6 covariance = H_inverse * (4.0 * params.pixel_sigma * params.pixel_sigma);
   if (!covariance.allFinite() || covariance.diagonal().minCoeff() < 0.0) {
     out.status = MotionStatus::degenerate;
     return out;
@@ -303,7 +304,7 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   // assumed one, which only sets the loss limit below: real images match
   // less precisely than renders, and a blurred frame less than a sharp one.
   const double residual2 = std::max(out.rms_px * out.rms_px, 0.5 * params.min_pixel_sigma * params.min_pixel_sigma);
-  out.covariance = solver.solve(Matrix6::Identity()) * (2.0 * residual2);
+  out.covariance = H_inverse * (2.0 * residual2);
   out.translation_sigma_m = std::sqrt(covariance.topLeftCorner<3, 3>().trace());
   out.rotation_sigma_deg = std::sqrt(covariance.bottomRightCorner<3, 3>().trace()) * 180.0 / M_PI;
   // Stereo's translation uncertainty grows with the square of the depth: the

@@ -33,46 +33,44 @@ void sync_directory(const std::string& dir) {
 
 }  // namespace
 
-nlohmann::json pose_json(const Pose& T) {
+namespace {
+
+// A matrix as JSON rows of numbers, and back (throws JournalError naming `what`).
+template <int N>
+nlohmann::json rows_json(const Eigen::Matrix<double, N, N>& M) {
   nlohmann::json rows = nlohmann::json::array();
-  for (int r = 0; r < 4; ++r) {
+  for (int r = 0; r < N; ++r) {
     nlohmann::json row = nlohmann::json::array();
-    for (int c = 0; c < 4; ++c) row.push_back(T.matrix()(r, c));
+    for (int c = 0; c < N; ++c) row.push_back(M(r, c));
     rows.push_back(row);
   }
   return rows;
 }
 
-nlohmann::json covariance_json(const Matrix6& C) {
-  nlohmann::json rows = nlohmann::json::array();
-  for (int r = 0; r < 6; ++r) {
-    nlohmann::json row = nlohmann::json::array();
-    for (int c = 0; c < 6; ++c) row.push_back(C(r, c));
-    rows.push_back(row);
+template <int N>
+Eigen::Matrix<double, N, N> rows_from_json(const nlohmann::json& j, const char* what) {
+  Eigen::Matrix<double, N, N> M;
+  const std::string shape = std::string(what) + " is not " + std::to_string(N) + "x" + std::to_string(N) + " numbers";
+  if (!j.is_array() || j.size() != N) throw JournalError(shape);
+  for (int r = 0; r < N; ++r) {
+    if (!j[r].is_array() || j[r].size() != N) throw JournalError(shape);
+    for (int c = 0; c < N; ++c) {
+      if (!j[r][c].is_number()) throw JournalError(shape);
+      M(r, c) = j[r][c].get<double>();
+    }
   }
-  return rows;
+  return M;
 }
 
-Matrix6 covariance_from_json(const nlohmann::json& j) {
-  Matrix6 C = Matrix6::Zero();
-  if (!j.is_array() || j.size() != 6) throw JournalError("covariance is not 6x6");
-  for (int r = 0; r < 6; ++r) {
-    if (!j[r].is_array() || j[r].size() != 6) throw JournalError("covariance is not 6x6");
-    for (int c = 0; c < 6; ++c) C(r, c) = j[r][c].get<double>();
-  }
-  return C;
-}
+}  // namespace
+
+nlohmann::json pose_json(const Pose& T) { return rows_json<4>(T.matrix()); }
+nlohmann::json covariance_json(const Matrix6& C) { return rows_json<6>(C); }
+Matrix6 covariance_from_json(const nlohmann::json& j) { return rows_from_json<6>(j, "covariance"); }
 
 Pose pose_from_json(const nlohmann::json& j) {
   Pose T = Pose::Identity();
-  if (!j.is_array() || j.size() != 4) throw JournalError("matrix is not 4x4");
-  for (int r = 0; r < 4; ++r) {
-    if (!j[r].is_array() || j[r].size() != 4) throw JournalError("matrix is not 4x4");
-    for (int c = 0; c < 4; ++c) {
-      if (!j[r][c].is_number()) throw JournalError("matrix holds something else than numbers");
-      T.matrix()(r, c) = j[r][c].get<double>();
-    }
-  }
+  T.matrix() = rows_from_json<4>(j, "matrix");
   return T;
 }
 

@@ -333,14 +333,13 @@ std::variant<InterpolatedPose, HistoryMiss> Pipeline::pose_at(TimeBase base, std
   return history_.at(base, t_ns);
 }
 
-std::vector<PoseSample> Pipeline::recent(std::size_t count, std::int64_t after_monotonic_ns) const {
+std::vector<PoseSample> Pipeline::newest(std::int64_t span_ns) const {
   std::lock_guard lock(history_mutex_);
   const auto& samples = history_.samples();
   std::vector<PoseSample> out;
-  for (auto it = samples.rbegin(); it != samples.rend() && out.size() < count; ++it) {
-    if (it->t_monotonic_ns <= after_monotonic_ns) break;
-    out.push_back(*it);
-  }
+  if (samples.empty()) return out;
+  const std::int64_t after = samples.back().t_monotonic_ns - span_ns;
+  for (auto it = samples.rbegin(); it != samples.rend() && it->t_monotonic_ns > after; ++it) out.push_back(*it);
   std::reverse(out.begin(), out.end());
   return out;
 }

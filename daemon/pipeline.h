@@ -109,9 +109,8 @@ class Pipeline {
   std::vector<std::string> recent_errors() const;
   // The pose at a time on one of the three clocks, from the history.
   std::variant<InterpolatedPose, HistoryMiss> pose_at(TimeBase base, std::int64_t t_ns) const;
-  // The newest samples, oldest first: at most `count`, and only those after
-  // `after_monotonic_ns`.
-  std::vector<PoseSample> recent(std::size_t count, std::int64_t after_monotonic_ns = 0) const;
+  // The samples captured within `span_ns` of the newest one (CLOCK_MONOTONIC), oldest first.
+  std::vector<PoseSample> newest(std::int64_t span_ns) const;
   // The path of an epoch seen from above (the origin frame's x and z), a
   // point each 2 cm at most, the newest 20 000: for the status page.
   std::vector<std::array<double, 2>> track(std::int64_t epoch) const;

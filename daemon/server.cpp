@@ -285,17 +285,22 @@ void Server::listen() {
   save_held_pose_soon();
 }
 
+std::optional<HeldPose> Server::held_pose_now() const {
+  const Latest l = pipeline_.latest();
+  if (!l.has_frame) return std::nullopt;
+  return HeldPose{l.epoch, l.frame, seconds(l.t_wall_ns), l.T_origin_cam};
+}
+
 void Server::save_held_pose_soon() {
   held_timer_.expires_after(std::chrono::seconds(1));
   held_timer_.async_wait([this](const boost::system::error_code& ec) {
     if (ec || stopped_) return;
-    const Latest l = pipeline_.latest();
-    if (l.has_frame && (l.frame != held_frame_ || l.epoch != held_epoch_) && !held_saving_) {
-      held_frame_ = l.frame;
-      held_epoch_ = l.epoch;
+    const std::optional<HeldPose> held = held_pose_now();
+    if (held && (held->frame != held_frame_ || held->epoch != held_epoch_) && !held_saving_) {
+      held_frame_ = held->frame;
+      held_epoch_ = held->epoch;
       held_saving_ = true;
-      const HeldPose held{l.epoch, l.frame, seconds(l.t_wall_ns), l.T_origin_cam};
-      asio::post(pool_, [this, held] {
+      asio::post(pool_, [this, held = *held] {
         try {
           save_held_pose(config_.state_dir, held);
         } catch (const std::exception& e) {
@@ -340,10 +345,9 @@ void Server::stop() {
   if (stopped_) return;
   stopped_ = true;
   held_timer_.cancel();
-  const Latest l = pipeline_.latest();
-  if (l.has_frame) {
+  if (const std::optional<HeldPose> held = held_pose_now()) {
     try {
-      save_held_pose(config_.state_dir, {l.epoch, l.frame, seconds(l.t_wall_ns), l.T_origin_cam});
+      save_held_pose(config_.state_dir, *held);
     } catch (const std::exception& e) {
       log::warning(std::string("held pose not saved: ") + e.what());
     }
@@ -698,10 +702,7 @@ void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Re
     return;
   }
   // The frames captured in the snapshot_still_s up to the newest.
-  const auto window_ns = static_cast<std::int64_t>(1e9 * config_.snapshot_still_s);
-  const std::vector<PoseSample> newest = pipeline_.recent(1);
-  const std::vector<PoseSample> window =
-      newest.empty() ? newest : pipeline_.recent(100000, newest.back().t_monotonic_ns - window_ns);
+  const std::vector<PoseSample> window = pipeline_.newest(static_cast<std::int64_t>(1e9 * config_.snapshot_still_s));
   const MeanPose mean = mean_pose(window);
   const bool still = mean.usable && mean.frames >= 3 && mean.spread_mm <= config_.snapshot_still_mm &&
                      mean.spread_deg <= config_.snapshot_still_deg;

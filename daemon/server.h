@@ -86,6 +86,7 @@ class Server {
   void store_snapshot(Snapshot snapshot, const nlohmann::ordered_json& id, Reply done);
   void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
   void save_held_pose_soon();
+  std::optional<HeldPose> held_pose_now() const;  // of the latest frame; none before the first
 
   boost::asio::io_context& io_;
   Config config_;

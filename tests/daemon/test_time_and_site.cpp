@@ -8,7 +8,6 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
-#include <thread>
 
 #include "core/metrics.h"
 #include "daemon/history.h"
@@ -283,7 +282,8 @@ TEST(Vodomd, PoseAtATimeIsTheTruthBetweenFrames) {
               checked, worst_mm, worst_clock_mm, path_mm);
   // A wrong frame would be 6.7 m/s / 30 Hz = 0.22 m here, a fraction off by 0.01 2 mm.
   EXPECT_LT(worst_mm, 0.1);
-  EXPECT_LT(worst_clock_mm, 0.1);  // the wall and monotonic stamps are doubles in seconds: 0.2 us apart
+  // Measured 0.002 mm: t_wall in seconds as a double resolves 0.24 us, 0.0016 mm at 6.7 m/s.
+  EXPECT_LT(worst_clock_mm, 0.01);
 
   EXPECT_EQ(at("t_source", -1.0)["error"]["code"], "out_of_history");
   EXPECT_EQ(at("t_source", 100.0)["error"]["code"], "out_of_history");
@@ -338,7 +338,7 @@ TEST(Vodomd, SnapshotWaitsForTheRigToStandStill) {
               "station's truth (the last pose before it: %.1f mm)\n",
               asked_at, frame, snap["still"]["waited_s"].get<double>(), stored_mm, before_mm);
   EXPECT_LT(stored_mm, before_mm);
-  EXPECT_LT(stored_mm, 100.0);  // the snapshot test's bound at the second station (0.15 m per 4.5 m plus 5 cm)
+  EXPECT_LT(stored_mm, 20.0);  // measured 13.4 mm (the odometer's drift to the station), plus half
   // The stored record holds the same.
   const json list = c.request(R"({"cmd":"snapshots"})");
   ASSERT_EQ(list["snapshots"].size(), 1u);
@@ -396,13 +396,21 @@ TEST(Vodomd, SiteOriginSurvivesSigkillAndARestartAndResetClearsIt) {
               1e-9);
     const json snap = c.request(R"({"cmd":"snapshot","wait":false})");
     ASSERT_TRUE(snap.contains("T_site")) << snap.dump();
-    // The held pose is saved each second; let one save pass, then kill.
-    test::wait_for_pose(c, [&](const json& p) { return p["state"] == "tracking"; }, 10);
-    std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+    // The held pose is saved each second: once the replay has ended and its
+    // last frame is on disk, kill.
+    const json last = test::wait_for_pose(c, [](const json& p) { return p["frame"] == 399; }, 30);
+    json held_json;
+    ASSERT_TRUE(test::wait_until(
+        [&] {
+          std::ifstream in(fs::path(state) / "held_pose.json");
+          held_json = json::parse(in, nullptr, false);
+          return !held_json.is_discarded() && held_json.value("frame", -1) == 399;
+        },
+        5))
+        << "the held pose was not saved";
     daemon.kill_hard();
-    std::ifstream in(fs::path(state) / "held_pose.json");
-    const json held_json = json::parse(in);
     held = pose_of(held_json["T"]);
+    EXPECT_LT((held.matrix() - pose_of(last["T"]).matrix()).cwiseAbs().maxCoeff(), 1e-12);
     EXPECT_EQ(held_json["epoch"], epoch);
   }
   {
