@@ -25,7 +25,7 @@ add_custom_command(
   COMMENT "Embedding the status page"
   VERBATIM)
 
-add_library(vodom_daemon STATIC config.cpp history.cpp http.cpp journal.cpp log.cpp pipeline.cpp server.cpp state.cpp
+add_library(vodom_daemon STATIC config.cpp history.cpp http.cpp journal.cpp log.cpp notify.cpp pipeline.cpp server.cpp state.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/www_assets.cpp)
 target_link_libraries(vodom_daemon
   PUBLIC vodom_core vodom_drivers vodom_proto Boost::boost Threads::Threads opencv_imgcodecs

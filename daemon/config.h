@@ -36,6 +36,8 @@ struct Config {
   std::string synthetic_size = "640x512";
   std::vector<std::string> allow = {"127.0.0.0/8", "::1/128"};  // control commands from these
   std::string token;                                            // when set, control commands need it
+  double control_per_s = 2;  // control commands a second per address, after a burst of
+  int control_burst = 10;    // this many (0 per second: no limit)
   int max_clients = 64;
   std::size_t max_line_bytes = 65536;
   double idle_timeout_s = 600;             // no request and no watch for this long: closed

@@ -104,11 +104,6 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       return send(error(http::status::not_found, "not_found", "no " + target + " here"));
     }
     if (request.method() == http::verb::post && target == "/snapshot") {
-      if (!server.allowed(address_, false)) {
-        return send(error(http::status::forbidden, "forbidden",
-                          "snapshot is not allowed from " + (address_ ? address_->to_string() : std::string("here")) +
-                              " (see 'allow' in the config)"));
-      }
       // The body is the JSON of the `snapshot` command (without "cmd"), or nothing.
       json body = json::object();
       if (!request.body().empty()) {
@@ -124,8 +119,11 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       if (const auto* e = std::get_if<proto::Error>(&parsed))
         return send(json_reply(http::status::bad_request, proto::error_reply(*e)));
       const proto::Request& r = std::get<proto::Request>(parsed);
-      if (!server.config().token.empty() && r.token != server.config().token)
-        return send(error(http::status::forbidden, "forbidden", "a snapshot needs the configured token"));
+      if (const auto refusal =
+              server.admit_control(r, address_, false, address_ ? address_->to_string() : std::string("here"))) {
+        const auto status = refusal->code == "rate_limited" ? http::status::too_many_requests : http::status::forbidden;
+        return send(json_reply(status, proto::error_reply(*refusal)));
+      }
       server.take_snapshot(r, [self = shared_from_this()](const json& answer) {
         self->send(self->json_reply(answer.value("ok", false) ? http::status::ok : http::status::conflict, answer));
       });

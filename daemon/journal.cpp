@@ -115,28 +115,79 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
   return s;
 }
 
-Journal::Journal(const std::string& dir) {
+Journal::Journal(const std::string& dir, JournalCalls calls)
+    : dir_(dir), path_((std::filesystem::path(dir) / "snapshots.journal").string()), calls_(calls) {
+  std::lock_guard lock(mutex_);
+  open_locked();
+}
+
+void Journal::open_locked() {
+  if (fd_ >= 0) ::close(fd_);
+  fd_ = -1;
   std::error_code ec;
-  std::filesystem::create_directories(dir, ec);
-  if (ec) throw JournalError(dir + ": cannot create the state directory: " + ec.message());
-  path_ = (std::filesystem::path(dir) / "snapshots.journal").string();
+  std::filesystem::create_directories(dir_, ec);
+  if (ec && !std::filesystem::is_directory(dir_)) {
+    open_problem_ = dir_ + ": cannot create the state directory: " + ec.message();
+    report_.push_back(open_problem_);
+    return;
+  }
   const bool existed = std::filesystem::exists(path_, ec);
-  fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0640);
-  if (fd_ < 0) throw JournalError(path_ + ": cannot open: " + errno_text());
-  if (!existed) {
-    if (::fsync(fd_) != 0) throw JournalError(path_ + ": fsync failed: " + errno_text());
-    sync_directory(dir);
+  std::string not_writable;
+  int fd = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0640);
+  if (fd < 0) {
+    not_writable = path_ + ": cannot open for writing: " + errno_text();
+  } else if (!existed) {
+    std::string why;
+    if (::fsync(fd) != 0) {
+      why = errno_text();
+    } else {
+      try {
+        sync_directory(dir_);
+      } catch (const JournalError& e) {
+        why = e.what();
+      }
+    }
+    if (!why.empty()) {
+      not_writable = path_ + ": cannot make the new journal durable: " + why;
+      ::close(fd);
+      fd = -1;
+    }
+  }
+  const bool writable = fd >= 0;
+  if (!writable) {
+    // Read what is there (a read-only file system still lets `snapshots` answer).
+    fd = ::open(path_.c_str(), O_RDONLY | O_CLOEXEC);
+    if (fd < 0 && errno == ENOENT) {
+      records_.clear();
+      readable_ = true;
+      end_ = 0;
+      open_problem_ = not_writable;
+      return;
+    }
+    if (fd < 0) {
+      open_problem_ = not_writable + "; cannot read it either: " + errno_text();
+      report_.push_back(open_problem_);
+      return;
+    }
   }
 
   // Recovery: read everything, keep the good prefix, cut a torn tail.
   std::string content;
   char buffer[65536];
   for (;;) {
-    const ssize_t n = ::pread(fd_, buffer, sizeof buffer, static_cast<off_t>(content.size()));
-    if (n < 0) throw JournalError(path_ + ": read failed: " + errno_text());
+    const ssize_t n = ::pread(fd, buffer, sizeof buffer, static_cast<off_t>(content.size()));
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) {
+      // What an earlier opening read stays known: those records were acknowledged.
+      open_problem_ = path_ + ": read failed: " + errno_text();
+      report_.push_back(open_problem_);
+      ::close(fd);
+      return;
+    }
     if (n == 0) break;
     content.append(buffer, static_cast<std::size_t>(n));
   }
+  std::vector<Snapshot> records;
   std::size_t good_end = 0, pos = 0;
   int line_number = 0;
   while (pos < content.size()) {
@@ -145,7 +196,8 @@ Journal::Journal(const std::string& dir) {
     const std::string where = path_ + ": record " + std::to_string(line_number);
     if (nl == std::string::npos) {
       report_.push_back(where + " is torn (" + std::to_string(content.size() - pos) +
-                        " bytes without an end): cut off; it had not been acknowledged");
+                        " bytes without an end): " + (writable ? "cut off" : "ignored") +
+                        "; it had not been acknowledged");
       break;
     }
     const std::string line = content.substr(pos, nl - pos);
@@ -158,7 +210,7 @@ Journal::Journal(const std::string& dir) {
       const std::string body = line.substr(9);
       if (end && *end == '\0' && crc == crc32(body)) {
         try {
-          records_.push_back(snapshot_from_json(nlohmann::json::parse(body)));
+          records.push_back(snapshot_from_json(nlohmann::json::parse(body)));
           ok = true;
         } catch (const std::exception&) {
           ok = false;
@@ -169,27 +221,48 @@ Journal::Journal(const std::string& dir) {
       // A bad record in the middle cannot come from a torn write: keep what
       // follows, but say so loudly.
       report_.push_back(where + " fails its checksum: skipped");
-    } else if (records_.size() > 1 && records_.back().seq <= records_[records_.size() - 2].seq) {
+    } else if (records.size() > 1 && records.back().seq <= records[records.size() - 2].seq) {
       report_.push_back(where + " has a sequence number that does not increase: skipped");
-      records_.pop_back();
+      records.pop_back();
     }
     pos = nl + 1;
     good_end = pos;
   }
-  if (good_end < content.size()) {
-    if (::ftruncate(fd_, static_cast<off_t>(good_end)) != 0 || ::fsync(fd_) != 0) {
-      throw JournalError(path_ + ": cannot cut the torn record: " + errno_text());
-    }
+  records_ = std::move(records);
+  readable_ = true;
+  end_ = static_cast<off_t>(good_end);
+  if (!writable) {
+    ::close(fd);
+    open_problem_ = not_writable;
+    return;
   }
-  if (::lseek(fd_, 0, SEEK_END) < 0) throw JournalError(path_ + ": seek failed: " + errno_text());
+  if (good_end < content.size() && (::ftruncate(fd, end_) != 0 || ::fsync(fd) != 0)) {
+    open_problem_ = path_ + ": cannot cut the torn record: " + errno_text();
+    ::close(fd);
+    return;
+  }
+  fd_ = fd;
+  open_problem_.clear();
 }
 
 Journal::~Journal() {
   if (fd_ >= 0) ::close(fd_);
 }
 
+void Journal::fail_append_locked(const std::string& why) {
+  // Take back what may have reached the file; whatever the disk holds now is
+  // read again by the next append.
+  if (::ftruncate(fd_, end_) == 0) (void)calls_.fdatasync(fd_);
+  ::close(fd_);
+  fd_ = -1;
+  append_problem_ = why;
+  throw JournalError(why);
+}
+
 Snapshot Journal::append(Snapshot snapshot) {
   std::lock_guard lock(mutex_);
+  if (fd_ < 0) open_locked();
+  if (fd_ < 0) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);
   snapshot.seq = records_.empty() ? 1 : records_.back().seq + 1;
   const std::string body = to_json(snapshot).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
   char crc[16];
@@ -197,19 +270,38 @@ Snapshot Journal::append(Snapshot snapshot) {
   const std::string record = crc + body + "\n";
   std::size_t written = 0;
   while (written < record.size()) {
-    const ssize_t n = ::write(fd_, record.data() + written, record.size() - written);
+    const ssize_t n = calls_.pwrite(fd_, record.data() + written, record.size() - written,
+                                    end_ + static_cast<off_t>(written));
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) {
-      // Leave no half record behind for the next append.
-      const off_t end = ::lseek(fd_, 0, SEEK_CUR);
-      if (end >= 0) (void)::ftruncate(fd_, end - static_cast<off_t>(written));
-      throw JournalError(path_ + ": write failed: " + errno_text());
-    }
+    if (n <= 0) fail_append_locked(path_ + ": write failed: " + (n == 0 ? std::string("nothing written") : errno_text()));
     written += static_cast<std::size_t>(n);
   }
-  if (::fdatasync(fd_) != 0) throw JournalError(path_ + ": fsync failed: " + errno_text());
+  if (calls_.fdatasync(fd_) != 0) fail_append_locked(path_ + ": fsync failed: " + errno_text());
+  end_ += static_cast<off_t>(record.size());
   records_.push_back(snapshot);
+  append_problem_.clear();
   return snapshot;
+}
+
+void Journal::retry() {
+  std::lock_guard lock(mutex_);
+  if (fd_ < 0) open_locked();
+}
+
+JournalStatus Journal::status() const {
+  std::lock_guard lock(mutex_);
+  JournalStatus st;
+  st.path = path_;
+  st.readable = readable_;
+  st.writable = fd_ >= 0;
+  st.records = static_cast<std::int64_t>(records_.size());
+  st.problem = !open_problem_.empty() ? open_problem_ : append_problem_;
+  return st;
+}
+
+std::vector<std::string> Journal::recovery_report() const {
+  std::lock_guard lock(mutex_);
+  return report_;
 }
 
 std::vector<Snapshot> Journal::since(std::int64_t seq) const {

@@ -12,6 +12,9 @@
 #include <string>
 #include <vector>
 
+#include <sys/types.h>
+#include <unistd.h>
+
 #include <nlohmann/json.hpp>
 
 #include "core/types.h"
@@ -52,26 +55,62 @@ class JournalError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// The system calls an append makes, so that a test can make them fail the
+// way a dying disk does (EIO); the defaults are the kernel's.
+struct JournalCalls {
+  ssize_t (*pwrite)(int, const void*, std::size_t, off_t) = ::pwrite;
+  int (*fdatasync)(int) = ::fdatasync;
+};
+
+// What the journal knows and can do, for `health`.
+struct JournalStatus {
+  std::string path;
+  bool readable = false;  // its records are known (recovered from the disk)
+  bool writable = false;  // open for appending
+  std::int64_t records = 0;
+  std::string problem;    // why it cannot store, or why the last append failed; empty when well
+};
+
 class Journal {
  public:
-  // Opens (creating if needed) `dir`/snapshots.journal and recovers it.
-  explicit Journal(const std::string& dir);
+  // Opens (creating if needed) `dir`/snapshots.journal and recovers it. It
+  // never throws for the disk: a journal that cannot be opened, or only read
+  // (a read-only file system), says so in status(), and every append first
+  // tries to open it again.
+  explicit Journal(const std::string& dir, JournalCalls calls = {});
   ~Journal();
   Journal(const Journal&) = delete;
   Journal& operator=(const Journal&) = delete;
 
-  // Assigns the next sequence number, writes and syncs; returns the stored record.
+  // Assigns the next sequence number, writes and syncs; returns the stored
+  // record. Throws JournalError, with the reason, if the record is not on
+  // disk; then nothing was acknowledged, the record is cut off again where
+  // that is possible, and the next append starts by recovering the file as
+  // the disk has it (so a record the disk kept after all is found, and its
+  // sequence number is never given twice).
   Snapshot append(Snapshot snapshot);
-  std::vector<Snapshot> since(std::int64_t seq) const;
+  // Opens the journal again if it is not open for appending (the disk may be
+  // back); appends do this by themselves.
+  void retry();
+  std::vector<Snapshot> since(std::int64_t seq) const;  // empty while not readable
   std::int64_t last_seq() const;
   std::int64_t last_epoch() const;
-  // What recovery found wrong (a torn tail, a corrupt record), one sentence each.
-  const std::vector<std::string>& recovery_report() const { return report_; }
+  JournalStatus status() const;
+  // What recovery found wrong (a torn tail, a corrupt record, a journal it
+  // could not open), one sentence each, over every opening.
+  std::vector<std::string> recovery_report() const;
   const std::string& path() const { return path_; }
 
  private:
-  std::string path_;
-  int fd_ = -1;
+  void open_locked();
+  [[noreturn]] void fail_append_locked(const std::string& why);
+
+  std::string dir_, path_;
+  JournalCalls calls_;
+  int fd_ = -1;           // open for appending, or -1
+  off_t end_ = 0;         // where the next record goes
+  bool readable_ = false;
+  std::string open_problem_, append_problem_;
   mutable std::mutex mutex_;
   std::vector<Snapshot> records_;
   std::vector<std::string> report_;

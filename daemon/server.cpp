@@ -301,12 +301,29 @@ void Server::save_held_pose_soon() {
       held_epoch_ = held->epoch;
       held_saving_ = true;
       asio::post(pool_, [this, held = *held] {
+        std::string problem;
         try {
           save_held_pose(config_.state_dir, held);
         } catch (const std::exception& e) {
-          log::warning(std::string("held pose not saved: ") + e.what());
+          problem = std::string("held pose not saved: ") + e.what();
         }
-        asio::post(io_, [this] { held_saving_ = false; });
+        asio::post(io_, [this, problem] {
+          held_saving_ = false;
+          // Once per problem, not once a second.
+          if (problem != held_problem_) {
+            if (!problem.empty()) log::warning(problem);
+            else log::info("held pose saved again");
+            held_problem_ = problem;
+          }
+        });
+      });
+    }
+    // A journal that could not be opened is tried again (the disk may be back).
+    if (!journal_retrying_ && !journal_.status().writable) {
+      journal_retrying_ = true;
+      asio::post(pool_, [this] {
+        journal_.retry();
+        asio::post(io_, [this] { journal_retrying_ = false; });
       });
     }
     save_held_pose_soon();
@@ -362,7 +379,56 @@ void Server::stop() {
   for (const auto& s : all) s->close();
 }
 
-bool Server::allowed(const SessionBase& session) const { return allowed(session.address(), session.trusted()); }
+namespace {
+
+// Equal strings, in a time that does not tell how much of a guess was right.
+bool same_secret(const std::string& given, const std::string& secret) {
+  unsigned char differ = given.size() != secret.size() ? 1 : 0;
+  for (std::size_t i = 0; i < secret.size(); ++i)
+    differ |= static_cast<unsigned char>(secret[i] ^ (i < given.size() ? given[i] : '\0'));
+  return differ == 0;
+}
+
+}  // namespace
+
+std::optional<proto::Error> Server::admit_control(const proto::Request& r,
+                                                  const std::optional<asio::ip::address>& address, bool trusted,
+                                                  const std::string& peer) {
+  const std::string command = proto::to_string(r.command);
+  if (!allowed(address, trusted))
+    return proto::Error{"forbidden", command + " is not allowed from " + peer + " (see 'allow' in the config)", r.id};
+  if (!trusted && address && config_.control_per_s > 0) {
+    // A token bucket per address: reconnecting does not refill it.
+    const std::int64_t now = monotonic_ns();
+    const std::string key = address->to_string();
+    auto [it, fresh] = control_buckets_.try_emplace(key, Bucket{static_cast<double>(config_.control_burst), now});
+    Bucket& b = it->second;
+    b.tokens = std::min<double>(config_.control_burst, b.tokens + config_.control_per_s * 1e-9 * static_cast<double>(now - b.at_ns));
+    b.at_ns = now;
+    if (b.tokens < 1) {
+      const double wait_s = (1 - b.tokens) / config_.control_per_s;
+      char text[200];
+      std::snprintf(text, sizeof text,
+                    "more than %d control commands at once or %g a second from %s; try again in %.1f s", config_.control_burst,
+                    config_.control_per_s, key.c_str(), wait_s);
+      proto::Error e{"rate_limited", text, r.id};
+      e.details = {{"retry_after_s", wait_s}};
+      return e;
+    }
+    b.tokens -= 1;
+    if (fresh && control_buckets_.size() > 1024) {
+      // Forget the addresses whose buckets have filled up again.
+      for (auto i = control_buckets_.begin(); i != control_buckets_.end();) {
+        const double full_after_s = (config_.control_burst - i->second.tokens) / config_.control_per_s;
+        i = 1e-9 * static_cast<double>(now - i->second.at_ns) > full_after_s ? control_buckets_.erase(i) : std::next(i);
+      }
+    }
+  }
+  if (!config_.token.empty() && (!r.token || !same_secret(*r.token, config_.token)))
+    return proto::Error{"forbidden", command + " needs the configured token", r.id};
+  return std::nullopt;
+}
+
 
 bool Server::allowed(const std::optional<asio::ip::address>& address, bool trusted) const {
   if (trusted) return true;
@@ -428,6 +494,15 @@ json Server::pose_at_reply(const proto::Request& r) const {
   return proto::ok_reply("pose", r.id, j);
 }
 
+json Server::journal_fields() const {
+  const JournalStatus js = journal_.status();
+  return {{"path", js.path},
+          {"readable", js.readable},
+          {"writable", js.writable},
+          {"records", js.readable ? json(js.records) : json(nullptr)},
+          {"problem", js.problem.empty() ? json(nullptr) : json(js.problem)}};
+}
+
 json Server::health_fields() const {
   const PoseReport report = pipeline_.report();
   const PipelineStats& st = report.stats;
@@ -472,6 +547,7 @@ json Server::health_fields() const {
           {"version", version_},
           {"clients", sessions_.size()},
           {"snapshots", journal_.last_seq()},
+          {"journal", journal_fields()},
           {"site_origin", site_ ? json{{"epoch", site_->epoch},
                                        {"frame", site_->frame},
                                        {"wall_time", site_->wall_time_s},
@@ -537,15 +613,8 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
   }
   const proto::Request& r = std::get<proto::Request>(parsed);
   if (proto::is_control(r.command)) {
-    if (!allowed(*session)) {
-      session->send(proto::error_reply({"forbidden",
-                                        std::string(proto::to_string(r.command)) + " is not allowed from " +
-                                            session->peer() + " (see 'allow' in the config)",
-                                        r.id}));
-      return true;
-    }
-    if (!config_.token.empty() && r.token != config_.token) {
-      session->send(proto::error_reply({"forbidden", "this command needs the configured token", r.id}));
+    if (auto refusal = admit_control(r, session->address(), session->trusted(), session->peer())) {
+      session->send(proto::error_reply(*refusal));
       return true;
     }
   }
@@ -578,6 +647,11 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
       session->send(proto::ok_reply("watch", r.id, {{"enable", r.enable}, {"rate", r.rate_hz}}));
       break;
     case proto::Command::snapshots: {
+      if (const JournalStatus js = journal_.status(); !js.readable) {
+        session->send(proto::error_reply(
+            {"journal_failed", "the journal cannot be read (" + js.problem + "); nothing on the disk was changed", r.id}));
+        break;
+      }
       auto list = journal_.since(r.since.value_or(0));
       const bool more = static_cast<std::int64_t>(list.size()) > r.limit;
       if (more) list.resize(static_cast<std::size_t>(r.limit));

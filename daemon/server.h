@@ -6,6 +6,7 @@
 
 #include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
 #include <boost/asio.hpp>
+#include <map>
 #include <memory>
 #include <functional>
 #include <optional>
@@ -46,10 +47,18 @@ class Server {
   void take_snapshot(const proto::Request& request, std::function<void(const nlohmann::ordered_json&)> done);
   // Whether a client at this address may send control commands.
   bool allowed(const std::optional<boost::asio::ip::address>& address, bool trusted) const;
+  // May this control command run? The `allow` list, the token (compared in
+  // constant time) and at most `control_burst` commands at once, then
+  // `control_per_s` a second, per address (trusted local clients: no limit).
+  // The refusal, `forbidden` or `rate_limited`, or nothing.
+  std::optional<proto::Error> admit_control(const proto::Request& request,
+                                            const std::optional<boost::asio::ip::address>& address, bool trusted,
+                                            const std::string& peer);
   // The latest image with the tracked features, as a JPEG of at most max_bytes (empty: no image yet).
   std::vector<unsigned char> view_jpeg(std::size_t max_bytes, int* width = nullptr, int* height = nullptr,
                                        std::int64_t* frame = nullptr) const;
   nlohmann::ordered_json health_fields() const;
+  nlohmann::ordered_json journal_fields() const;
   Journal& journal() { return journal_; }
   Pipeline& pipeline() { return pipeline_; }
   boost::asio::thread_pool& pool() { return pool_; }
@@ -68,7 +77,6 @@ class Server {
   template <typename Protocol>
   void accept(std::shared_ptr<typename Protocol::acceptor> acceptor, bool trusted);
   void admit(const std::shared_ptr<SessionBase>& session);
-  bool allowed(const SessionBase& session) const;
   nlohmann::ordered_json view_fields(const nlohmann::ordered_json& id) const;
   nlohmann::ordered_json pose_at_reply(const proto::Request& request) const;
   // The fields every pose carries: T, T_scanner (and T_site), position, quaternion.
@@ -104,7 +112,14 @@ class Server {
   boost::asio::steady_timer held_timer_;
   std::int64_t held_frame_ = -2;    // the frame last saved as the held pose
   std::int64_t held_epoch_ = -1;
+  struct Bucket {
+    double tokens = 0;
+    std::int64_t at_ns = 0;
+  };
+  std::map<std::string, Bucket> control_buckets_;  // per address; the full ones are pruned
   bool held_saving_ = false;
+  std::string held_problem_;     // the last held-pose failure logged, empty when saved
+  bool journal_retrying_ = false;
 };
 
 }  // namespace vodom

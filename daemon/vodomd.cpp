@@ -13,6 +13,7 @@
 #include "core/calibration.h"
 #include "daemon/config.h"
 #include "daemon/journal.h"
+#include "daemon/notify.h"
 #include "daemon/log.h"
 #include "daemon/pipeline.h"
 #include "daemon/http.h"
@@ -63,7 +64,17 @@ std::unique_ptr<FrameSource> open_source(const Config& config) {
   return open_source_spec(config.source, *size);
 }
 
-void notify(const std::string& text) { sd_notify(0, text.c_str()); }
+// Never waits for the manager (daemon/notify.h); says once when it drops.
+void notify(const std::string& text) {
+  static bool told = false;
+  const NotifyResult r = notify_manager(text);
+  if ((r == NotifyResult::dropped || r == NotifyResult::failed) && !told) {
+    log::warning(std::string("the service manager's notification socket ") +
+                 (r == NotifyResult::dropped ? "is full" : "cannot be written") +
+                 ": messages to it are dropped, not waited for");
+    told = true;
+  }
+}
 
 int run(int argc, char** argv) {
   std::string config_path, source, listen, state_dir, unix_socket;
@@ -119,7 +130,13 @@ int run(int argc, char** argv) {
   try {
     Journal journal(config.state_dir);
     for (const std::string& r : journal.recovery_report()) log::warning(r);
-    log::info(journal.path() + ": " + std::to_string(journal.last_seq()) + " snapshots");
+    if (const JournalStatus js = journal.status(); !js.problem.empty()) {
+      // Odometry and pose go on; snapshots are refused until it can be written.
+      log::error(js.problem + (js.readable ? "; its " + std::to_string(js.records) + " snapshots can be read" : "") +
+                 "; snapshots are refused until it can be written, and it is tried again every second");
+    } else {
+      log::info(journal.path() + ": " + std::to_string(journal.last_seq()) + " snapshots");
+    }
 
     StereoAlignment alignment;
     if (!config.alignment.empty()) alignment = load_stereo_alignment(config.alignment);

@@ -113,6 +113,9 @@ function show(status) {
   $("site").textContent = pose.T_site ? [0, 1, 2].map((r) => fixed(pose.T_site[r][3], 3)).join("  ") + " m" : "not set";
   const clock = health.clock || {};
   $("clock").textContent = clock.synchronised === true ? "synchronised" : clock.synchronised === false ? "not synchronised" : "unknown";
+  const journal = health.journal || {};
+  $("journal").textContent = journal.problem ? journal.problem : journal.writable ? "stored on disk" : "–";
+  $("journal").classList.toggle("problem", !!journal.problem);
   $("cameras").replaceChildren(...(health.cameras || []).map((c) => {
     const li = document.createElement("li");
     li.textContent = c.name + ": " + (c.state || "replay") + ", " + fixed(c.fps, 1) + " fps" +

@@ -12,7 +12,9 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <functional>
 #include <random>
@@ -223,15 +225,60 @@ int Daemon::stop() {
   if (pid_ <= 0) return -1;
   ::kill(pid_, SIGTERM);
   int status = 0;
-  for (int i = 0; i < 1000; ++i) {
+  // systemd gives it 10 s (TimeoutStopSec); the sanitizers' build runs a few
+  // times slower, beside other tests, and gets three times as long.
+#if defined(__SANITIZE_ADDRESS__)
+  constexpr int kStopSeconds = 30;
+#else
+  constexpr int kStopSeconds = 10;
+#endif
+  for (int i = 0; i < kStopSeconds * 100; ++i) {
     if (::waitpid(pid_, &status, WNOHANG) == pid_) {
       pid_ = -1;
       return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   }
+  // Say where it hangs before it is killed: every thread's stack (where gdb
+  // is installed) and the end of its log.
+  const std::string stacks = "gdb -p " + std::to_string(pid_) +
+                             " -batch -ex 'thread apply all bt 25' 2>/dev/null | grep -E '^(Thread|#)' >&2";
+  std::fprintf(stderr, "vodomd (pid %d) did not stop within %d s of SIGTERM; its threads:\n", static_cast<int>(pid_),
+               kStopSeconds);
+  if (std::system("command -v gdb >/dev/null") == 0) (void)std::system(stacks.c_str());
+  const std::string log = log_text();
+  std::fprintf(stderr, "its log ends:\n%s\n", log.substr(log.size() > 3000 ? log.size() - 3000 : 0).c_str());
   kill_hard();
   return -2;
+}
+
+SmallDisk::SmallDisk(const std::string& where, const std::string& size) : path_(where) {
+  std::filesystem::create_directories(path_);
+  mounted_ = ::geteuid() == 0 &&
+             std::system(("mount -t tmpfs -o size=" + size + " tmpfs '" + path_ + "' 2>/dev/null").c_str()) == 0;
+}
+
+SmallDisk::~SmallDisk() {
+  if (mounted_) (void)std::system(("umount -l '" + path_ + "'").c_str());
+}
+
+bool SmallDisk::remount(bool read_only) {
+  return mounted_ &&
+         std::system(("mount -o remount," + std::string(read_only ? "ro" : "rw") + " '" + path_ + "'").c_str()) == 0;
+}
+
+std::string SmallDisk::fill(const std::string& name) const {
+  const std::string file = path_ + "/" + name;
+  const int fd = ::open(file.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0640);
+  if (fd < 0) return file;
+  const std::string block(4096, 'x');
+  // Whole blocks first, then single bytes into the last one.
+  while (::write(fd, block.data(), block.size()) > 0) {
+  }
+  while (::write(fd, block.data(), 1) > 0) {
+  }
+  ::close(fd);
+  return file;
 }
 
 bool wait_until(const std::function<bool()>& done, double timeout_s) {

@@ -65,6 +65,25 @@ class Daemon {
   bool ready_ = false;
 };
 
+// A small tmpfs mounted at `where` (created if needed): a real file system
+// that fills up, or turns read-only on remount. Mounting needs root; where
+// it cannot be had, mounted() is false and the test skips. Unmounted when it goes.
+class SmallDisk {
+ public:
+  SmallDisk(const std::string& where, const std::string& size = "256k");
+  ~SmallDisk();
+  SmallDisk(const SmallDisk&) = delete;
+  SmallDisk& operator=(const SmallDisk&) = delete;
+  bool mounted() const { return mounted_; }
+  bool remount(bool read_only);
+  // Writes a file `name` until the disk is full; returns its path.
+  std::string fill(const std::string& name) const;
+
+ private:
+  std::string path_;
+  bool mounted_ = false;
+};
+
 int free_port();
 // A 4x4 pose of a reply (rows of numbers).
 Pose pose_of(const nlohmann::json& rows);

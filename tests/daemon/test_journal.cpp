@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <cerrno>
 #include <cstring>
 #include <fstream>
 
@@ -98,7 +99,75 @@ TEST(Journal, ScannerPoseTextHasFifteenDigits) {
 }
 
 TEST(Journal, UnwritableDirectoryIsAClearError) {
-  EXPECT_THROW(Journal("/proc/vodom-cannot-be-here"), JournalError);
+  Journal j("/proc/vodom-cannot-be-here");
+  const JournalStatus st = j.status();
+  EXPECT_FALSE(st.writable);
+  EXPECT_NE(st.problem.find("/proc/vodom-cannot-be-here"), std::string::npos) << st.problem;
+  try {
+    j.append(sample("a"));
+    ADD_FAILURE() << "stored where nothing can be";
+  } catch (const JournalError& e) {
+    EXPECT_NE(std::string(e.what()).find("/proc/vodom-cannot-be-here"), std::string::npos) << e.what();
+  }
+}
+
+// The disk dies under an append (EIO from write or from fsync), at the
+// system-call seam: nothing acknowledged is lost, no half record stays, no
+// sequence number is given twice, and appends work again once the disk does.
+int failures_left = 0;
+int failing_errno = EIO;
+ssize_t failing_pwrite(int fd, const void* data, std::size_t n, off_t at) {
+  if (failures_left > 0) {
+    --failures_left;
+    // A dying disk takes part of the record first.
+    (void)::pwrite(fd, data, n / 2, at);
+    errno = failing_errno;
+    return -1;
+  }
+  return ::pwrite(fd, data, n, at);
+}
+int failing_fdatasync(int fd) {
+  if (failures_left > 0) {
+    --failures_left;
+    errno = failing_errno;
+    return -1;
+  }
+  return ::fdatasync(fd);
+}
+
+TEST(Journal, AnIoErrorAcknowledgesNothingAndLosesNothing) {
+  for (const bool in_fsync : {false, true}) {
+    SCOPED_TRACE(in_fsync ? "fsync fails" : "write fails");
+    test::TempDir dir;
+    JournalCalls calls;
+    if (in_fsync) {
+      calls.fdatasync = failing_fdatasync;
+    } else {
+      calls.pwrite = failing_pwrite;
+    }
+    std::vector<std::int64_t> acknowledged;
+    {
+      Journal j(dir.str(), calls);
+      acknowledged.push_back(j.append(sample("a")).seq);
+      failures_left = 1;
+      EXPECT_THROW(j.append(sample("lost")), JournalError);
+      const JournalStatus st = j.status();
+      EXPECT_NE(st.problem.find("Input/output error"), std::string::npos) << st.problem;
+      EXPECT_EQ(j.since(0).size(), 1u);
+      failures_left = 0;
+      const Snapshot b = j.append(sample("b"));
+      acknowledged.push_back(b.seq);
+      EXPECT_GT(b.seq, acknowledged.front());
+      EXPECT_TRUE(j.status().problem.empty()) << j.status().problem;
+      EXPECT_TRUE(j.status().writable);
+    }
+    Journal j(dir.str());
+    EXPECT_TRUE(j.recovery_report().empty()) << j.recovery_report().front();
+    std::vector<std::int64_t> on_disk;
+    for (const Snapshot& s : j.since(0)) on_disk.push_back(s.seq);
+    EXPECT_EQ(on_disk, acknowledged);
+    EXPECT_EQ(j.since(0).back().label, "b");
+  }
 }
 
 }  // namespace

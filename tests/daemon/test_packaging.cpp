@@ -1,13 +1,21 @@
 // The systemd unit passes systemd-analyze verify (when systemd-analyze is
 // there), the shipped config is the one vodomd prints, and config values
-// parse as documented.
+// parse as documented; notifications to the manager never wait.
 #include <gtest/gtest.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <cstring>
 
 #include <filesystem>
 #include <fstream>
 #include <sstream>
 
 #include "daemon/config.h"
+#include "daemon/notify.h"
 #include "tests/support/test_support.h"
 
 namespace vodom {
@@ -90,6 +98,45 @@ TEST(Config, AllowListsParseWithAsioAndMatchAddresses) {
   EXPECT_THROW(set_config_value(c, "allow", "127.0.0.0/8, nonsense"), ConfigError);
   set_config_value(c, "allow", "10.0.0.0/8 , ::1");
   EXPECT_EQ(c.allow, (std::vector<std::string>{"10.0.0.0/8", "::1"}));
+}
+
+// A manager that does not read: its queue fills (net.unix.max_dgram_qlen),
+// and a notification is dropped at once instead of blocking the caller.
+TEST(Notify, AFullManagerQueueDropsInsteadOfWaiting) {
+  test::TempDir dir;
+  const std::string path = dir.str() + "/notify.sock";
+  const int fd = ::socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  ASSERT_GE(fd, 0);
+  sockaddr_un a{};
+  a.sun_family = AF_UNIX;
+  std::strncpy(a.sun_path, path.c_str(), sizeof a.sun_path - 1);
+  ASSERT_EQ(::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a), 0);
+  const char* before = std::getenv("NOTIFY_SOCKET");
+  const std::string saved = before ? before : "";
+  ::setenv("NOTIFY_SOCKET", path.c_str(), 1);
+  int sent = 0, dropped = 0;
+  const auto start = std::chrono::steady_clock::now();
+  for (int i = 0; i < 2000; ++i) {
+    const NotifyResult r = notify_manager("STATUS=message " + std::to_string(i));
+    sent += r == NotifyResult::sent;
+    dropped += r == NotifyResult::dropped;
+  }
+  const double took_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  EXPECT_GT(sent, 0);
+  EXPECT_GT(dropped, 0) << "2000 datagrams fit the queue: raise the count";
+  EXPECT_EQ(sent + dropped, 2000);
+  EXPECT_LT(took_s, 10.0);  // it never waits; a blocking send would hang here
+  char buffer[64] = {};
+  ASSERT_GT(::recv(fd, buffer, sizeof buffer - 1, MSG_DONTWAIT), 0);
+  EXPECT_STREQ(buffer, "STATUS=message 0");
+  // Read again, it is sent again.
+  while (::recv(fd, buffer, sizeof buffer, MSG_DONTWAIT) > 0) {
+  }
+  EXPECT_EQ(notify_manager("WATCHDOG=1"), NotifyResult::sent);
+  ::unsetenv("NOTIFY_SOCKET");
+  EXPECT_EQ(notify_manager("READY=1"), NotifyResult::no_manager);
+  if (before) ::setenv("NOTIFY_SOCKET", saved.c_str(), 1);
+  ::close(fd);
 }
 
 }  // namespace

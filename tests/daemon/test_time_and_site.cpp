@@ -156,27 +156,9 @@ TEST(StartState, ResumesARecentHeldPoseAndDropsAnOldSiteOrigin) {
   EXPECT_NE(broken.notes.front().find("held_pose.json"), std::string::npos) << broken.notes.front();
 }
 
-// A small tmpfs: a real full disk. Unmounted when it goes.
-class SmallDisk {
- public:
-  explicit SmallDisk(const fs::path& where) : path_(where) {
-    fs::create_directories(path_);
-    mounted_ = ::geteuid() == 0 &&
-               std::system(("mount -t tmpfs -o size=16k tmpfs '" + path_.string() + "' 2>/dev/null").c_str()) == 0;
-  }
-  ~SmallDisk() {
-    if (mounted_) std::system(("umount '" + path_.string() + "'").c_str());
-  }
-  bool mounted() const { return mounted_; }
-
- private:
-  fs::path path_;
-  bool mounted_ = false;
-};
-
 TEST(StateFiles, AFullDiskKeepsTheOldContent) {
   test::TempDir dir;
-  const SmallDisk disk(dir.path() / "full");
+  const test::SmallDisk disk((dir.path() / "full").string(), "16k");
   if (!disk.mounted()) GTEST_SKIP() << "needs root to mount a small tmpfs (a real full disk)";
   const fs::path mount = dir.path() / "full";
   const std::string d = mount.string();

@@ -262,10 +262,11 @@ TEST(Vodomd, HostileClientsNeitherCrashNorDisturbOthers) {
 TEST(Vodomd, PipelinedRequestsAreAnsweredInOrderAndSeeTheOnesBefore) {
   // What netcat sends when a person pastes lines or a script writes them
   // without ids: each reply must be the answer to its line, in order, and
-  // each request must see the effect of the ones before it.
+  // each request must see the effect of the ones before it. (Twenty control
+  // commands in a second or two: without the rate limit.)
   test::TempDir dir;
-  test::Daemon daemon((dir.path() / "state").string(),
-                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop"});
+  test::Daemon daemon((dir.path() / "state").string(), {"--source", "synthetic:static", "--set",
+                                                        "synthetic_size=160x128", "--loop", "--set", "control_per_s=0"});
   ASSERT_TRUE(daemon.ready());
   test::LineClient c(daemon.port());
   c.read_json();
@@ -346,6 +347,53 @@ TEST(Vodomd, TokenGuardsControlCommands) {
   EXPECT_EQ(c.request(R"({"cmd":"reset","token":"wrong"})")["error"]["code"], "forbidden");
   const json ok = c.request(R"({"cmd":"reset","token":"s3cret"})");
   EXPECT_TRUE(ok["ok"].get<bool>()) << ok.dump();
+}
+
+// Guessing the token, or flooding control commands, from one address: a
+// burst, then a steady rate, across reconnections; local clients unlimited.
+TEST(Vodomd, ControlCommandsAreRateLimitedPerAddress) {
+  test::TempDir dir;
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", "synthetic:static", "--set", "synthetic_size=160x128", "--loop", "--set",
+                       "token=s3cret", "--set", "control_burst=5", "--set", "control_per_s=2"});
+  ASSERT_TRUE(daemon.ready());
+  int forbidden = 0, limited = 0;
+  json refusal;
+  const auto start = std::chrono::steady_clock::now();
+  for (int connection = 0; connection < 3; ++connection) {
+    test::LineClient c(daemon.port());
+    c.read_json();
+    for (int i = 0; i < 4; ++i) {
+      const json r = c.request(R"({"cmd":"reset","token":"guess)" + std::to_string(4 * connection + i) + R"("})");
+      const std::string code = r["error"]["code"].get<std::string>();
+      forbidden += code == "forbidden";
+      if (code == "rate_limited") {
+        ++limited;
+        refusal = r;
+      }
+    }
+  }
+  // 5 at once, and what 2 a second refilled while the loop ran.
+  const double took_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  EXPECT_GE(forbidden, 5);
+  EXPECT_LE(forbidden, 5 + static_cast<int>(2 * took_s) + 1) << "refills faster than control_per_s; took " << took_s;
+  EXPECT_EQ(forbidden + limited, 12);
+  ASSERT_FALSE(refusal.is_null());
+  EXPECT_NE(refusal["error"]["message"].get<std::string>().find("127.0.0.1"), std::string::npos) << refusal.dump();
+  EXPECT_GT(refusal["error"]["retry_after_s"].get<double>(), 0.0);
+  EXPECT_LE(refusal["error"]["retry_after_s"].get<double>(), 0.5);
+  // Even the right token waits its turn...
+  test::LineClient c(daemon.port());
+  c.read_json();
+  std::this_thread::sleep_for(std::chrono::milliseconds(600));
+  const json ok = c.request(R"({"cmd":"reset","token":"s3cret"})");
+  EXPECT_TRUE(ok["ok"].get<bool>()) << ok.dump();
+  // ...while the Unix socket's clients are the box's own and never wait.
+  test::LineClient local(daemon.unix_socket());
+  local.read_json();
+  for (int i = 0; i < 12; ++i)
+    EXPECT_TRUE(local.request(R"({"cmd":"reset","token":"s3cret"})")["ok"].get<bool>()) << i;
+  EXPECT_EQ(daemon.stop(), 0);
 }
 
 TEST(Vodomd, SnapshotIsRefusedWhenNotTracking) {
