@@ -27,6 +27,23 @@
 
 namespace vodom::test {
 
+namespace {
+// The waits below detect a hang, they do not measure speed: the sanitizers'
+// build runs a few times slower, beside other tests, and gets three times
+// as long (systemd's 10 s to stop becomes 30 s there).
+#if defined(__SANITIZE_ADDRESS__)
+constexpr double kSlowdown = 3;
+#else
+constexpr double kSlowdown = 1;
+#endif
+std::chrono::steady_clock::time_point deadline_after(double timeout_s) {
+  return std::chrono::steady_clock::now() +
+         std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+             std::chrono::duration<double>(kSlowdown * timeout_s));
+}
+}  // namespace
+
+
 Pose pose_of(const nlohmann::json& m) {
   Pose T = Pose::Identity();
   for (int r = 0; r < 4; ++r)
@@ -94,7 +111,7 @@ bool LineClient::send_raw(const std::string& bytes) {
 }
 
 std::string LineClient::read_line(double timeout_s) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  const auto deadline = deadline_after(timeout_s);
   for (;;) {
     const auto nl = buffer_.find('\n');
     if (nl != std::string::npos) {
@@ -169,7 +186,7 @@ Daemon::Daemon(const std::string& state_dir, std::vector<std::string> args, doub
     ::execv(cargs[0], cargs.data());
     ::_exit(127);
   }
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  const auto deadline = deadline_after(30);
   while (!ready_ && std::chrono::steady_clock::now() < deadline && running()) {
     for (const std::string& m : notifications(0.1)) {
       if (m.find("READY=1") != std::string::npos) ready_ = true;
@@ -225,13 +242,8 @@ int Daemon::stop() {
   if (pid_ <= 0) return -1;
   ::kill(pid_, SIGTERM);
   int status = 0;
-  // systemd gives it 10 s (TimeoutStopSec); the sanitizers' build runs a few
-  // times slower, beside other tests, and gets three times as long.
-#if defined(__SANITIZE_ADDRESS__)
-  constexpr int kStopSeconds = 30;
-#else
-  constexpr int kStopSeconds = 10;
-#endif
+  // systemd gives it 10 s (TimeoutStopSec).
+  const int kStopSeconds = static_cast<int>(10 * kSlowdown);
   for (int i = 0; i < kStopSeconds * 100; ++i) {
     if (::waitpid(pid_, &status, WNOHANG) == pid_) {
       pid_ = -1;
@@ -282,7 +294,7 @@ std::string SmallDisk::fill(const std::string& name) const {
 }
 
 bool wait_until(const std::function<bool()>& done, double timeout_s) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  const auto deadline = deadline_after(timeout_s);
   while (std::chrono::steady_clock::now() < deadline) {
     if (done()) return true;
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
@@ -291,14 +303,15 @@ bool wait_until(const std::function<bool()>& done, double timeout_s) {
 }
 
 nlohmann::json wait_for_pose(LineClient& c, const std::function<bool(const nlohmann::json&)>& done, double timeout_s) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  const auto deadline = deadline_after(timeout_s);
   nlohmann::json last;
   while (std::chrono::steady_clock::now() < deadline) {
     last = c.request("pose");
     if (!last.is_null() && done(last)) return last;
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   }
-  ADD_FAILURE() << "no pose report met the condition within " << timeout_s << " s; the last one: " << last.dump();
+  ADD_FAILURE() << "no pose report met the condition within " << kSlowdown * timeout_s
+                << " s; the last one: " << last.dump();
   return last;
 }
 

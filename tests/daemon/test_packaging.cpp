@@ -42,6 +42,39 @@ TEST(Packaging, UnitPassesSystemdAnalyzeVerify) {
   EXPECT_NE(text.find("WatchdogSec="), std::string::npos);
 }
 
+// systemd's own measure of what the unit leaves open: 1.7 with what the
+// service needs (cameras, the network, its state directory), printed to one
+// decimal; a margin of 0.05, so that losing almost any one hardening option
+// fails here (ProtectSystem, PrivateTmp, ProtectHome, NoNewPrivileges,
+// PrivateMounts, ProtectProc, the system call filters, the namespaces, the
+// capabilities; the lightest, RemoveIPC and MemoryDenyWriteExecute, stay
+// under the rounding).
+TEST(Packaging, SecurityExposureStaysLow) {
+  if (test::run_command("systemd-analyze security --help 2>/dev/null | grep -q -- --offline") != 0) {
+    GTEST_SKIP() << "systemd-analyze with `security --offline` is not installed";
+  }
+  test::TempDir dir;
+  std::ifstream in(std::string(VODOM_SOURCE_DIR) + "/systemd/vodomd.service");
+  std::stringstream unit;
+  unit << in.rdbuf();
+  std::string text = unit.str();
+  const std::string from = "/usr/sbin/vodomd", to = test::binary("vodomd").string();
+  text.replace(text.find(from), from.size(), to);
+  std::ofstream(dir.path() / "vodomd.service") << text;
+  std::string out;
+  ASSERT_EQ(test::run_command("systemd-analyze security --offline=true --no-pager " +
+                                  (dir.path() / "vodomd.service").string() + " 2>&1",
+                              &out),
+            0)
+      << out;
+  const std::string marker = "Overall exposure level for vodomd.service: ";
+  const std::size_t at = out.find(marker);
+  ASSERT_NE(at, std::string::npos) << out;
+  const double exposure = std::stod(out.substr(at + marker.size()));
+  std::printf("systemd-analyze security exposure: %.1f\n", exposure);
+  EXPECT_LE(exposure, 1.75) << out;
+}
+
 TEST(Packaging, ShippedConfigIsWhatVodomdPrints) {
   // One table defines the keys: the shipped file, `--print-config` and the
   // parser cannot drift apart.
