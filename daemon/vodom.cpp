@@ -91,8 +91,25 @@ int cmd_synth(const std::vector<std::string>& args) {
       "hfov", po::value(&hfov), "horizontal field of view in degrees (default 79)")(
       "noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1, or the scenario's own)")(
       "no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
+  synth::Conditions conditions;
+  po::options_description day("conditions of a real day (any scenario)");
+  day.add_options()("visitors", po::value(&conditions.visitors), "N people crossing the view, one after another")(
+      "flicker", po::value(&conditions.flicker_hz), "light flicker in Hz (100 or 120: twice the mains)")(
+      "rolling-shutter", po::bool_switch(&conditions.rolling_shutter), "the flicker as bands across the rows")(
+      "exposure-steps", po::bool_switch(&conditions.exposure_steps),
+      "automatic exposure jumping by +-1 EV, each camera by itself")(
+      "blur", po::bool_switch(&conditions.blur), "motion blur over the exposure time")(
+      "dim", po::bool_switch(&conditions.dim), "low light: three times the sensor noise")(
+      "fast", po::bool_switch(&conditions.fast), "turns back and forth of +-45 deg at up to 120 deg/s")(
+      "exposure-ms", po::value(&conditions.exposure_ms), "exposure time in ms for flicker and blur (default 4)");
+  o.add(day);
   const po::variables_map vm = parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
+  if (conditions.visitors < 0) throw UsageError("--visitors must not be negative");
+  if (conditions.flicker_hz < 0) throw UsageError("--flicker must not be negative");
+  if (!(conditions.exposure_ms >= 0 && conditions.exposure_ms <= 1000)) throw UsageError("--exposure-ms must be within 0..1000");
+  if (conditions.rolling_shutter && conditions.flicker_hz <= 0) throw UsageError("--rolling-shutter needs --flicker HZ");
   synth::SynthOptions options;
+  options.conditions = conditions;
   options.noise_given = vm.count("noise") > 0;
   options.scenario = scenario;
   options.rig.size = parse_size(size);
@@ -115,8 +132,10 @@ int cmd_synth(const std::vector<std::string>& args) {
     if (tty) std::fprintf(stderr, "\rrendering %s: %d/%d", scenario.c_str(), done, total);
   });
   if (tty) std::fprintf(stderr, "\n");
-  std::printf("wrote %s: %zu frames %dx%d, baseline %.3f m, hfov %.1f deg\n", out.c_str(), source->size(),
-              options.rig.size.width, options.rig.size.height, baseline, source->calibration().hfov_deg());
+  const std::string day_text = conditions.describe();
+  std::printf("wrote %s: %zu frames %dx%d, baseline %.3f m, hfov %.1f deg%s%s\n", out.c_str(), source->size(),
+              options.rig.size.width, options.rig.size.height, baseline, source->calibration().hfov_deg(),
+              day_text.empty() ? "" : "; ", day_text.c_str());
   return 0;
 }
 

@@ -9,10 +9,12 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <random>
 #include <stdexcept>
 
 #include "core/metrics.h"
@@ -621,31 +623,39 @@ Pose Renderer::T_left_rect() const {
 
 cv::Mat Renderer::render_camera(const Pose& T_world_cam, bool right_camera, double gain,
                                 std::uint64_t noise_seed, double noise_sigma) const {
+  return expose(shade_camera(T_world_cam, right_camera, gain), noise_seed, noise_sigma);
+}
+
+cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, double gain, const Scene* scene) const {
+  const Scene& seen = scene ? *scene : scene_;
   const cv::Mat& rays = right_camera ? rays_right_ : rays_left_;
   const double pixel_angle = right_camera ? pixel_angle_right_ : pixel_angle_left_;
   const Eigen::Matrix3d R = T_world_cam.linear();
   const Eigen::Vector3d o = T_world_cam.translation();
-  cv::Mat image = shade_rays(rays, [&](const Eigen::Vector3d& ray_cam) {
+  return shade_rays(rays, [&](const Eigen::Vector3d& ray_cam) {
     const Eigen::Vector3d d = R * ray_cam;
     Hit hit;
-    if (!intersect(scene_, o, d, hit)) return 0.0;
+    if (!intersect(seen, o, d, hit)) return 0.0;
     const Eigen::Vector3d p = o + hit.t * d;
     double u = 0, v = 0;
     face_uv(p, hit.axis, u, v);
     const double cos_incidence = std::max(0.25, std::abs(d.dot(hit.normal_towards_viewer)));
     const double footprint = hit.t * pixel_angle / cos_incidence;
-    const Material& m = scene_.materials[static_cast<std::size_t>(hit.material)];
-    const double shade = 0.45 + 0.55 * std::max(0.0, hit.normal_towards_viewer.dot(scene_.light_dir));
+    const Material& m = seen.materials[static_cast<std::size_t>(hit.material)];
+    const double shade = 0.45 + 0.55 * std::max(0.0, hit.normal_towards_viewer.dot(seen.light_dir));
     double value = 0.06 + 0.88 * albedo(m, u, v, footprint) * shade;
     if (m.gloss > 0.0f) {
       // The light mirrored by the surface: where the reflected ray meets it.
       const Eigen::Vector3d& n = hit.normal_towards_viewer;
       const Eigen::Vector3d reflected = d - 2.0 * d.dot(n) * n;
-      const double c = reflected.dot(scene_.light_dir);
+      const double c = reflected.dot(seen.light_dir);
       value += m.gloss * std::pow(std::max(0.0, c), 400.0);
     }
     return 255.0 * gain * value;
   });
+}
+
+cv::Mat Renderer::expose(cv::Mat image, std::uint64_t noise_seed, double noise_sigma) const {
   if (noise_sigma > 0) {
     // Shot-noise-like: the deviation grows with the square root of the signal.
     cv::Mat noise(image.size(), CV_32F);
@@ -824,18 +834,100 @@ RigOptions rig_for(const Scenario& scenario, RigOptions rig, bool noise_given) {
   return rig;
 }
 
+int frames_for(const Scenario& scenario, const SynthOptions& options) {
+  return options.frames > 0 ? options.frames : scenario.default_frames;
+}
+
+// The scenario with the conditions that change it: the fast turns on its
+// path, the visitors' clothes among its materials.
+Scenario scenario_for(const SynthOptions& options) {
+  Scenario scenario = make_scenario(options.scenario);
+  if (options.fps > 0) scenario.fps = options.fps;
+  const Conditions& c = options.conditions;
+  if (c.fast && !scenario.T_left_board) {
+    // Pan of amplitude A and period P: the largest rate is 2 pi A / P = 120 deg/s.
+    const double amplitude = 45.0 * kPi / 180.0, period_s = 2 * kPi * 45.0 / 120.0;
+    const double span_s = (frames_for(scenario, options) - 1) / scenario.fps;
+    scenario.T_world_left = [base = scenario.T_world_left, amplitude, period_s, span_s](double s) {
+      const double yaw = amplitude * std::sin(2 * kPi * s * span_s / period_s);
+      return Pose(base(s) * Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()));
+    };
+  }
+  for (int i = 0; i < c.visitors; ++i) {
+    Material clothes;
+    clothes.seed = 7001 + static_cast<std::uint32_t>(i);
+    clothes.base = 0.25f + 0.1f * static_cast<float>(i % 4);
+    clothes.contrast = 0.7f;
+    clothes.tile_m = 0.05f;
+    scenario.scene.materials.push_back(clothes);
+  }
+  return scenario;
+}
+
 }  // namespace
 
+std::string Conditions::describe() const {
+  std::string out;
+  auto add = [&](const std::string& part) { out += (out.empty() ? "" : ", ") + part; };
+  if (visitors > 0) add(std::to_string(visitors) + " visitors");
+  if (flicker_hz > 0) {
+    char text[64];
+    std::snprintf(text, sizeof text, "flicker %g Hz%s", flicker_hz, rolling_shutter ? " (rolling shutter)" : "");
+    add(text);
+  }
+  if (exposure_steps) add("exposure steps");
+  if (blur) add("motion blur");
+  if (dim) add("dim");
+  if (fast) add("fast turns");
+  if (flicker_hz > 0 || blur) {
+    char text[32];
+    std::snprintf(text, sizeof text, "exposure %g ms", exposure_ms);
+    add(text);
+  }
+  return out;
+}
+
 SyntheticSource::SyntheticSource(const SynthOptions& options)
-    : scenario_(make_scenario(options.scenario)),
+    : scenario_(scenario_for(options)),
+      conditions_(options.conditions),
       renderer_(scenario_.scene, rig_for(scenario_, options.rig, options.noise_given), options.seed),
-      frames_(options.frames > 0 ? options.frames : scenario_.default_frames) {
-  if (options.fps > 0) scenario_.fps = options.fps;
+      frames_(frames_for(scenario_, options)),
+      seed_(options.seed) {
+  if (conditions_.visitors > 0) {
+    // One after another over the sequence, each crossing the view where the
+    // rig looks when it is halfway across.
+    std::mt19937_64 rng(options.seed * 7919 + 17);
+    std::uniform_real_distribution<double> distance(1.2, 3.5), speed(1.0, 1.5), side(0.0, 1.0);
+    const double span_s = (frames_ - 1) / scenario_.fps, path_m = 5.0;
+    const int first_material = static_cast<int>(scenario_.scene.materials.size()) - conditions_.visitors;
+    for (int i = 0; i < conditions_.visitors; ++i) {
+      const double centre_s = span_s * (i + 0.5) / conditions_.visitors;
+      const double v = speed(rng), d = distance(rng);
+      const double direction = side(rng) < 0.5 ? -1.0 : 1.0;
+      const Pose T = T_world_left_at(centre_s);
+      Eigen::Vector3d forward = T.linear().col(2), lateral = T.linear().col(0);
+      forward.y() = 0;
+      lateral.y() = 0;
+      forward.normalize();
+      lateral.normalize();
+      Eigen::Vector3d centre = T.translation() + d * forward;
+      centre.y() = scenario_.scene.room.max.y();  // on the floor (y points down)
+      const double crossing_s = path_m / v;
+      Visitor visitor;
+      visitor.t0_s = centre_s - 0.5 * crossing_s;
+      visitor.t1_s = centre_s + 0.5 * crossing_s;
+      visitor.velocity = direction * v * lateral;
+      visitor.start = centre - visitor.velocity * (0.5 * crossing_s);
+      visitor.material = first_material + i;
+      visitors_.push_back(visitor);
+    }
+  }
 }
 
 std::string SyntheticSource::describe() const {
-  return "synthetic:" + scenario_.name + " (" + scenario_.description + ", " + std::to_string(frames_) +
-         " frames)";
+  const std::string conditions = conditions_.describe();
+  return "synthetic:" + scenario_.name + " (" + scenario_.description + ", " + std::to_string(frames_) + " frames" +
+         (conditions.empty() ? "" : "; " + conditions) + ")";
 }
 
 std::int64_t SyntheticSource::t_ns(int frame) const {
@@ -845,6 +937,74 @@ std::int64_t SyntheticSource::t_ns(int frame) const {
 Pose SyntheticSource::T_world_rect(double frame) const {
   const double s = frames_ > 1 ? frame / (frames_ - 1) : 0.0;
   return scenario_.T_world_left(s) * renderer_.T_left_rect();
+}
+
+Pose SyntheticSource::T_world_left_at(double t_s) const {
+  const double s = frames_ > 1 ? std::clamp(t_s * scenario_.fps / (frames_ - 1), 0.0, 1.0) : 0.0;
+  return scenario_.T_world_left(s);
+}
+
+Scene SyntheticSource::scene_at(double t_s) const {
+  Scene scene = renderer_.scene();
+  for (const Visitor& v : visitors_) {
+    if (t_s < v.t0_s || t_s > v.t1_s) continue;
+    const Eigen::Vector3d feet = v.start + v.velocity * (t_s - v.t0_s);
+    Box person;
+    person.min = feet - Eigen::Vector3d(0.25, 1.75, 0.25);
+    person.max = feet + Eigen::Vector3d(0.25, 0.0, 0.25);
+    person.material.fill(v.material);
+    scene.solids.push_back(person);
+  }
+  return scene;
+}
+
+void SyntheticSource::render_conditions(int frame, cv::Mat& left, cv::Mat& right) const {
+  const Conditions& c = conditions_;
+  const double t = seconds_of(frame), exposure_s = 1e-3 * c.exposure_ms;
+  // The same slow exposure drift and noise seeds as Renderer::render.
+  const double phase = static_cast<double>(seed_ % 1000);
+  const double drift = 1.0 + renderer_.rig().exposure_variation * std::sin(2 * kPi * frame / 97.0 + phase);
+  const std::uint64_t base = seed_ * 0x9E3779B97F4A7C15ULL + static_cast<std::uint64_t>(frame) * 2;
+  const double sigma = renderer_.rig().noise_sigma * (c.dim ? 3.0 : 1.0);
+  for (int camera = 0; camera < 2; ++camera) {
+    double gain = drift * (camera == 1 ? 1.01 : 1.0);
+    if (c.exposure_steps) {
+      // Steps of 25 frames, the right camera's 11 frames later and the other
+      // way round: 0, +1, 0, -1 EV, and again.
+      const int step = (frame + 11 * camera) / 25;
+      const int ev = std::array<int, 4>{0, 1, 0, -1}[static_cast<std::size_t>((step + 2 * camera) % 4)];
+      gain *= std::pow(2.0, ev);
+    }
+    const int samples = c.blur ? 7 : 1;
+    cv::Mat image;
+    for (int k = 0; k < samples; ++k) {
+      const double tk = samples == 1 ? t : t - 0.5 * exposure_s + exposure_s * (k + 0.5) / samples;
+      Pose T = T_world_left_at(tk);
+      if (camera == 1) T = T * renderer_.T_left_right();
+      const Scene scene = visitors_.empty() ? Scene{} : scene_at(tk);
+      cv::Mat shaded = renderer_.shade_camera(T, camera == 1, gain / samples, visitors_.empty() ? nullptr : &scene);
+      if (image.empty()) {
+        image = shaded;
+      } else {
+        image += shaded;
+      }
+    }
+    if (c.flicker_hz > 0) {
+      // The light 1 - m cos(2 pi f tau), averaged over each row's exposure;
+      // the cameras' clocks 0.5 % slow, the right one 1.3 ms behind.
+      const double m = 0.3, w = 2 * kPi * c.flicker_hz;
+      const double start = t * 1.005 + (camera == 1 ? 0.0013 : 0.0);
+      const double readout_s = c.rolling_shutter ? 0.8 / scenario_.fps : 0.0;
+      for (int r = 0; r < image.rows; ++r) {
+        const double a = start + readout_s * r / image.rows;
+        const double light =
+            exposure_s > 0 ? 1 - m * (std::sin(w * (a + exposure_s)) - std::sin(w * a)) / (w * exposure_s)
+                           : 1 - m * std::cos(w * a);
+        image.row(r) *= light;
+      }
+    }
+    (camera == 0 ? left : right) = renderer_.expose(image, base + static_cast<std::uint64_t>(camera), sigma);
+  }
 }
 
 std::optional<StereoFrame> SyntheticSource::next() {
@@ -857,6 +1017,8 @@ std::optional<StereoFrame> SyntheticSource::next() {
   if (scenario_.T_left_board) {
     renderer_.render_chessboard(scenario_.T_left_board(s), scenario_.board_inner, scenario_.board_square_m,
                                 static_cast<std::uint64_t>(next_) * 2 + 1, frame.left, frame.right);
+  } else if (conditions_.any()) {
+    render_conditions(next_, frame.left, frame.right);
   } else {
     renderer_.render(scenario_.T_world_left(s), next_, frame.left, frame.right);
   }

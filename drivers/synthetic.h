@@ -97,9 +97,18 @@ class Renderer {
 
   // 8-bit grey raw images of the left and right cameras; `frame` seeds the noise.
   void render(const Pose& T_world_left, std::int64_t frame, cv::Mat& left, cv::Mat& right) const;
-  // Noise-free render of one camera with its own ray table (tests, depth checks).
+  // Render of one camera with its own ray table (tests, depth checks): the
+  // two steps below.
   cv::Mat render_camera(const Pose& T_world_cam, bool right_camera, double gain, std::uint64_t noise_seed,
                         double noise_sigma) const;
+  // The noise-free image (grey levels as floats, times `gain`) of the
+  // renderer's scene, or of `scene` (the same rig in a changed scene).
+  cv::Mat shade_camera(const Pose& T_world_cam, bool right_camera, double gain, const Scene* scene = nullptr) const;
+  // Sensor noise (growing with the square root of the signal; none at
+  // sigma 0) and 8-bit quantisation of a shaded image.
+  cv::Mat expose(cv::Mat image, std::uint64_t noise_seed, double noise_sigma) const;
+  const Scene& scene() const { return scene_; }
+  const RigOptions& rig() const { return rig_; }
   // A chessboard alone in front of the rig (for calibration): `inner` corners,
   // squares of `square_m`, a white margin of one square, a grey background.
   // Board frame: the plane z = 0, inner corner (c, r) at (c, r, 0) * square_m.
@@ -125,9 +134,32 @@ class Renderer {
   double pixel_angle_left_ = 0, pixel_angle_right_ = 0;
 };
 
+// A real day in any scenario (`vodom synth`, docs/cli.md). The ground truth
+// is the rig's and is not changed by any of them; `fast` changes the path.
+struct Conditions {
+  // People (0.5 x 1.75 m, patterned clothes) crossing the view one after
+  // another, 1.2 to 3.5 m in front of the rig, at 1 to 1.5 m/s.
+  int visitors = 0;
+  // Light flicker at this frequency (100 or 120 Hz: twice the mains), 30 %
+  // deep, integrated over the exposure; the cameras' clocks run 0.5 % off
+  // the nominal rate, so it beats against the frame rate. 0: none.
+  double flicker_hz = 0;
+  bool rolling_shutter = false;  // the flicker as bands: rows read out over 80 % of a frame
+  bool exposure_steps = false;   // automatic exposure jumping by ±1 EV, each camera by itself
+  bool blur = false;             // motion blur: the image integrated over the exposure
+  bool dim = false;              // low light: three times the sensor noise at the same brightness
+  bool fast = false;             // turns back and forth of ±45° at up to 120°/s on top of the path
+  double exposure_ms = 4;        // the exposure time (flicker, blur)
+  bool any() const {
+    return visitors > 0 || flicker_hz > 0 || exposure_steps || blur || dim || fast;
+  }
+  std::string describe() const;  // "visitors 5, flicker 100 Hz, ..." or ""
+};
+
 struct SynthOptions {
   std::string scenario = "line";
   RigOptions rig;
+  Conditions conditions;
   // Whether rig.noise_sigma was chosen by the caller; if not, a scenario
   // that asks for its own sensor noise gets it.
   bool noise_given = false;
@@ -155,16 +187,32 @@ class SyntheticSource : public FrameSource {
 
   const Scenario& scenario() const { return scenario_; }
   const Renderer& renderer() const { return renderer_; }
+  const Conditions& conditions() const { return conditions_; }
   // Ground truth pose of the rectified left camera at frame i, or between
   // frames (the scenario's motion is continuous).
   Pose T_world_rect(double frame) const;
   std::int64_t t_ns(int frame) const;
 
  private:
+  struct Visitor {
+    double t0_s, t1_s;                // in view between these times
+    Eigen::Vector3d start, velocity;  // of the centre of the feet, world frame
+    int material;
+  };
+  // The scene at time t (with the visitors then walking), and the images of
+  // frame i under the conditions.
+  Scene scene_at(double t_s) const;
+  void render_conditions(int frame, cv::Mat& left, cv::Mat& right) const;
+  double seconds_of(int frame) const { return frame / scenario_.fps; }
+  Pose T_world_left_at(double t_s) const;
+
   Scenario scenario_;
+  Conditions conditions_;
   Renderer renderer_;
   int frames_;
+  std::uint64_t seed_;
   int next_ = 0;
+  std::vector<Visitor> visitors_;
 };
 
 // Writes a vodom sequence (docs/formats.md) to `out_dir`, the first

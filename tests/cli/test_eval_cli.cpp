@@ -189,5 +189,27 @@ TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
   EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
 }
 
+// `vodom synth` renders a real day's conditions on request, says which, and
+// refuses what makes no sense.
+TEST(SynthCli, RendersTheConditionsOfARealDay) {
+  test::TempDir dir;
+  const std::string vodom = test::binary("vodom").string();
+  const std::string out = (dir.path() / "day").string();
+  std::string text;
+  ASSERT_EQ(test::run_command(vodom + " synth --scenario static --frames 3 --size 160x128 --visitors 2 --flicker 100 "
+                                      "--rolling-shutter --exposure-steps --dim --out " + out + " 2>&1",
+                              &text),
+            0)
+      << text;
+  EXPECT_NE(text.find("2 visitors, flicker 100 Hz (rolling shutter), exposure steps, dim, exposure 4 ms"),
+            std::string::npos)
+      << text;
+  EXPECT_EQ(cv::imread(out + "/left/000002.png", cv::IMREAD_UNCHANGED).size(), cv::Size(160, 128));
+  EXPECT_NE(test::run_command(vodom + " synth --scenario static --frames 3 --rolling-shutter --out " + out + " 2>&1", &text), 0);
+  EXPECT_NE(text.find("--rolling-shutter needs --flicker"), std::string::npos) << text;
+  EXPECT_NE(test::run_command(vodom + " synth --scenario static --visitors -1 --out " + out + " 2>&1", &text), 0);
+  EXPECT_NE(text.find("--visitors"), std::string::npos) << text;
+}
+
 }  // namespace
 }  // namespace vodom

@@ -186,5 +186,157 @@ TEST(Synthetic, PolishedFloorMirrorsALightThatMovesWithTheViewer) {
   EXPECT_LT(cv::norm(a.second - b.second), 3.0) << a.second << " " << b.second;
 }
 
+// The conditions of a real day, each against the same frames without it.
+std::vector<StereoFrame> frames_of(const synth::SynthOptions& o, int count) {
+  synth::SyntheticSource source(o);
+  std::vector<StereoFrame> out;
+  for (int i = 0; i < count; ++i) out.push_back(*source.next());
+  return out;
+}
+
+double mean_of(const cv::Mat& image) { return cv::mean(image)[0]; }
+
+TEST(Conditions, NoneLeavesTheRenderAsItWas) {
+  // The conditions' path with nothing switched on is not taken: the frames
+  // of every accuracy figure stay what they were.
+  synth::SynthOptions o = test::small_options("stations", 3, {160, 128});
+  synth::SynthOptions same = o;
+  same.conditions.exposure_ms = 9;
+  const auto a = frames_of(o, 3), b = frames_of(same, 3);
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(cv::norm(a[i].left, b[i].left, cv::NORM_INF), 0.0);
+  EXPECT_EQ(synth::SyntheticSource(o).describe().find(";"), std::string::npos);
+}
+
+TEST(Conditions, FlickerBeatsAgainstTheFrameRateAndBandsWithARollingShutter) {
+  synth::SynthOptions o = test::small_options("static", 40, {160, 128});
+  synth::SynthOptions f = o;
+  f.conditions.flicker_hz = 100;
+  const auto clean = frames_of(o, 40), flicker = frames_of(f, 40);
+  double lo = 1e9, hi = 0;
+  for (int i = 0; i < 40; ++i) {
+    const double ratio = mean_of(flicker[i].left) / mean_of(clean[i].left);
+    lo = std::min(lo, ratio);
+    hi = std::max(hi, ratio);
+  }
+  // 30 % deep, 0.76 of it left after 4 ms of exposure at 100 Hz: +-23 %.
+  EXPECT_LT(lo, 0.85);
+  EXPECT_GT(hi, 1.15);
+  // The two cameras do not see the same phase.
+  double worst = 0;
+  for (int i = 0; i < 40; ++i) {
+    const double l = mean_of(flicker[i].left) / mean_of(clean[i].left);
+    const double r = mean_of(flicker[i].right) / mean_of(clean[i].right);
+    worst = std::max(worst, std::abs(l - r));
+  }
+  EXPECT_GT(worst, 0.05);
+
+  f.conditions.rolling_shutter = true;
+  const auto bands = frames_of(f, 1);
+  cv::Mat ratio_rows, clean_rows;
+  cv::reduce(bands[0].left, ratio_rows, 1, cv::REDUCE_AVG, CV_64F);
+  cv::reduce(clean[0].left, clean_rows, 1, cv::REDUCE_AVG, CV_64F);
+  cv::Mat per_row = ratio_rows / clean_rows;
+  double row_lo = 0, row_hi = 0;
+  cv::minMaxLoc(per_row, &row_lo, &row_hi);
+  EXPECT_GT(row_hi - row_lo, 0.3) << "no bands down the image";
+}
+
+TEST(Conditions, ExposureStepsAreWholeStopsInEachCameraByItself) {
+  synth::SynthOptions o = test::small_options("static", 100, {160, 128});
+  synth::SynthOptions e = o;
+  e.conditions.exposure_steps = true;
+  const auto clean = frames_of(o, 100), stepped = frames_of(e, 100);
+  int darker = 0, brighter = 0, cameras_differ = 0;
+  for (int i = 0; i < 100; ++i) {
+    const double l = mean_of(stepped[i].left) / mean_of(clean[i].left);
+    const double r = mean_of(stepped[i].right) / mean_of(clean[i].right);
+    darker += l < 0.6;
+    brighter += l > 1.4;  // (less than 2: bright parts clip)
+    cameras_differ += std::abs(std::log2(l) - std::log2(r)) > 0.4;
+    EXPECT_TRUE(std::abs(l - 1) < 0.02 || l < 0.6 || l > 1.4) << "frame " << i << ": " << l;
+  }
+  EXPECT_GT(darker, 0);
+  EXPECT_GT(brighter, 0);
+  EXPECT_GT(cameras_differ, 10);
+}
+
+TEST(Conditions, DimTriplesTheNoiseAtTheSameBrightness) {
+  synth::SynthOptions o = test::small_options("static", 2, {160, 128});
+  o.rig.noise_sigma = 1.0;
+  o.noise_given = true;
+  synth::SynthOptions d = o;
+  d.conditions.dim = true;
+  auto temporal_noise = [](const std::vector<StereoFrame>& f) {
+    cv::Mat a, b, diff;
+    f[0].left.convertTo(a, CV_32F);
+    f[1].left.convertTo(b, CV_32F);
+    cv::Scalar mean, dev;
+    cv::meanStdDev(a - b, mean, dev);
+    return dev[0];
+  };
+  const auto clean = frames_of(o, 2), dim = frames_of(d, 2);
+  EXPECT_NEAR(mean_of(dim[0].left), mean_of(clean[0].left), 1.0);
+  EXPECT_NEAR(temporal_noise(dim) / temporal_noise(clean), 3.0, 0.4);
+}
+
+TEST(Conditions, FastTurnsReach120DegreesASecondAndTheTruthFollows) {
+  const synth::SynthOptions o = test::small_options("stations", 200, {160, 128});
+  synth::SynthOptions f = o;
+  f.conditions.fast = true;
+  synth::SyntheticSource source(f);
+  const Trajectory gt = *source.groundtruth(), walk = *synth::SyntheticSource(o).groundtruth();
+  // The pan on top of the walk: the rotation from the walk's pose to the fast one.
+  auto pan = [&](std::size_t i) { return Eigen::Matrix3d(walk[i].T.linear().transpose() * gt[i].T.linear()); };
+  double fastest = 0, widest = 0;
+  for (std::size_t i = 1; i < gt.size(); ++i) {
+    const Eigen::AngleAxisd step(pan(i - 1).transpose() * pan(i));
+    fastest = std::max(fastest, step.angle() * 180 / 3.14159265358979 * source.nominal_fps());
+    widest = std::max(widest, Eigen::AngleAxisd(pan(i)).angle() * 180 / 3.14159265358979);
+    EXPECT_EQ((gt[i].T.translation() - walk[i].T.translation()).norm(), 0.0);  // a turn on the spot
+  }
+  EXPECT_NEAR(fastest, 120.0, 2.0);
+  EXPECT_NEAR(widest, 45.0, 1.0);
+}
+
+TEST(Conditions, VisitorsCrossTheViewAndBlurSmearsAFastTurn) {
+  synth::SynthOptions o = test::small_options("static", 400, {160, 128});
+  synth::SynthOptions v = o;
+  v.conditions.visitors = 3;
+  // Frames across the sequence: where a visitor is, the image differs from
+  // the empty hall over a share of the view; the ground truth is the same.
+  const auto a = frames_of(v, 400), b = frames_of(o, 400);
+  int frames_with_someone = 0;
+  double share_max = 0;
+  for (int i = 0; i < 400; ++i) {
+    cv::Mat diff;
+    cv::absdiff(a[i].left, b[i].left, diff);
+    const double share = cv::countNonZero(diff > 12) / static_cast<double>(diff.total());
+    share_max = std::max(share_max, share);
+    frames_with_someone += share > 0.02;
+  }
+  EXPECT_GT(frames_with_someone, 30);
+  EXPECT_GT(share_max, 0.1);
+  EXPECT_LT(share_max, 0.6);
+  const Trajectory ta = *synth::SyntheticSource(v).groundtruth(), tb = *synth::SyntheticSource(o).groundtruth();
+  for (std::size_t i = 0; i < ta.size(); ++i)
+    EXPECT_EQ((ta[i].T.matrix() - tb[i].T.matrix()).cwiseAbs().maxCoeff(), 0.0);
+
+  // Blur: a fast pan smears the image (less fine detail) at 20 ms.
+  synth::SynthOptions fast = test::small_options("stations", 200, {160, 128});
+  fast.conditions.fast = true;
+  synth::SynthOptions blurred = fast;
+  blurred.conditions.blur = true;
+  blurred.conditions.exposure_ms = 20;
+  auto detail = [](const cv::Mat& image) {
+    cv::Mat lap;
+    cv::Laplacian(image, lap, CV_32F);
+    cv::Scalar mean, dev;
+    cv::meanStdDev(lap, mean, dev);
+    return dev[0];
+  };
+  const auto sharp = frames_of(fast, 30), smeared = frames_of(blurred, 30);
+  EXPECT_LT(detail(smeared[29].left), 0.8 * detail(sharp[29].left));
+}
+
 }  // namespace
 }  // namespace vodom

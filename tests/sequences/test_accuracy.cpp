@@ -55,7 +55,16 @@ Eigen::Matrix<double, 6, 1> increment_to(const Pose& estimate, const Pose& truth
 struct Case {
   std::string name;
   bool recording = false;      // ../shared/data/NAME, else a rendered scenario
+  // A rendered case: the scenario (empty: the name) and the day's conditions.
+  std::string scenario;
+  synth::Conditions conditions;
+  int rendered_frames = 0;  // only the first frames of the scenario (the same path); 0: all
+  bool reference = true;  // also run the seed profile (the thesis' method) and judge it
   bool expect_lost = false;    // a scene that must lose track (the bare wall)
+  bool may_lose = false;       // may lose track, honestly (no pose error while tracking)
+  // A real day's condition meets the product's target (1.5 times the clean
+  // ATE); false where it is known not to, and only held from getting worse.
+  bool target = true;
   Eigen::Vector3d world_vertical = Eigen::Vector3d::UnitY();  // the truth's world frame
   Bounds standard, seed;       // default profile, seed profile
   // Judged over the first frames only (the bare wall: up to where it fills
@@ -69,8 +78,8 @@ struct Case {
 
 // The frames a case's bounds judge.
 std::vector<Pose> judged(const Case& c, std::vector<Pose> poses) {
-  if (c.judged_frames > 0 && poses.size() > static_cast<std::size_t>(c.judged_frames)) {
-    poses.resize(static_cast<std::size_t>(c.judged_frames));
+  for (const int n : {c.judged_frames, c.rendered_frames}) {
+    if (n > 0 && poses.size() > static_cast<std::size_t>(n)) poses.resize(static_cast<std::size_t>(n));
   }
   return poses;
 }
@@ -124,15 +133,25 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
   return r;
 }
 
-std::vector<StereoFrame> frames_of(FrameSource& source) {
+std::vector<StereoFrame> frames_of(FrameSource& source, int limit = 0) {
   std::vector<StereoFrame> frames;
-  while (auto f = source.next()) frames.push_back(std::move(*f));
+  while (limit <= 0 || static_cast<int>(frames.size()) < limit) {
+    auto f = source.next();
+    if (!f) break;
+    frames.push_back(std::move(*f));
+  }
   return frames;
+}
+
+synth::SynthOptions options_of(const Case& c) {
+  synth::SynthOptions o = test::small_options(c.scenario.empty() ? c.name : c.scenario, 0, {640, 512});
+  o.conditions = c.conditions;
+  return o;
 }
 
 std::unique_ptr<FrameSource> source_of(const Case& c) {
   if (c.recording) return open_sequence(test::shared_data(c.name)->string());
-  return std::make_unique<synth::SyntheticSource>(test::small_options(c.name, 0, {640, 512}));
+  return std::make_unique<synth::SyntheticSource>(options_of(c));
 }
 
 void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
@@ -155,7 +174,9 @@ void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
   // 0.83 stations, 0.95 static, 0.98 promenade, 1.30 plaster, 1.41 the bare
   // wall's tracked frames). Not on the recordings: there the error is
   // dominated by what the model does not know (README, uncertainty).
-  if (profile == "default" && !c.recording) {
+  // Not where a condition is known to be beyond the model (target false:
+  // the rolling shutter's bands, NEES 16).
+  if (profile == "default" && !c.recording && c.target) {
     EXPECT_GT(r.nees_frames, 0) << c.name << ": no covariance";
     EXPECT_GE(r.nees_ratio, 0.5) << c.name << ": the covariance is too large";
     EXPECT_LE(r.nees_ratio, 2.0) << c.name << ": the covariance is too small";
@@ -163,7 +184,7 @@ void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
   for (const std::string& v : test::violations(r.errors, bounds)) ADD_FAILURE() << c.name << " " << profile << ": " << v;
   if (c.expect_lost) {
     EXPECT_GT(r.lost, 0) << c.name << " " << profile << ": a bare wall filling the view must be reported";
-  } else {
+  } else if (!c.may_lose) {
     EXPECT_EQ(r.lost, 0) << c.name << " " << profile << ": lost track on a textured scene";
   }
 }
@@ -307,6 +328,66 @@ const std::vector<Case>& cases() {
     c.seed = scaled(seed_band(bounds(29825, 17.07, 8053, 29825, 16.61, 16.65)), 1.57491, 0.004);
     v.push_back(c);
 
+    // A real day on `stations` (docs/product.md, "Conditions of a real
+    // day"), the default profile only.
+    auto day = [&](const char* name, auto set) {
+      Case d = named(name);
+      d.scenario = "stations";
+      d.reference = false;
+      set(d.conditions);
+      return d;
+    };
+    c = day("stations-visitors", [](synth::Conditions& k) { k.visitors = 5; });
+    // default measured: 19.3 mm, 0.118 deg, ATE 2.94 mm, end 18.5 mm, 0.063 deg; scale 0.99999;
+    // station to station 8.65 mm, 0.102 deg; standing 6.17 mm, 0.063 deg (a visitor pulls the
+    // standing rig by millimetres: ten times the clean run's 0.37 mm)
+    c.standard = scaled(stations(bounds(28.9, 0.177, 4.41, 27.8, 0.095), 13.0, 0.153, 9.26, 0.094), 1.0, 0.002);
+    v.push_back(c);
+    c = day("stations-flicker", [](synth::Conditions& k) { k.flicker_hz = 100; });
+    // Not met: the steps come out 1.8 % too long (the scale below), ATE 25 times the clean run's.
+    c.target = false;
+    // default measured: 348 mm, 0.263 deg, ATE 112 mm, end 288 mm, 0.124 deg; scale 1.01769;
+    // station to station 159 mm, 0.174 deg; standing 0.22 mm, 0.0039 deg
+    c.standard = scaled(stations(bounds(523, 0.395, 168, 432, 0.185), 239, 0.261, 0.335, 0.0059), 1.01769, 0.004);
+    v.push_back(c);
+    c = day("stations-banding", [](synth::Conditions& k) {
+      k.flicker_hz = 100;
+      k.rolling_shutter = true;
+    });
+    // Not met: ATE 7 times the clean run's, 21 mm of drift while standing.
+    c.target = false;
+    // default measured: 217.5 mm, 1.56 deg, ATE 32.3 mm, end 208.0 mm, 1.56 deg; scale 1.00332;
+    // station to station 41.2 mm, 0.50 deg; standing 21.3 mm, 0.214 deg
+    c.standard = scaled(stations(bounds(326, 2.33, 48.5, 312, 2.33), 61.8, 0.75, 32, 0.32), 1.00332, 0.004);
+    v.push_back(c);
+    c = day("stations-exposure", [](synth::Conditions& k) { k.exposure_steps = true; });
+    // default measured: 17.6 mm, 0.081 deg, ATE 2.58 mm, end 17.1 mm, 0.064 deg; scale 1.00008;
+    // station to station 3.29 mm, 0.048 deg; standing 1.14 mm, 0.011 deg
+    c.standard = scaled(stations(bounds(26.4, 0.122, 3.87, 25.7, 0.097), 4.94, 0.071, 1.70, 0.0168), 1.0, 0.002);
+    v.push_back(c);
+    c = day("stations-dim", [](synth::Conditions& k) { k.dim = true; });
+    c.may_lose = true;
+    // default measured: 14.8 mm, 0.074 deg, ATE 3.56 mm, end 9.34 mm, 0.067 deg; scale 0.99953;
+    // station to station 5.58 mm, 0.037 deg; standing 0.37 mm, 0.0048 deg; no frame lost
+    c.standard = scaled(stations(bounds(22.2, 0.111, 5.33, 14.0, 0.10), 8.37, 0.055, 0.55, 0.0072), 1.0, 0.002);
+    v.push_back(c);
+    c = day("stations-fast", [](synth::Conditions& k) {
+      k.fast = true;
+      k.blur = true;
+      k.exposure_ms = 8;
+    });
+    // The first 160 frames (8 s, three pans and the first station): the blur
+    // renders each image seven times. Not lost, but not honest either: at
+    // 120 deg/s with 8 ms of blur a step is reported as tracking 24 mm off
+    // (over all 390 frames: ATE 21.9 mm, 4.9 times the clean run).
+    c.rendered_frames = 160;
+    c.may_lose = true;
+    c.target = false;
+    // default measured: 38.7 mm, 0.806 deg, ATE 12.0 mm, end 23.6 mm, 0.594 deg, turned 0.12 deg off;
+    // scale 1.00055; largest step error while tracking 15.2 mm
+    c.standard = scaled(bounds(58.1, 1.21, 18.0, 35.4, 0.89, 0.18), 1.0, 0.002);
+    v.push_back(c);
+
     c = named("euroc-static");
     c.recording = true;
     c.world_vertical = Eigen::Vector3d::UnitZ();
@@ -333,11 +414,14 @@ struct Both {
 
 Both run_case(const Case& c) {
   const auto source = source_of(c);
-  const std::vector<StereoFrame> frames = frames_of(*source);
+  const std::vector<StereoFrame> frames = frames_of(*source, c.rendered_frames);
   const Trajectory truth = *source->groundtruth();
-  Both b{run_profile(frames, source->calibration(), truth, c, "seed"),
-         run_profile(frames, source->calibration(), truth, c, "default")};
-  judge(c, "seed", b.seed);
+  Both b;
+  if (c.reference) {
+    b.seed = run_profile(frames, source->calibration(), truth, c, "seed");
+    judge(c, "seed", b.seed);
+  }
+  b.standard = run_profile(frames, source->calibration(), truth, c, "default");
   judge(c, "default", b.standard);
   return b;
 }
@@ -413,6 +497,42 @@ TEST(Accuracy, EurocStatic) {
   EXPECT_LT(b.standard.errors.ate_m, b.seed.errors.ate_m);
 }
 
+// A real day on `stations` (docs/product.md, "Conditions of a real day"):
+// visitors crossing the view, flickering light (global shutter, and with a
+// rolling shutter's bands), automatic exposure jumping by whole stops in
+// each camera, low light, and fast turns with motion blur. The product's
+// target: no lost frame and within 1.5 times the clean run's ATE (4.5 mm,
+// Accuracy.Stations) where the view is still good (visitors, flicker,
+// exposure); where it is not (dim, fast), lost if need be, but honestly: no
+// step reported as tracking more than 1 cm off the true one. Cases marked
+// `target = false` are known not to meet it (flicker, banding, fast): their
+// bounds only hold them from getting worse.
+class ARealDay : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(ARealDay, OnStations) {
+  const Case& c = case_named("stations-" + GetParam());
+  const Both b = run_case(c);
+  const ProfileRun& r = b.standard;
+  double worst = 0;
+  for (std::size_t i = 1; i < r.estimate.size(); ++i) {
+    if (r.states[i] != TrackingState::tracking || r.states[i - 1] != TrackingState::tracking) continue;
+    const Eigen::Vector3d est = (r.estimate[i - 1].inverse() * r.estimate[i]).translation();
+    const Eigen::Vector3d gt = (r.truth[i - 1].inverse() * r.truth[i]).translation();
+    worst = std::max(worst, (est - gt).norm());
+  }
+  std::printf("[ figures  ] %s: %d lost, ATE %.2f mm (%.2fx the clean run), largest step error while tracking %.2f mm\n",
+              c.name.c_str(), r.lost, 1e3 * r.errors.ate_m, r.errors.ate_m / 0.0045, 1e3 * worst);
+  if (c.target) {
+    EXPECT_LT(worst, 0.01) << c.name << ": a step reported as tracking is more than 1 cm off";
+  }
+  if (!c.may_lose && c.target) {
+    EXPECT_LE(r.errors.ate_m, 1.5 * 0.0045) << c.name << ": more than 1.5 times the clean ATE";
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Conditions, ARealDay,
+                         ::testing::Values("visitors", "flicker", "banding", "exposure", "dim", "fast"));
+
 // Every case's bounds reject an odometer that never moves and one that
 // drifts, built from the case's own truth. `static` stands still, so both
 // controls are the truth there: it is not among them, and its bounds
@@ -428,7 +548,7 @@ TEST_P(NegativeControl, EveryBoundRejectsAFrozenAndADriftingOdometer) {
     if (!test::shared_data(c.name)) GTEST_SKIP() << "../shared/data/" << c.name << " is absent";
     truth_stamped = *open_sequence(test::shared_data(c.name)->string())->groundtruth();
   } else {
-    truth_stamped = *synth::SyntheticSource(test::small_options(c.name, 0, {640, 512})).groundtruth();
+    truth_stamped = *synth::SyntheticSource(options_of(c)).groundtruth();
   }
   std::vector<Pose> truth;
   for (const StampedPose& p : truth_stamped) truth.push_back(p.T);
@@ -440,6 +560,7 @@ TEST_P(NegativeControl, EveryBoundRejectsAFrozenAndADriftingOdometer) {
     const PathErrors e = test::path_errors(truth, estimate, vertical);
     std::printf("[ control  ] %-12s %-8s %s\n", c.name.c_str(), control, test::describe(e).c_str());
     for (const char* profile : {"default", "seed"}) {
+      if (std::string(profile) == "seed" && !c.reference) continue;
       const Bounds& b = std::string(profile) == "seed" ? c.seed : c.standard;
       const std::vector<std::string> v = test::violations(e, b);
       EXPECT_FALSE(v.empty()) << c.name << ": the " << profile << " bounds accept a " << control << " odometer";
@@ -455,7 +576,9 @@ TEST_P(NegativeControl, EveryBoundRejectsAFrozenAndADriftingOdometer) {
 
 INSTANTIATE_TEST_SUITE_P(Cases, NegativeControl,
                          ::testing::Values("line", "turntable", "promenade", "stations", "textureless",
-                                           "plaster", "kitti-turn", "euroc-static"),
+                                           "plaster", "kitti-turn", "euroc-static", "stations-visitors",
+                                           "stations-flicker", "stations-banding", "stations-exposure", "stations-dim",
+                                           "stations-fast"),
                          [](const auto& info) {
                            std::string n = info.param;
                            for (char& ch : n)
