@@ -43,6 +43,25 @@ void expect_odometry_goes_on(test::LineClient& c) {
 
 json journal_health(test::LineClient& c) { return c.request(R"({"cmd":"health"})")["journal"]; }
 
+// A snapshot refused as journal_failed, its message naming `why`.
+void expect_refused(test::LineClient& c, const std::string& label, const std::string& why) {
+  const json r = snapshot(c, label);
+  ASSERT_FALSE(r["ok"].get<bool>()) << r.dump();
+  EXPECT_EQ(r["error"]["code"], "journal_failed") << r.dump();
+  EXPECT_NE(r["error"]["message"].get<std::string>().find(why), std::string::npos) << r.dump();
+}
+
+// Tried again every second by itself: health says writable without a
+// snapshot; then the next one is stored with `seq`.
+void expect_stored_again(test::LineClient& c, int seq) {
+  EXPECT_TRUE(test::wait_until([&] { return journal_health(c)["writable"].get<bool>(); }, 10))
+      << journal_health(c).dump();
+  EXPECT_TRUE(journal_health(c)["problem"].is_null()) << journal_health(c).dump();
+  const json back = snapshot(c, "again");
+  ASSERT_TRUE(back["ok"].get<bool>()) << back.dump();
+  EXPECT_EQ(back["seq"], seq);
+}
+
 void wait_tracking(test::LineClient& c) {
   test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 20);
 }
@@ -61,15 +80,7 @@ TEST(DiskTrouble, AFullStateDirectoryRefusesSnapshotsUntilThereIsSpace) {
   ASSERT_TRUE(snapshot(c, "two")["ok"].get<bool>());
 
   const std::string filler = disk.fill("filler");
-  int refused = 0;
-  for (int i = 0; i < 3; ++i) {
-    const json r = snapshot(c, "full " + std::to_string(i));
-    ASSERT_FALSE(r["ok"].get<bool>()) << r.dump();
-    EXPECT_EQ(r["error"]["code"], "journal_failed") << r.dump();
-    EXPECT_NE(r["error"]["message"].get<std::string>().find("No space left"), std::string::npos) << r.dump();
-    ++refused;
-  }
-  EXPECT_EQ(refused, 3);
+  for (int i = 0; i < 3; ++i) expect_refused(c, "full " + std::to_string(i), "No space left");
   const json h = journal_health(c);
   EXPECT_NE(h["problem"].get<std::string>().find("No space left"), std::string::npos) << h.dump();
   EXPECT_EQ(stored_seqs(c), (std::vector<int>{1, 2}));
@@ -127,20 +138,11 @@ TEST(DiskTrouble, AReadOnlyStateDirectoryKeepsItsSnapshotsReadable) {
   EXPECT_EQ(h["records"], 1) << h.dump();
   EXPECT_NE(h["problem"].get<std::string>().find("Read-only file system"), std::string::npos) << h.dump();
   EXPECT_EQ(stored_seqs(c), (std::vector<int>{1}));
-  const json r = snapshot(c, "read-only");
-  ASSERT_FALSE(r["ok"].get<bool>()) << r.dump();
-  EXPECT_EQ(r["error"]["code"], "journal_failed");
-  EXPECT_NE(r["error"]["message"].get<std::string>().find("Read-only file system"), std::string::npos) << r.dump();
+  expect_refused(c, "read-only", "Read-only file system");
   expect_odometry_goes_on(c);
 
   ASSERT_TRUE(disk.remount(false));
-  // Tried again every second by itself: health clears without a snapshot.
-  EXPECT_TRUE(test::wait_until([&] { return journal_health(c)["writable"].get<bool>(); }, 10))
-      << journal_health(c).dump();
-  EXPECT_TRUE(journal_health(c)["problem"].is_null());
-  const json back = snapshot(c, "two");
-  ASSERT_TRUE(back["ok"].get<bool>()) << back.dump();
-  EXPECT_EQ(back["seq"], 2);
+  expect_stored_again(c, 2);
   EXPECT_EQ(stored_seqs(c), (std::vector<int>{1, 2}));
   EXPECT_EQ(daemon.stop(), 0);
 }
@@ -160,19 +162,14 @@ TEST(DiskTrouble, AJournalThatCannotBeOpenedAtStartIsNamedAndTriedAgain) {
   EXPECT_FALSE(h["readable"].get<bool>()) << h.dump();
   EXPECT_TRUE(h["records"].is_null()) << h.dump();
   EXPECT_NE(h["problem"].get<std::string>().find("snapshots.journal"), std::string::npos) << h.dump();
-  const json r = snapshot(c, "nowhere");
-  EXPECT_EQ(r["error"]["code"], "journal_failed") << r.dump();
+  expect_refused(c, "nowhere", "snapshots.journal");
   const json list = c.request(R"({"cmd":"snapshots"})");
   EXPECT_EQ(list["error"]["code"], "journal_failed") << list.dump();
   EXPECT_NE(list["error"]["message"].get<std::string>().find("cannot be read"), std::string::npos) << list.dump();
   expect_odometry_goes_on(c);
 
   fs::remove(state / "snapshots.journal");
-  EXPECT_TRUE(test::wait_until([&] { return journal_health(c)["writable"].get<bool>(); }, 10))
-      << journal_health(c).dump();
-  const json back = snapshot(c, "one");
-  ASSERT_TRUE(back["ok"].get<bool>()) << back.dump();
-  EXPECT_EQ(back["seq"], 1);
+  expect_stored_again(c, 1);
   EXPECT_EQ(stored_seqs(c), (std::vector<int>{1}));
   EXPECT_EQ(daemon.stop(), 0);
 }

@@ -21,19 +21,25 @@
 namespace vodom {
 namespace {
 
+// The shipped unit with ExecStart pointed at the built binary (systemd-analyze
+// checks that it exists), written to `dir`/vodomd.service; returns its text.
+std::string unit_for_built_binary(const test::TempDir& dir) {
+  std::ifstream in(std::string(VODOM_SOURCE_DIR) + "/systemd/vodomd.service");
+  std::stringstream unit;
+  unit << in.rdbuf();
+  std::string text = unit.str();
+  const std::string from = "/usr/sbin/vodomd", to = test::binary("vodomd").string();
+  text.replace(text.find(from), from.size(), to);
+  std::ofstream(dir.path() / "vodomd.service") << text;
+  return text;
+}
+
 TEST(Packaging, UnitPassesSystemdAnalyzeVerify) {
   if (test::run_command("command -v systemd-analyze >/dev/null 2>&1") != 0) {
     GTEST_SKIP() << "systemd-analyze is not installed";
   }
   test::TempDir dir;
-  std::ifstream in(std::string(VODOM_SOURCE_DIR) + "/systemd/vodomd.service");
-  std::stringstream unit;
-  unit << in.rdbuf();
-  std::string text = unit.str();
-  // Point ExecStart at the built binary: verify checks that it exists.
-  const std::string from = "/usr/sbin/vodomd", to = test::binary("vodomd").string();
-  text.replace(text.find(from), from.size(), to);
-  std::ofstream(dir.path() / "vodomd.service") << text;
+  const std::string text = unit_for_built_binary(dir);
   std::string out;
   EXPECT_EQ(test::run_command("systemd-analyze verify " + (dir.path() / "vodomd.service").string() + " 2>&1", &out), 0)
       << out;
@@ -54,13 +60,7 @@ TEST(Packaging, SecurityExposureStaysLow) {
     GTEST_SKIP() << "systemd-analyze with `security --offline` is not installed";
   }
   test::TempDir dir;
-  std::ifstream in(std::string(VODOM_SOURCE_DIR) + "/systemd/vodomd.service");
-  std::stringstream unit;
-  unit << in.rdbuf();
-  std::string text = unit.str();
-  const std::string from = "/usr/sbin/vodomd", to = test::binary("vodomd").string();
-  text.replace(text.find(from), from.size(), to);
-  std::ofstream(dir.path() / "vodomd.service") << text;
+  unit_for_built_binary(dir);
   std::string out;
   ASSERT_EQ(test::run_command("systemd-analyze security --offline=true --no-pager " +
                                   (dir.path() / "vodomd.service").string() + " 2>&1",

@@ -426,6 +426,20 @@ Both run_case(const Case& c) {
   return b;
 }
 
+// The largest error of a step (position, metres) into a frame reported as
+// tracking: while lost the pose is held (that is not motion reported), and
+// the step out of a loss is judged like any other.
+double largest_tracked_step_error(const ProfileRun& r) {
+  double worst = 0;
+  for (std::size_t i = 1; i < r.estimate.size(); ++i) {
+    if (r.states[i] != TrackingState::tracking) continue;
+    const Eigen::Vector3d est = (r.estimate[i - 1].inverse() * r.estimate[i]).translation();
+    const Eigen::Vector3d gt = (r.truth[i - 1].inverse() * r.truth[i]).translation();
+    worst = std::max(worst, (est - gt).norm());
+  }
+  return worst;
+}
+
 #define SKIP_WITHOUT(name) \
   if (!test::shared_data(name)) GTEST_SKIP() << "../shared/data/" name " is absent"
 
@@ -449,13 +463,7 @@ TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
     // Nothing reported as tracking moves more than 1 cm off the true step:
     // while lost the pose is held (that is not motion reported), and the
     // recovery continues from it.
-    double worst = 0;
-    for (std::size_t i = 1; i < r->estimate.size(); ++i) {
-      if (r->states[i] != TrackingState::tracking) continue;
-      const Eigen::Vector3d est = (r->estimate[i - 1].inverse() * r->estimate[i]).translation();
-      const Eigen::Vector3d gt = (r->truth[i - 1].inverse() * r->truth[i]).translation();
-      worst = std::max(worst, (est - gt).norm());
-    }
+    const double worst = largest_tracked_step_error(*r);
     std::printf("[ figures  ] textureless %s: %d lost, largest step error while tracking %.2f mm\n", profile,
                 r->lost, 1e3 * worst);
     // Texture is back for the last part of the turn: tracking recovers by itself.
@@ -513,13 +521,7 @@ TEST_P(ARealDay, OnStations) {
   const Case& c = case_named("stations-" + GetParam());
   const Both b = run_case(c);
   const ProfileRun& r = b.standard;
-  double worst = 0;
-  for (std::size_t i = 1; i < r.estimate.size(); ++i) {
-    if (r.states[i] != TrackingState::tracking || r.states[i - 1] != TrackingState::tracking) continue;
-    const Eigen::Vector3d est = (r.estimate[i - 1].inverse() * r.estimate[i]).translation();
-    const Eigen::Vector3d gt = (r.truth[i - 1].inverse() * r.truth[i]).translation();
-    worst = std::max(worst, (est - gt).norm());
-  }
+  const double worst = largest_tracked_step_error(r);
   std::printf("[ figures  ] %s: %d lost, ATE %.2f mm (%.2fx the clean run), largest step error while tracking %.2f mm\n",
               c.name.c_str(), r.lost, 1e3 * r.errors.ate_m, r.errors.ate_m / 0.0045, 1e3 * worst);
   if (c.target) {
