@@ -60,7 +60,10 @@ endif()
 add_subdirectory(systemd)
 install(FILES README.md DESTINATION share/doc/vodom)
 
-# `cpack -G DEB` in the build folder makes a package for the mini-PC.
+# `cpack -G DEB` in the build folder makes a package for the mini-PC;
+# scripts/package builds it from a Release build (README, "Package"). The
+# binaries go in stripped, their debug information into vodom-dbgsym (CPack
+# splits it out with objcopy when CPACK_STRIP_FILES is off).
 set(CPACK_PACKAGE_NAME vodom)
 set(CPACK_PACKAGE_VENDOR "vodom")
 set(CPACK_PACKAGE_DESCRIPTION_SUMMARY "stereo visual odometer for indoor laser scanners")
@@ -69,5 +72,6 @@ set(CPACK_PACKAGING_INSTALL_PREFIX /usr)
 set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)
 set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS ON)
 set(CPACK_DEBIAN_PACKAGE_SECTION science)
+set(CPACK_DEBIAN_DEBUGINFO_PACKAGE ON)
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA "${PROJECT_SOURCE_DIR}/systemd/postinst;${PROJECT_SOURCE_DIR}/systemd/conffiles")
 include(CPack)

@@ -103,9 +103,69 @@ LkParams KeyframeOdometer::pyramid_params() const {
   return p;
 }
 
+namespace {
+
+// Mean grey level of the valid pixels, over every fourth row: a third of a
+// million pixels of a megapixel image estimate an exposure change as well as
+// all of them, at a quarter of the memory traffic.
+double mean_brightness(const cv::Mat& image, const cv::Mat& valid) {
+  constexpr int kRowStep = 4;
+  const int rows = (image.rows + kRowStep - 1) / kRowStep;
+  const cv::Mat sampled(rows, image.cols, CV_8U, image.data, image.step * kRowStep);
+  const cv::Mat mask(rows, valid.cols, CV_8U, valid.data, valid.step * kRowStep);
+  return cv::mean(sampled, mask)[0];
+}
+
+// The gain that brings the right image to the left one's brightness: the
+// median ratio of the mean grey levels around each carried landmark in the two
+// images (the same surface in both). 1 with fewer than 20 landmarks to judge by.
+template <typename Sightings>
+double stereo_gain(const cv::Mat& left, const cv::Mat& right, const Sightings& carried) {
+  constexpr int kHalf = 5;
+  const cv::Rect inside(0, 0, left.cols, left.rows);
+  std::vector<double> ratios;
+  ratios.reserve(carried.size());
+  for (const auto& s : carried) {
+    const StereoObservation& o = s.observation;
+    const int y = static_cast<int>(std::lround(o.y()) - kHalf);
+    const cv::Rect l(static_cast<int>(std::lround(o.x())) - kHalf, y, 2 * kHalf + 1, 2 * kHalf + 1);
+    const cv::Rect r(static_cast<int>(std::lround(o.z())) - kHalf, y, 2 * kHalf + 1, 2 * kHalf + 1);
+    if ((l & inside) != l || (r & inside) != r) continue;
+    const double lm = cv::mean(left(l))[0], rm = cv::mean(right(r))[0];
+    if (lm > 2.0 && rm > 2.0) ratios.push_back(lm / rm);
+  }
+  if (ratios.size() < 20) return 1.0;
+  auto middle = ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2);
+  std::nth_element(ratios.begin(), middle, ratios.end());
+  return *middle;
+}
+
+}  // namespace
+
 void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
                              const std::vector<Sighting>& carried, bool connected) {
   Keyframe& kf = keyframe_;
+  // The stereo matches compare like with like: the right image brought to the
+  // left one's brightness, measured where both see the same surface (around
+  // the landmarks this keyframe carries, in each image). Two cameras whose
+  // exposures differ, or that are exposed at different instants of a
+  // flickering light, would otherwise bias the disparities (under 100 Hz
+  // flicker with the right camera 1.3 ms late the steps came out 1.8 % long;
+  // docs/product.md). The frames after follow this keyframe's brightness in
+  // each camera, so it is done here only.
+  double kept_brightness[2] = {brightness[0], brightness[1]};
+  // Differences below 1.5 % are left alone: a pair's steady mismatch (1 % in
+  // the renders) is absorbed as before; matching those too made nothing
+  // measurably better (on the KITTI recording the rotation moved by tenths of
+  // a degree either way), while flicker and exposure steps reach 10-100 %.
+  constexpr double kStereoGainTolerance = 0.015;
+  if (const double g = stereo_gain(left.image(0), right.image(0), carried);
+      std::abs(g - 1.0) > kStereoGainTolerance) {
+    cv::Mat matched;
+    right.image(0).convertTo(matched, CV_8U, g);
+    build_pyramid(matched, pyramid_params(), right);
+    kept_brightness[1] *= g;
+  }
   kf.tracks.clear();
   std::vector<cv::Point2f> existing;
   existing.reserve(carried.size());
@@ -178,8 +238,8 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   // Too few clear corners (plaster, whitewash, stone): the cells still empty
   // get the best of their weak texture.
   if (static_cast<int>(kf.tracks.size()) < params_.grid.weak_below) add_features(GridPass::weak, false);
-  kf.brightness[0] = brightness[0];
-  kf.brightness[1] = brightness[1];
+  kf.brightness[0] = kept_brightness[0];
+  kf.brightness[1] = kept_brightness[1];
   spare_[0] = std::move(kf.left);
   spare_[1] = std::move(kf.right);
   kf.left = std::move(left);
@@ -242,17 +302,6 @@ void KeyframeOdometer::apply_adjustment(const WindowAdjustment& a) {
 }
 
 namespace {
-
-// Mean grey level of the valid pixels, over every fourth row: a third of a
-// million pixels of a megapixel image estimate an exposure change as well as
-// all of them, at a quarter of the memory traffic.
-double mean_brightness(const cv::Mat& image, const cv::Mat& valid) {
-  constexpr int kRowStep = 4;
-  const int rows = (image.rows + kRowStep - 1) / kRowStep;
-  const cv::Mat sampled(rows, image.cols, CV_8U, image.data, image.step * kRowStep);
-  const cv::Mat mask(rows, valid.cols, CV_8U, valid.data, valid.step * kRowStep);
-  return cv::mean(sampled, mask)[0];
-}
 
 double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
   if (e.inliers <= 0 || tracked <= 0) return 0.0;

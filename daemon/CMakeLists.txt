@@ -31,7 +31,10 @@ target_link_libraries(vodom_daemon
   PUBLIC vodom_core vodom_drivers vodom_proto Boost::boost Threads::Threads opencv_imgcodecs
   PRIVATE vodom_warnings)
 
-add_executable(vodomd vodomd.cpp)
-target_compile_definitions(vodomd PRIVATE VODOM_VERSION="${PROJECT_VERSION}")
-target_link_libraries(vodomd PRIVATE vodom_daemon Boost::program_options PkgConfig::SYSTEMD vodom_warnings)
+# The service as a function (vodomd.h), for its main and the soak test.
+add_library(vodom_service STATIC vodomd.cpp)
+target_compile_definitions(vodom_service PRIVATE VODOM_VERSION="${PROJECT_VERSION}")
+target_link_libraries(vodom_service PUBLIC vodom_daemon PRIVATE Boost::program_options PkgConfig::SYSTEMD vodom_warnings)
+add_executable(vodomd vodomd_main.cpp)
+target_link_libraries(vodomd PRIVATE vodom_service vodom_warnings)
 install(TARGETS vodomd RUNTIME DESTINATION sbin)

@@ -128,6 +128,9 @@ const std::vector<ConfigKey>& config_keys() {
       text_key("state_dir", &Config::state_dir, "where the snapshot journal lives"),
       choice_key("profile", &Config::profile, {"default", "seed"},
                  "odometer profile: default (keyframe method) or seed (the thesis)"),
+      number_key("threads", &Config::threads, 0, 64,
+                 "threads the odometry may use for one frame (OpenCV's); 0: one per core. 1 leaves a core to "
+                 "the rest of the rig, but holds 60 Hz at 1280x1024 only on a fast one"),
       text_key("alignment", &Config::alignment, "stereoAlign.yml (Tvl, Tlv); empty: scanner frame = odometer frame"),
       choice_key("snapshot_units", &Config::snapshot_units, {"mm", "m"},
                  "lengths of the ScannerPose.txt export: mm | m"),

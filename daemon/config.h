@@ -46,6 +46,7 @@ struct Config {
   std::size_t view_max_bytes = 1 << 20;    // JPEG size limit of `view`
   double view_range_m = 9.0;               // `view` draws features farther than this as out of range
   double history_s = 600;                  // poses kept for `pose` at a given time
+  int threads = 0;                         // the odometry's threads per frame (OpenCV's); 0: one per core
   double snapshot_settle_s = 2;            // a snapshot waits this long at most for the rig to be still
   double snapshot_still_s = 0.3;           // still: this long, every frame tracking and within
   double snapshot_still_mm = 3;            //   this distance and

@@ -16,6 +16,7 @@
 #include <iostream>
 #include <map>
 #include <memory>
+#include <opencv2/core/utility.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <string>
@@ -806,7 +807,7 @@ int cmd_record(const std::vector<std::string>& args) {
 
 int cmd_bench(const std::vector<std::string>& args) {
   std::string sequence, scenario = "line", size = "1280x1024", profiles_text = "seed,default";
-  int frames = 150, rounds = 3;
+  int frames = 150, rounds = 3, threads = 0;
   bool json = false;
   po::options_description o("vodom bench options");
   o.add_options()("help,h", "this help")(
@@ -818,11 +819,15 @@ int cmd_bench(const std::vector<std::string>& args) {
       "profile", po::value(&profiles_text), "profiles, comma separated (default seed,default)")(
       "rounds", po::value(&rounds),
       "runs of every profile, taking turns; the median is reported (default 3)")(
+      "threads", po::value(&threads),
+      "threads per frame, as vodomd's `threads` (default 0: one per core)")(
       "json", po::bool_switch(&json), "print one JSON line");
   parse(args, o,
         "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] "
-        "[--json]");
+        "[--threads N] [--json]");
   if (frames < 2) throw UsageError("--frames must be at least 2");
+  if (threads < 0) throw UsageError("--threads must be 0 or more");
+  cv::setNumThreads(threads > 0 ? threads : cv::getNumberOfCPUs());
   if (rounds < 1) throw UsageError("--rounds must be at least 1");
   std::vector<std::string> profiles;
   for (std::size_t pos = 0; pos <= profiles_text.size();) {
@@ -933,7 +938,7 @@ const std::vector<Subcommand>& subcommands() {
       {"synth", "--scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]", cmd_synth},
       {"run", "--sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]", cmd_run},
       {"eval", "--groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png [--frames FRAMES.csv]]", cmd_eval},
-      {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--json]",
+      {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--threads N] [--json]",
        cmd_bench},
       {"cameras", "(the connected cameras: serial, node, formats, controls)", cmd_cameras},
       {"record", "--out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]", cmd_record},

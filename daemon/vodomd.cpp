@@ -9,6 +9,7 @@
 #include <boost/asio.hpp>
 #include <boost/program_options.hpp>
 #include <iostream>
+#include <opencv2/core/utility.hpp>
 
 #include "core/calibration.h"
 #include "daemon/config.h"
@@ -19,6 +20,7 @@
 #include "daemon/http.h"
 #include "daemon/server.h"
 #include "daemon/state.h"
+#include "daemon/vodomd.h"
 #include "drivers/source_spec.h"
 #include "drivers/stereo_cameras.h"
 
@@ -32,7 +34,7 @@ namespace asio = boost::asio;
 namespace vodom {
 namespace {
 
-std::unique_ptr<FrameSource> open_cameras(const Config& config) {
+std::unique_ptr<FrameSource> open_cameras(const Config& config, const CameraSystem& system) {
   StereoCameraOptions o;
   o.calibration = load_stereo_calibration(config.calibration);
   const auto size = parse_image_size(config.camera_size);
@@ -53,11 +55,13 @@ std::unique_ptr<FrameSource> open_cameras(const Config& config) {
   o.left = {"left", selector("left_camera", config.left_camera), settings};
   o.right = {"right", selector("right_camera", config.right_camera), settings};
   o.tolerance_ns = static_cast<std::int64_t>(config.pairing_tolerance_ms * 1e6);
+  if (system.io && system.directory)
+    return std::make_unique<StereoCameraSource>(std::move(o), *system.io, *system.directory);
   return StereoCameraSource::open(std::move(o));
 }
 
-std::unique_ptr<FrameSource> open_source(const Config& config) {
-  if (config.source == "v4l2") return open_cameras(config);
+std::unique_ptr<FrameSource> open_source(const Config& config, const CameraSystem& system) {
+  if (config.source == "v4l2") return open_cameras(config, system);
   const auto size = parse_image_size(config.synthetic_size);
   if (!size)
     throw ConfigError("key 'synthetic_size': expected WIDTHxHEIGHT, got '" + config.synthetic_size + "'");
@@ -76,7 +80,9 @@ void notify(const std::string& text) {
   }
 }
 
-int run(int argc, char** argv) {
+}  // namespace
+
+int vodomd_main(int argc, char** argv, const CameraSystem& cameras) {
   std::string config_path, source, listen, state_dir, unix_socket;
   bool loop = false, realtime = false, print_config = false;
   std::vector<std::string> sets;
@@ -140,8 +146,10 @@ int run(int argc, char** argv) {
 
     StereoAlignment alignment;
     if (!config.alignment.empty()) alignment = load_stereo_alignment(config.alignment);
+    // Threads per frame (docs/product.md, "A daemon that runs for weeks").
+    cv::setNumThreads(config.threads > 0 ? config.threads : cv::getNumberOfCPUs());
     const Profile profile = profile_named(config.profile);
-    std::unique_ptr<FrameSource> src = open_source(config);
+    std::unique_ptr<FrameSource> src = open_source(config, cameras);
     log::info("source: " + src->describe());
     PipelineOptions options;
     options.loop = config.loop;
@@ -223,7 +231,4 @@ int run(int argc, char** argv) {
   }
 }
 
-}  // namespace
 }  // namespace vodom
-
-int main(int argc, char** argv) { return vodom::run(argc, argv); }

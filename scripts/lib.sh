@@ -15,6 +15,7 @@ VODOM_PACKAGES=(
   libusb-1.0-0-dev  # camera identity and hotplug
   clang libclang-rt-14-dev  # the parser fuzzer
   systemd  # systemd-analyze verify of the unit
+  file  # cpack -G DEB finds the programs to strip with it
   opencv-doc  # real chessboard pairs for the calibration tests
   chromium  # the status page, tested in a real headless browser
 )

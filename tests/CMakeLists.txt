@@ -49,3 +49,18 @@ add_dependencies(test_daemon vodomd vodom)
 target_link_libraries(test_daemon PRIVATE vodom_daemon nlohmann_json::nlohmann_json)
 vodom_test(test_proto unit proto/test_protocol.cpp)
 target_link_libraries(test_proto PRIVATE vodom_proto)
+
+# The Debian package, installed with apt, started and upgraded (needs root;
+# skips without it, or where vodom is installed already).
+add_test(NAME Package.InstallsStartsAndUpgradesKeepingConfigAndJournal
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/package/install.sh ${CMAKE_BINARY_DIR})
+set_tests_properties(Package.InstallsStartsAndUpgradesKeepingConfigAndJournal PROPERTIES
+  LABELS package SKIP_RETURN_CODE 77 TIMEOUT 900)
+
+# vodomd for minutes or hours on the fake cameras, with clients at random
+# (tests/soak/soak.cpp; scripts/soak runs it for hours). The suite runs ten
+# minutes of it and judges: no growth after the warm-up.
+add_executable(vodom-soak soak/soak.cpp daemon/daemon_harness.cpp)
+target_link_libraries(vodom-soak PRIVATE vodom_service vodom_test_support nlohmann_json::nlohmann_json vodom_warnings)
+add_test(NAME Soak.TenMinutesOfClientsAndDropoutsWithoutGrowth COMMAND vodom-soak --minutes 10 --measure-s 30)
+set_tests_properties(Soak.TenMinutesOfClientsAndDropoutsWithoutGrowth PROPERTIES LABELS soak TIMEOUT 1500)

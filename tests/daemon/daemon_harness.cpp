@@ -154,7 +154,8 @@ bool LineClient::closed_by_peer(double timeout_s) {
   return false;
 }
 
-Daemon::Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s) {
+Daemon::Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s,
+               const std::string& program) {
   port_ = free_port();
   unix_socket_ = state_dir + "/vodomd.sock";
   notify_path_ = state_dir + "/notify.sock";
@@ -169,7 +170,7 @@ Daemon::Daemon(const std::string& state_dir, std::vector<std::string> args, doub
 
   // No status page unless the test asks for one (its default port would be
   // shared by the daemons of tests running side by side).
-  std::vector<std::string> argv = {binary("vodomd").string(), "--listen", "127.0.0.1:" + std::to_string(port_),
+  std::vector<std::string> argv = {binary(program).string(), "--listen", "127.0.0.1:" + std::to_string(port_),
                                    "--unix-socket", unix_socket_, "--state-dir", state_dir, "--set", "http="};
   argv.insert(argv.end(), args.begin(), args.end());
   pid_ = ::fork();

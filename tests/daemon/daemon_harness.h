@@ -39,14 +39,17 @@ class LineClient {
 
 class Daemon {
  public:
-  // Starts vodomd with these extra arguments (and no status page unless they
-  // set `http`); waits for READY=1.
-  Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s = 0);
+  // Starts vodomd (or `program` of the build's bin/, which runs vodomd_main)
+  // with these extra arguments (and no status page unless they set `http`);
+  // waits for READY=1.
+  Daemon(const std::string& state_dir, std::vector<std::string> args, double watchdog_s = 0,
+         const std::string& program = "vodomd");
   ~Daemon();
   Daemon(const Daemon&) = delete;
   Daemon& operator=(const Daemon&) = delete;
 
   int port() const { return port_; }
+  pid_t pid() const { return pid_; }
   const std::string& unix_socket() const { return unix_socket_; }
   bool ready() const { return ready_; }
   // Messages received on the notify socket since the last call.

@@ -15,6 +15,11 @@ namespace vodom::test {
 namespace {
 constexpr off_t kBufferStride = 1 << 24;
 
+std::int64_t now_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
 void copy_name(unsigned char* dst, std::size_t n, const std::string& text) {
   std::memset(dst, 0, n);
   std::memcpy(dst, text.data(), std::min(n - 1, text.size()));
@@ -40,6 +45,7 @@ void FakeV4l2::plug(const std::string& node, FakeCameraSpec spec) {
   d->controls[V4L2_CID_GAIN] = 0;
   for (const auto& [other, device] : nodes_)
     d->slot_base = std::max(d->slot_base, device->slot_base + device->sequence);
+  if (paced_) d->slot_base = std::max(d->slot_base, (now_ns() - origin_ns_) * 60 / 1'000'000'000 + 1);
   nodes_[node] = d;  // a replug is a new device behind the node
   changed_ = true;
 }
@@ -56,6 +62,16 @@ void FakeV4l2::unplug(const std::string& node) {
 void FakeV4l2::unplug_after(const std::string& node, int frames) {
   std::lock_guard lock(mutex_);
   nodes_.at(node)->unplug_countdown = frames;
+}
+
+void FakeV4l2::set_paced(bool paced) {
+  std::lock_guard lock(mutex_);
+  paced_ = paced;
+  origin_ns_ = now_ns();
+}
+
+std::int64_t FakeV4l2::due_ns(const Device& d) const {
+  return origin_ns_ + static_cast<std::int64_t>(static_cast<double>(d.slot_base + d.sequence) * 1e9 / d.fps);
 }
 
 int FakeV4l2::open_descriptors() const {
@@ -260,15 +276,23 @@ int FakeV4l2::ioctl(int fd, unsigned long request, void* arg) {
     case VIDIOC_DQBUF: {
       auto* b = static_cast<v4l2_buffer*>(arg);
       if (!d.streaming || d.queued.empty()) return fail(EAGAIN);
+      if (paced_) {
+        const std::int64_t now = now_ns();
+        if (now < due_ns(d)) return fail(EAGAIN);
+        // The frames that came while no one was reading are lost.
+        const auto latest = static_cast<std::int64_t>(static_cast<double>(now - origin_ns_) * d.fps / 1e9);
+        d.sequence = std::max(d.sequence, latest - d.slot_base);
+      }
       const int index = d.queued.front();
       d.queued.erase(d.queued.begin());
       b->index = static_cast<std::uint32_t>(index);
       fill(d, static_cast<std::size_t>(index), b->bytesused);
       b->sequence = static_cast<std::uint32_t>(d.sequence);
       b->flags = V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC | V4L2_BUF_FLAG_DONE;
-      const std::int64_t t = d.spec.phase_ns +
-                             static_cast<std::int64_t>((d.slot_base + d.sequence) * 1e9 / d.fps) +
-                             1'000'000'000;
+      const std::int64_t t = paced_ ? due_ns(d) + d.spec.phase_ns
+                                    : d.spec.phase_ns +
+                                          static_cast<std::int64_t>((d.slot_base + d.sequence) * 1e9 / d.fps) +
+                                          1'000'000'000;
       b->timestamp.tv_sec = t / 1'000'000'000;
       b->timestamp.tv_usec = (t % 1'000'000'000) / 1000;
       if (d.spec.drop_after.count(d.sequence)) d.sequence += 1;  // the driver lost the next frame
@@ -324,8 +348,10 @@ int FakeV4l2::munmap(void* address, std::size_t) {
 
 int FakeV4l2::poll(pollfd* fds, nfds_t count, int timeout_ms) {
   int ready = 0;
+  std::int64_t wake = timeout_ms > 0 ? now_ns() + std::min(timeout_ms, 5) * 1'000'000LL : 0;
   {
     std::lock_guard lock(mutex_);
+    const std::int64_t now = now_ns();
     for (nfds_t i = 0; i < count; ++i) {
       fds[i].revents = 0;
       const auto it = fds_.find(fds[i].fd);
@@ -334,13 +360,18 @@ int FakeV4l2::poll(pollfd* fds, nfds_t count, int timeout_ms) {
       } else if (!it->second.device->plugged) {
         fds[i].revents = POLLERR;
       } else if (it->second.device->streaming && !it->second.device->queued.empty()) {
-        fds[i].revents = POLLIN;
+        const Device& d = *it->second.device;
+        if (!paced_ || due_ns(d) <= now) {
+          fds[i].revents = POLLIN;
+        } else if (timeout_ms > 0) {
+          wake = std::min(wake, due_ns(d));  // paced: wake when its frame is due, not later
+        }
       }
       ready += fds[i].revents != 0;
     }
   }
   if (ready == 0 && timeout_ms > 0)
-    std::this_thread::sleep_for(std::chrono::milliseconds(std::min(timeout_ms, 5)));
+    std::this_thread::sleep_until(std::chrono::steady_clock::time_point(std::chrono::nanoseconds(wake)));
   return ready;
 }
 

@@ -49,6 +49,12 @@ class FakeV4l2 final : public SysIo, public CameraDirectory {
   // The pattern of frame `sequence` at `size`, as a camera would deliver it in GREY.
   static cv::Mat pattern(cv::Size size, std::int64_t sequence);
 
+  // Paced: each camera delivers at its frame rate on the monotonic clock and
+  // stamps frames with it, as real ones do; a reader that falls behind finds
+  // the frames it missed dropped (the sequence jumps). Unpaced (the default):
+  // a frame at once on every DQBUF, stamped on a clock of its own.
+  void set_paced(bool paced);
+
   int open_descriptors() const;
   int mapped_buffers() const;
   std::int32_t control(const std::string& node, std::uint32_t id) const;
@@ -88,6 +94,8 @@ class FakeV4l2 final : public SysIo, public CameraDirectory {
   };
   int fail(int error) const;
   void fill(Device& d, std::size_t index, std::uint32_t& used);
+  // Paced: when the device's next frame is due, monotonic nanoseconds.
+  std::int64_t due_ns(const Device& d) const;
 
   mutable std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Device>> nodes_;
@@ -95,6 +103,8 @@ class FakeV4l2 final : public SysIo, public CameraDirectory {
   std::map<void*, std::size_t> mapped_;
   int next_fd_ = 1000;
   bool changed_ = false;
+  bool paced_ = false;
+  std::int64_t origin_ns_ = 0;  // paced: when slot 0 was due
 };
 
 }  // namespace vodom::test
