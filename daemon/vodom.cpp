@@ -827,7 +827,7 @@ int cmd_bench(const std::vector<std::string>& args) {
         "[--threads N] [--json]");
   if (frames < 2) throw UsageError("--frames must be at least 2");
   if (threads < 0) throw UsageError("--threads must be 0 or more");
-  cv::setNumThreads(threads > 0 ? threads : cv::getNumberOfCPUs());
+  cv::setNumThreads(threads > 0 ? threads : -1);  // -1: OpenCV's default, one per core
   if (rounds < 1) throw UsageError("--rounds must be at least 1");
   std::vector<std::string> profiles;
   for (std::size_t pos = 0; pos <= profiles_text.size();) {

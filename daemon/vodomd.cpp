@@ -147,7 +147,7 @@ int vodomd_main(int argc, char** argv, const CameraSystem& cameras) {
     StereoAlignment alignment;
     if (!config.alignment.empty()) alignment = load_stereo_alignment(config.alignment);
     // Threads per frame (docs/product.md, "A daemon that runs for weeks").
-    cv::setNumThreads(config.threads > 0 ? config.threads : cv::getNumberOfCPUs());
+    cv::setNumThreads(config.threads > 0 ? config.threads : -1);  // -1: OpenCV's default, one per core
     const Profile profile = profile_named(config.profile);
     std::unique_ptr<FrameSource> src = open_source(config, cameras);
     log::info("source: " + src->describe());

@@ -14,8 +14,6 @@
 //            [--clients N] [--dropout-s S] [--threads N] [--out DIR]
 // Exit status 0 when every judgement holds, 1 when one does not.
 #include <sys/prctl.h>
-#include <sys/resource.h>
-#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -29,6 +27,7 @@
 #include <iterator>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <set>
@@ -43,6 +42,7 @@
 #include "core/metrics.h"
 #include "daemon/vodomd.h"
 #include "drivers/recorded.h"
+#include "drivers/source_spec.h"
 #include "drivers/synthetic.h"
 #include "tests/daemon/daemon_harness.h"
 #include "tests/support/fake_v4l2.h"
@@ -207,11 +207,16 @@ void client_loop(int port, unsigned seed, const std::atomic<bool>& stop, Traffic
           traffic.latency_ms.push_back(ms);
         }
       } else if (pick < 0.55) {  // a tablet watching, then its Wi-Fi gone
-        c.request(R"({"cmd":"watch","enable":true,"rate":20})", 5);
+        const json r = c.request(R"({"cmd":"watch","enable":true,"rate":20})", 5);
         const auto until = Clock::now() + std::chrono::milliseconds(200 + static_cast<int>(u(rng) * 2000));
         while (Clock::now() < until && !stop) c.read_line(0.5);
         std::lock_guard lock(traffic.mutex);
+        ++traffic.requests;
         ++traffic.vanished;
+        if (!r.value("ok", false)) {
+          ++traffic.failures;
+          traffic.problems.push_back("watch: " + r.dump());
+        }
       } else if (pick < 0.56) {  // a snapshot, acknowledged or refused
         const json r = c.request(R"({"cmd":"snapshot","wait":false,"scan":"soak )" + std::to_string(seed) + "-" +
                                      std::to_string(++snapshot_label) + "\"}",
@@ -240,7 +245,13 @@ void client_loop(int port, unsigned seed, const std::atomic<bool>& stop, Traffic
         ++traffic.vanished;
       } else if (pick < 0.86) {  // garbage
         c.send_raw("\x01\xff{not json\n");
-        c.read_line(2);
+        const json r = c.read_json(5);
+        std::lock_guard lock(traffic.mutex);
+        ++traffic.requests;
+        if (!r.contains("error") || r["error"].value("code", "") != "invalid_json") {
+          ++traffic.failures;
+          traffic.problems.push_back("garbage answered with: " + r.dump());
+        }
       } else if (pick < 0.90) {  // a view of the image, not read to the end
         c.send_raw("{\"cmd\":\"view\"}\n");
         std::lock_guard lock(traffic.mutex);
@@ -269,10 +280,9 @@ struct Options {
 };
 
 cv::Size parse_size(const std::string& text) {
-  int w = 0, h = 0;
-  if (std::sscanf(text.c_str(), "%dx%d", &w, &h) != 2 || w <= 0 || h <= 0)
-    throw std::invalid_argument("expected WIDTHxHEIGHT, got '" + text + "'");
-  return {w, h};
+  const std::optional<cv::Size> size = parse_image_size(text);
+  if (!size) throw std::invalid_argument("expected WIDTHxHEIGHT, got '" + text + "'");
+  return *size;
 }
 
 Options parse(int argc, char** argv) {
@@ -334,14 +344,21 @@ void measure(const Options& o, const fs::path& work, std::FILE* report) {
   test::Daemon d((work / "measure").string(), with_size(daemon_args(frames, 60, 0), o.measure_size, o.threads), 0,
                  "vodom-soak");
   if (!d.ready()) throw std::runtime_error("the measuring vodomd did not start:\n" + d.log_text());
-  // Let it settle (first keyframes, caches), then count.
-  std::this_thread::sleep_for(std::chrono::seconds(5));
-  const json h0 = health_of(d.port());
+  // Counted from the first second of tracking on (the first keyframes, the caches).
+  json h0 = health_of(d.port());
+  for (const auto until = Clock::now() + std::chrono::seconds(30); !h0.is_object() || h0.value("state", "") != "tracking";) {
+    if (Clock::now() > until) throw std::runtime_error("the measuring vodomd is not tracking: " + h0.dump());
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    h0 = health_of(d.port());
+  }
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  h0 = health_of(d.port());
   const ProcessSample p0 = sample_process(d.pid());
   const auto t0 = Clock::now();
   std::this_thread::sleep_for(std::chrono::duration<double>(o.measure_s));
   const json h1 = health_of(d.port());
   const ProcessSample p1 = sample_process(d.pid());
+  if (!h1.is_object() || !h1.contains("pipeline")) throw std::runtime_error("the measuring vodomd gave no health");
   const double wall = seconds_since(t0);
   const auto processed = [](const json& h) { return h["pipeline"].value("frames_processed", std::int64_t{0}); };
   const double frames_done = static_cast<double>(processed(h1) - processed(h0));
@@ -393,14 +410,16 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     if (!d.running()) break;
     // Descriptors and threads are compared with both cameras in: wait out a dropout.
     json h;
-    for (int tries = 0; tries < 60; ++tries) {
+    bool cameras_in = false;
+    for (int tries = 0; tries < 60 && !cameras_in; ++tries) {
+      if (tries > 0) std::this_thread::sleep_for(std::chrono::milliseconds(250));
       h = health_of(d.port());
-      bool ok = h.contains("cameras") && !h["cameras"].empty();
-      for (const json& c : h.value("cameras", json::array())) ok = ok && c.value("state", "") == "streaming";
-      if (ok) break;
-      std::this_thread::sleep_for(std::chrono::milliseconds(250));
+      cameras_in = h.contains("cameras") && !h["cameras"].empty();
+      if (cameras_in)
+        for (const json& c : h["cameras"]) cameras_in = cameras_in && c.value("state", "") == "streaming";
     }
     Row r{};
+    r.cameras_ok = cameras_in;
     r.t_s = seconds_since(t0);
     r.p = sample_process(d.pid());
     std::error_code ec;
@@ -408,7 +427,6 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     r.journal_kb = static_cast<double>(fs::file_size(journal, ec)) / 1024.0;
     if (ec) r.journal_kb = 0;
     r.fps = h.contains("pipeline") ? h["pipeline"].value("fps", 0.0) : 0.0;
-    r.cameras_ok = h.value("state", "") == "tracking" || h.value("state", "") == "lost";
     std::vector<double> latency;
     long requests = 0;
     {
@@ -470,7 +488,7 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
   // stood then, descriptors and threads as they were (both cameras in).
   const Row* base = nullptr;
   for (const Row& r : rows) {
-    if (r.t_s < o.warmup_s) continue;
+    if (r.t_s < o.warmup_s || (!base && !r.cameras_ok)) continue;
     if (!base) {
       base = &r;
       continue;
@@ -483,9 +501,9 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
       break;
     }
   }
-  if (!base) failed.push_back("no row after the warm-up: run longer than --warmup-s");
+  if (!base) failed.push_back("no row after the warm-up with both cameras in: run longer than --warmup-s");
   for (const Row& r : rows) {
-    if (!base || r.t_s <= base->t_s || !r.cameras_ok || !base->cameras_ok) continue;
+    if (!base || r.t_s <= base->t_s || !r.cameras_ok) continue;
     if (r.p.descriptors != base->p.descriptors || r.p.threads != base->p.threads) {
       char text[200];
       std::snprintf(text, sizeof text, "at t=%.0f s: %d descriptors and %d threads, against %d and %d at t=%.0f s",

@@ -45,7 +45,6 @@ void FakeV4l2::plug(const std::string& node, FakeCameraSpec spec) {
   d->controls[V4L2_CID_GAIN] = 0;
   for (const auto& [other, device] : nodes_)
     d->slot_base = std::max(d->slot_base, device->slot_base + device->sequence);
-  if (paced_) d->slot_base = std::max(d->slot_base, (now_ns() - origin_ns_) * 60 / 1'000'000'000 + 1);
   nodes_[node] = d;  // a replug is a new device behind the node
   changed_ = true;
 }
@@ -70,9 +69,11 @@ void FakeV4l2::set_paced(bool paced) {
   origin_ns_ = now_ns();
 }
 
-std::int64_t FakeV4l2::due_ns(const Device& d) const {
-  return origin_ns_ + static_cast<std::int64_t>(static_cast<double>(d.slot_base + d.sequence) * 1e9 / d.fps);
+std::int64_t FakeV4l2::slot_ns(const Device& d) {
+  return static_cast<std::int64_t>(static_cast<double>(d.slot_base + d.sequence) * 1e9 / d.fps);
 }
+
+std::int64_t FakeV4l2::due_ns(const Device& d) const { return origin_ns_ + slot_ns(d); }
 
 int FakeV4l2::open_descriptors() const {
   std::lock_guard lock(mutex_);
@@ -279,7 +280,8 @@ int FakeV4l2::ioctl(int fd, unsigned long request, void* arg) {
       if (paced_) {
         const std::int64_t now = now_ns();
         if (now < due_ns(d)) return fail(EAGAIN);
-        // The frames that came while no one was reading are lost.
+        // The frames that came while no one was reading are lost (a camera
+        // plugged in late starts at the current slot this way too).
         const auto latest = static_cast<std::int64_t>(static_cast<double>(now - origin_ns_) * d.fps / 1e9);
         d.sequence = std::max(d.sequence, latest - d.slot_base);
       }
@@ -289,10 +291,8 @@ int FakeV4l2::ioctl(int fd, unsigned long request, void* arg) {
       fill(d, static_cast<std::size_t>(index), b->bytesused);
       b->sequence = static_cast<std::uint32_t>(d.sequence);
       b->flags = V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC | V4L2_BUF_FLAG_DONE;
-      const std::int64_t t = paced_ ? due_ns(d) + d.spec.phase_ns
-                                    : d.spec.phase_ns +
-                                          static_cast<std::int64_t>((d.slot_base + d.sequence) * 1e9 / d.fps) +
-                                          1'000'000'000;
+      // Paced: the monotonic clock; unpaced: a clock of its own that starts at 1 s.
+      const std::int64_t t = d.spec.phase_ns + (paced_ ? origin_ns_ : 1'000'000'000) + slot_ns(d);
       b->timestamp.tv_sec = t / 1'000'000'000;
       b->timestamp.tv_usec = (t % 1'000'000'000) / 1000;
       if (d.spec.drop_after.count(d.sequence)) d.sequence += 1;  // the driver lost the next frame

@@ -94,6 +94,8 @@ class FakeV4l2 final : public SysIo, public CameraDirectory {
   };
   int fail(int error) const;
   void fill(Device& d, std::size_t index, std::uint32_t& used);
+  // The device's next frame on the common time line, nanoseconds from slot 0.
+  static std::int64_t slot_ns(const Device& d);
   // Paced: when the device's next frame is due, monotonic nanoseconds.
   std::int64_t due_ns(const Device& d) const;
 
