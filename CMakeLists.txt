@@ -51,6 +51,7 @@ add_subdirectory(core)
 add_subdirectory(proto)
 add_subdirectory(drivers)
 add_subdirectory(daemon)
+add_subdirectory(register)
 
 if(VODOM_BUILD_TESTS)
   enable_testing()

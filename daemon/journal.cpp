@@ -12,6 +12,8 @@
 #include <cstring>
 #include <filesystem>
 
+#include "drivers/trajectory_file.h"
+
 namespace vodom {
 namespace {
 
@@ -385,20 +387,9 @@ std::optional<std::string> read_state_file(const std::string& path) {
 }
 
 std::string scanner_pose_text(const std::vector<Snapshot>& snapshots, bool millimetres) {
-  std::string out;
-  char line[256];
-  for (const Snapshot& s : snapshots) {
-    std::snprintf(line, sizeof line, "Scan: %lld\n", static_cast<long long>(s.seq));
-    out += line;
-    const Eigen::Matrix4d& m = s.T_scanner.matrix();
-    const double scale = millimetres ? 1000.0 : 1.0;
-    for (int r = 0; r < 4; ++r) {
-      std::snprintf(line, sizeof line, "%.15g %.15g %.15g %.15g\n", m(r, 0), m(r, 1), m(r, 2),
-                    r < 3 ? m(r, 3) * scale : m(r, 3));
-      out += line;
-    }
-  }
-  return out;
+  std::vector<NumberedPose> poses;
+  for (const Snapshot& s : snapshots) poses.push_back({static_cast<long long>(s.seq), s.T_scanner});
+  return scanner_pose_text(poses, millimetres);
 }
 
 }  // namespace vodom

@@ -104,7 +104,23 @@ int cmd_synth(const std::vector<std::string>& args) {
       "fast", po::bool_switch(&conditions.fast), "turns back and forth of +-45 deg at up to 120 deg/s")(
       "exposure-ms", po::value(&conditions.exposure_ms), "exposure time in ms for flicker and blur (default 4)");
   o.add(day);
+  bool scans = false;
+  int scan_every = 0;
+  synth::ScanOptions scan;
+  po::options_description laser("laser scans (docs/formats.md, \"Scans\")");
+  laser.add_options()("scans", po::bool_switch(&scans),
+                      "also write the scanner's point cloud at every station (where the rig stands still)")(
+      "scan-every", po::value(&scan_every), "scan every N frames instead of at the stations")(
+      "scan-step", po::value(&scan.step_deg), "the scanner's angular step in degrees (default 0.36)")(
+      "scan-range", po::value(&scan.max_range_m), "the scanner's maximum range in metres (default 30)")(
+      "scan-noise", po::value(&scan.range_sigma_m), "range noise, standard deviation in metres (default 0.002)");
+  o.add(laser);
   const po::variables_map vm = parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
+  if (scan_every < 0) throw UsageError("--scan-every must be positive");
+  if (scan_every > 0) scans = true;
+  if (!(scan.step_deg >= 0.05 && scan.step_deg <= 10)) throw UsageError("--scan-step must be within 0.05..10 degrees");
+  if (!(scan.max_range_m > 0)) throw UsageError("--scan-range must be positive");
+  if (!(scan.range_sigma_m >= 0 && scan.range_sigma_m < 1)) throw UsageError("--scan-noise must be within 0..1 m");
   if (conditions.visitors < 0) throw UsageError("--visitors must not be negative");
   if (conditions.flicker_hz < 0) throw UsageError("--flicker must not be negative");
   if (!(conditions.exposure_ms >= 0 && conditions.exposure_ms <= 1000)) throw UsageError("--exposure-ms must be within 0..1000");
@@ -137,6 +153,25 @@ int cmd_synth(const std::vector<std::string>& args) {
   std::printf("wrote %s: %zu frames %dx%d, baseline %.3f m, hfov %.1f deg%s%s\n", out.c_str(), source->size(),
               options.rig.size.width, options.rig.size.height, baseline, source->calibration().hfov_deg(),
               day_text.empty() ? "" : "; ", day_text.c_str());
+  if (scans) {
+    std::vector<int> at;
+    if (scan_every > 0) {
+      for (int f = 0; f < static_cast<int>(source->size()); f += scan_every) at.push_back(f);
+    } else {
+      at = source->station_frames();
+    }
+    if (at.empty())
+      throw UsageError("scenario " + scenario + " has no station (the rig never stands still for 10 frames): " +
+                       "scan with --scan-every N");
+    synth::write_scans(*source, out, at, scan, [&](int done, int total) {
+      if (tty) std::fprintf(stderr, "\rscanning: %d/%d", done, total);
+    });
+    if (tty) std::fprintf(stderr, "\n");
+    std::string listed;
+    for (int f : at) listed += (listed.empty() ? "" : " ") + std::to_string(f);
+    std::printf("wrote %zu scans to %s/scans (frames %s), the scanner's mount to %s/stereoAlign.yml\n", at.size(),
+                out.c_str(), listed.c_str(), out.c_str());
+  }
   return 0;
 }
 
@@ -924,6 +959,23 @@ int cmd_bench(const std::vector<std::string>& args) {
 
 // Every subcommand, with its synopsis: what `vodom --help` lists and how
 // main() dispatches (docs/cli.md).
+// `vodom register` is vodom-register beside this program: Open3D stays out
+// of vodom and of the box's package (docs/architecture.md, "register/").
+int cmd_register(const std::vector<std::string>& args) {
+  std::error_code ec;
+  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
+  const std::filesystem::path program = (ec ? std::filesystem::path("vodom-register") : self.parent_path() / "vodom-register");
+  std::vector<std::string> words = {program.string()};
+  words.insert(words.end(), args.begin(), args.end());
+  std::vector<char*> argv;
+  for (std::string& w : words) argv.push_back(w.data());
+  argv.push_back(nullptr);
+  ::execv(program.c_str(), argv.data());
+  throw std::runtime_error("cannot run " + program.string() + ": " + std::strerror(errno) +
+                           " (vodom register is the program vodom-register, built beside vodom with Open3D; "
+                           "the box's package leaves it out)");
+}
+
 struct Subcommand {
   const char* name;
   const char* synopsis;
@@ -935,7 +987,7 @@ const std::vector<Subcommand>& subcommands() {
     return [name](const std::vector<std::string>& args) { return client_command(name, args); };
   };
   static const std::vector<Subcommand> all = {
-      {"synth", "--scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]", cmd_synth},
+      {"synth", "--scenario NAME --out DIR [--size WxH] [--frames N] [--seed N] [--scans]", cmd_synth},
       {"run", "--sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]", cmd_run},
       {"eval", "--groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png [--frames FRAMES.csv]]", cmd_eval},
       {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--threads N] [--json]",
@@ -950,6 +1002,9 @@ const std::vector<Subcommand>& subcommands() {
        "[--out stereoAlign.yml]",
        cmd_align},
       {"precision", "--calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]", cmd_precision},
+      {"register",
+       "--scans DIR|F.ply... --poses ScannerPose.txt|TUM --out FILE [--json] [--merged OUT.ply] [--fix N] [--compare]",
+       cmd_register},
       {"pose", "[--at SECONDS [--clock wall|monotonic|source]] [--host H] [--port P] [--unix PATH] [--json]   "
                "the current pose, or the pose at a time",
        client("pose")},

@@ -3,6 +3,9 @@
 // drivers, and with them into vodomd, for one header parser.
 #include "drivers/point_files.h"
 
+#include <bit>
+#include <cerrno>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <sstream>
@@ -129,6 +132,38 @@ void save_ply_points(const std::string& path, const std::vector<Eigen::Vector3d>
   out.precision(10);
   for (const auto& p : points) out << p.x() << ' ' << p.y() << ' ' << p.z() << '\n';
   if (!out) throw PointFileError(path + ": write failed");
+}
+
+void save_ply_cloud(const std::string& path, const std::vector<Eigen::Vector3f>& points,
+                    const std::vector<float>& intensity) {
+  if (!intensity.empty() && intensity.size() != points.size())
+    throw PointFileError(path + ": " + std::to_string(intensity.size()) + " intensities for " +
+                         std::to_string(points.size()) + " points");
+  const std::string temporary = path + ".part";
+  {
+    std::ofstream out(temporary, std::ios::binary | std::ios::trunc);
+    if (!out) throw PointFileError(temporary + ": cannot open for writing");
+    out << "ply\nformat binary_little_endian 1.0\nelement vertex " << points.size()
+        << "\nproperty float x\nproperty float y\nproperty float z\n"
+        << (intensity.empty() ? "" : "property float intensity\n") << "end_header\n";
+    static_assert(std::endian::native == std::endian::little, "PLY clouds are written little-endian");
+    std::vector<float> row;
+    row.reserve(points.size() * 4);
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      row.insert(row.end(), {points[i].x(), points[i].y(), points[i].z()});
+      if (!intensity.empty()) row.push_back(intensity[i]);
+    }
+    out.write(reinterpret_cast<const char*>(row.data()), static_cast<std::streamsize>(row.size() * sizeof(float)));
+    out.close();
+    if (!out) {
+      std::remove(temporary.c_str());
+      throw PointFileError(temporary + ": write failed");
+    }
+  }
+  if (std::rename(temporary.c_str(), path.c_str()) != 0) {
+    std::remove(temporary.c_str());
+    throw PointFileError(path + ": cannot replace it: " + std::strerror(errno));
+  }
 }
 
 std::vector<Eigen::Vector3d> load_point_list(const std::string& path) {

@@ -16,6 +16,11 @@ class PointFileError : public std::runtime_error {
 
 std::vector<Eigen::Vector3d> load_ply_points(const std::string& path);
 void save_ply_points(const std::string& path, const std::vector<Eigen::Vector3d>& points);  // ASCII
+// A cloud as binary little-endian PLY, vertex x y z (and intensity, when
+// given: one per point) as float; written to a temporary file and renamed,
+// so that a failed write leaves no half cloud behind.
+void save_ply_cloud(const std::string& path, const std::vector<Eigen::Vector3f>& points,
+                    const std::vector<float>& intensity = {});
 // One point per line, "x y z" (commas allowed); '#' starts a comment.
 std::vector<Eigen::Vector3d> load_point_list(const std::string& path);
 

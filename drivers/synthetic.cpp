@@ -18,7 +18,9 @@
 #include <stdexcept>
 
 #include "core/metrics.h"
+#include "drivers/point_files.h"
 #include "drivers/recorded.h"
+#include "drivers/trajectory_file.h"
 
 namespace vodom::synth {
 namespace {
@@ -692,6 +694,60 @@ double Renderer::depth_at(const Pose& T_world_left, cv::Point2d raw_pixel) const
   return hit.t * ray_cam.z();
 }
 
+Pose scanner_mount() {
+  Pose T = Pose::Identity();
+  // Scanner axes in the camera frame: x right, y the camera's z (forward),
+  // z the camera's -y (up); then turned 4 degrees about the scanner's z.
+  Eigen::Matrix3d axes;
+  axes << 1, 0, 0, 0, 0, -1, 0, 1, 0;
+  T.linear() = axes * Eigen::AngleAxisd(4.0 * kPi / 180.0, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  T.translation() = Eigen::Vector3d(0.06, -0.35, -0.05);
+  return T;
+}
+
+std::vector<ScanPoint> Renderer::scan(const Pose& T_world_scanner, const ScanOptions& options, std::uint64_t seed,
+                                      const Scene* scene) const {
+  if (!(options.step_deg > 0) || !(options.max_elevation_deg > options.min_elevation_deg) ||
+      !(options.max_range_m > 0) || !(options.range_sigma_m >= 0))
+    throw std::invalid_argument("scan: the step, the elevation span and the range must be positive");
+  const Scene& seen = scene ? *scene : scene_;
+  const double step = options.step_deg * kPi / 180.0;
+  const int columns = static_cast<int>(std::lround(360.0 / options.step_deg));
+  const int rows =
+      static_cast<int>(std::floor((options.max_elevation_deg - options.min_elevation_deg) / options.step_deg + 1e-9)) + 1;
+  std::vector<std::vector<ScanPoint>> by_row(static_cast<std::size_t>(rows));
+  const Eigen::Matrix3d R = T_world_scanner.linear();
+  const Eigen::Vector3d o = T_world_scanner.translation();
+  cv::parallel_for_(cv::Range(0, rows), [&](const cv::Range& range) {
+    for (int r = range.start; r < range.end; ++r) {
+      const double elevation = options.min_elevation_deg * kPi / 180.0 + r * step;
+      std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + static_cast<std::uint64_t>(r));
+      std::normal_distribution<double> noise(0.0, options.range_sigma_m);
+      std::vector<ScanPoint>& out = by_row[static_cast<std::size_t>(r)];
+      out.reserve(static_cast<std::size_t>(columns));
+      for (int c = 0; c < columns; ++c) {
+        const double azimuth = c * step;
+        const Eigen::Vector3d ray(std::cos(elevation) * std::sin(azimuth), std::cos(elevation) * std::cos(azimuth),
+                                  std::sin(elevation));
+        const Eigen::Vector3d d = R * ray;
+        Hit hit;
+        const double dr = options.range_sigma_m > 0 ? noise(rng) : 0.0;
+        if (!intersect(seen, o, d, hit) || hit.t > options.max_range_m) continue;
+        const Eigen::Vector3d p = o + hit.t * d;
+        double u = 0, v = 0;
+        face_uv(p, hit.axis, u, v);
+        const double cos_incidence = std::max(0.05, std::abs(d.dot(hit.normal_towards_viewer)));
+        const Material& m = seen.materials[static_cast<std::size_t>(hit.material)];
+        const double intensity = albedo(m, u, v, hit.t * step / cos_incidence);
+        out.push_back({((hit.t + dr) * ray).cast<float>(), static_cast<float>(intensity)});
+      }
+    }
+  });
+  std::vector<ScanPoint> points;
+  for (const auto& row : by_row) points.insert(points.end(), row.begin(), row.end());
+  return points;
+}
+
 namespace {
 
 // Constant Gaussian read noise, then 8-bit quantisation.
@@ -1026,6 +1082,26 @@ std::optional<StereoFrame> SyntheticSource::next() {
   return frame;
 }
 
+std::vector<int> SyntheticSource::station_frames(int min_frames) const {
+  std::vector<int> stations;
+  const auto same = [](const Pose& a, const Pose& b) {
+    return (a.translation() - b.translation()).norm() < 1e-9 && (a.linear() - b.linear()).norm() < 1e-9;
+  };
+  int start = 0;
+  for (int i = 1; i <= frames_; ++i) {
+    if (i < frames_ && same(T_world_rect(i), T_world_rect(start))) continue;
+    if (i - start >= min_frames) stations.push_back((start + i - 1) / 2);
+    start = i;
+  }
+  return stations;
+}
+
+std::vector<ScanPoint> SyntheticSource::scan(int frame, const ScanOptions& options) const {
+  const Scene scene = scene_at(seconds_of(frame));
+  return renderer_.scan(T_world_rect(frame) * scanner_mount(), options,
+                        seed_ * 7919 + static_cast<std::uint64_t>(frame), &scene);
+}
+
 std::optional<Trajectory> SyntheticSource::groundtruth() const {
   Trajectory gt;
   gt.reserve(static_cast<std::size_t>(frames_));
@@ -1051,6 +1127,48 @@ void write_sequence(SyntheticSource& source, const std::string& out_dir,
   }
   writer.finish(source.calibration(), groundtruth);
   source.rewind();
+}
+
+void write_scans(const SyntheticSource& source, const std::string& out_dir, const std::vector<int>& frames,
+                 const ScanOptions& options, const std::function<void(int, int)>& progress) {
+  const std::filesystem::path dir = std::filesystem::path(out_dir) / "scans";
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) throw SourceError(dir.string() + ": cannot create the folder: " + ec.message());
+  Trajectory truth;
+  std::ofstream listed(dir / "frames.txt");
+  if (!listed) throw SourceError((dir / "frames.txt").string() + ": cannot open for writing");
+  listed << "# scan frame (the sequence's frame each scan was taken at)\n";
+  int done = 0;
+  for (const int frame : frames) {
+    const std::vector<ScanPoint> points = source.scan(frame, options);
+    std::vector<Eigen::Vector3f> positions;
+    std::vector<float> intensities;
+    positions.reserve(points.size());
+    intensities.reserve(points.size());
+    for (const ScanPoint& p : points) {
+      positions.push_back(p.position);
+      intensities.push_back(p.intensity);
+    }
+    char name[32];
+    std::snprintf(name, sizeof name, "%03d.ply", done + 1);
+    try {
+      save_ply_cloud((dir / name).string(), positions, intensities);
+    } catch (const PointFileError& e) {
+      throw SourceError(e.what());
+    }
+    truth.push_back({source.t_ns(frame), source.T_world_rect(frame) * scanner_mount()});
+    listed << done + 1 << ' ' << frame << '\n';
+    ++done;
+    if (progress) progress(done, static_cast<int>(frames.size()));
+  }
+  listed.close();
+  if (!listed) throw SourceError((dir / "frames.txt").string() + ": write failed");
+  save_trajectory((dir / "truth.txt").string(), truth, TrajectoryFormat::tum);
+  StereoAlignment alignment;
+  alignment.T_odometer_scanner = scanner_mount();
+  alignment.T_scanner_odometer = scanner_mount().inverse();
+  save_stereo_alignment((std::filesystem::path(out_dir) / "stereoAlign.yml").string(), alignment);
 }
 
 }  // namespace vodom::synth

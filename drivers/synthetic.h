@@ -85,6 +85,29 @@ const std::vector<std::string>& scenario_names();
 // Throws std::invalid_argument naming the known scenarios.
 Scenario make_scenario(const std::string& name);
 
+// A terrestrial laser scanner carried on the rig (`vodom synth --scans`,
+// docs/formats.md "Scans"): one ray per angular step over the full turn and
+// the elevations between the two limits, each giving the first surface hit
+// with Gaussian range noise, and the surface's albedo as intensity.
+struct ScanOptions {
+  double step_deg = 0.36;
+  double min_elevation_deg = -60.0;
+  double max_elevation_deg = 90.0;
+  double range_sigma_m = 0.002;
+  double max_range_m = 30.0;
+};
+
+struct ScanPoint {
+  Eigen::Vector3f position;  // scanner frame, metres
+  float intensity;           // 0..1
+};
+
+// Where the scanner sits on the rig: scanner-frame points into the
+// rectified left camera (Tvl of stereoAlign.yml). The scanner frame has x
+// to the right, y forward and z up; its centre is 0.35 m above the cameras,
+// turned 4 degrees about its own axis.
+Pose scanner_mount();
+
 // A stereo rig and its images of a scene.
 class Renderer {
  public:
@@ -107,6 +130,11 @@ class Renderer {
   // Sensor noise (growing with the square root of the signal; none at
   // sigma 0) and 8-bit quantisation of a shaded image.
   cv::Mat expose(cv::Mat image, std::uint64_t noise_seed, double noise_sigma) const;
+  // A scan from `T_world_scanner` of the renderer's scene or of `scene`;
+  // `seed` seeds the range noise. Rays that hit nothing within the maximum
+  // range give no point.
+  std::vector<ScanPoint> scan(const Pose& T_world_scanner, const ScanOptions& options, std::uint64_t seed,
+                              const Scene* scene = nullptr) const;
   const Scene& scene() const { return scene_; }
   const RigOptions& rig() const { return rig_; }
   // A chessboard alone in front of the rig (for calibration): `inner` corners,
@@ -192,6 +220,11 @@ class SyntheticSource : public FrameSource {
   // frames (the scenario's motion is continuous).
   Pose T_world_rect(double frame) const;
   std::int64_t t_ns(int frame) const;
+  // The scan stations: the middle frame of every stretch where the rig
+  // stands still for at least `min_frames` frames (the scan waits for it).
+  std::vector<int> station_frames(int min_frames = 10) const;
+  // The scan of frame i: the scene then (visitors too), from the scanner on the rig.
+  std::vector<ScanPoint> scan(int frame, const ScanOptions& options) const;
 
  private:
   struct Visitor {
@@ -220,5 +253,14 @@ class SyntheticSource : public FrameSource {
 // is called after each frame with (done, total). Throws SourceError on I/O failure.
 void write_sequence(SyntheticSource& source, const std::string& out_dir,
                     const std::function<void(int, int)>& progress = {}, int max_frames = 0);
+
+// Writes the scans of `frames` into `out_dir`/scans (docs/formats.md,
+// "Scans"): NNN.ply (binary little-endian, x y z intensity as float, the
+// scanner frame), truth.txt (the scanner's true poses, TUM, metres, in the
+// world), frames.txt (the frame of each scan), and `out_dir`/stereoAlign.yml
+// with the scanner's mount. `progress` is called after each scan. Throws
+// SourceError on I/O failure.
+void write_scans(const SyntheticSource& source, const std::string& out_dir, const std::vector<int>& frames,
+                 const ScanOptions& options, const std::function<void(int, int)>& progress = {});
 
 }  // namespace vodom::synth

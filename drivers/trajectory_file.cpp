@@ -2,6 +2,7 @@
 #include "drivers/trajectory_file.h"
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <iomanip>
 #include <sstream>
@@ -126,6 +127,81 @@ void save_trajectory(const std::string& path, const Trajectory& trajectory, Traj
   for (const StampedPose& pose : trajectory) out << format_pose_line(pose, format) << '\n';
   out.flush();
   if (!out) throw TrajectoryError(path + ": write failed");
+}
+
+namespace {
+
+// The lines of a text file without comments and blank lines, with their numbers.
+std::vector<std::pair<int, std::string>> content_lines(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw TrajectoryError(path + ": cannot open the file");
+  std::vector<std::pair<int, std::string>> lines;
+  std::string line;
+  for (int n = 1; std::getline(in, line); ++n) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    const std::size_t first = line.find_first_not_of(" \t");
+    if (first == std::string::npos || line[first] == '#') continue;
+    lines.emplace_back(n, line.substr(first));
+  }
+  return lines;
+}
+
+}  // namespace
+
+bool is_scanner_pose_file(const std::string& path) {
+  const auto lines = content_lines(path);
+  return !lines.empty() && lines.front().second.rfind("Scan:", 0) == 0;
+}
+
+std::vector<NumberedPose> load_scanner_poses(const std::string& path, bool millimetres) {
+  const auto lines = content_lines(path);
+  std::vector<NumberedPose> poses;
+  for (std::size_t i = 0; i < lines.size();) {
+    const std::string where = path + ":" + std::to_string(lines[i].first) + ": ";
+    NumberedPose pose;
+    std::istringstream head(lines[i].second.rfind("Scan:", 0) == 0 ? lines[i].second.substr(5) : std::string());
+    std::string rest;
+    if (!(head >> pose.scan) || (head >> rest)) throw TrajectoryError(where + "expected 'Scan: N'");
+    for (const NumberedPose& p : poses)
+      if (p.scan == pose.scan) throw TrajectoryError(where + "scan " + std::to_string(pose.scan) + " again");
+    if (i + 4 >= lines.size())
+      throw TrajectoryError(where + "the file ends before the 4 rows of scan " + std::to_string(pose.scan));
+    Eigen::Matrix4d m;
+    for (int r = 0; r < 4; ++r) {
+      const auto& [number, text] = lines[i + 1 + static_cast<std::size_t>(r)];
+      std::istringstream row(text);
+      for (int c = 0; c < 4; ++c) row >> m(r, c);
+      if (!row || (row >> rest) || !m.row(r).allFinite())
+        throw TrajectoryError(path + ":" + std::to_string(number) + ": expected 4 numbers (row " +
+                              std::to_string(r + 1) + " of scan " + std::to_string(pose.scan) + ")");
+    }
+    const Eigen::Matrix3d R = m.topLeftCorner<3, 3>();
+    if ((R.transpose() * R - Eigen::Matrix3d::Identity()).norm() > 1e-6 || R.determinant() < 0 ||
+        (m.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).norm() > 1e-9)
+      throw TrajectoryError(where + "scan " + std::to_string(pose.scan) + " is not a rigid pose");
+    pose.T.linear() = R;
+    pose.T.translation() = m.topRightCorner<3, 1>() * (millimetres ? 1e-3 : 1.0);
+    poses.push_back(pose);
+    i += 5;
+  }
+  return poses;
+}
+
+std::string scanner_pose_text(const std::vector<NumberedPose>& poses, bool millimetres) {
+  std::string out;
+  char line[256];
+  for (const NumberedPose& p : poses) {
+    std::snprintf(line, sizeof line, "Scan: %lld\n", p.scan);
+    out += line;
+    const Eigen::Matrix4d& m = p.T.matrix();
+    const double scale = millimetres ? 1000.0 : 1.0;
+    for (int r = 0; r < 4; ++r) {
+      std::snprintf(line, sizeof line, "%.15g %.15g %.15g %.15g\n", m(r, 0), m(r, 1), m(r, 2),
+                    r < 3 ? m(r, 3) * scale : m(r, 3));
+      out += line;
+    }
+  }
+  return out;
 }
 
 }  // namespace vodom

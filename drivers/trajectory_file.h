@@ -31,4 +31,17 @@ bool parse_seconds(const std::string& text, std::int64_t& t_ns);
 Trajectory load_trajectory(const std::string& path, TrajectoryFormat format);
 void save_trajectory(const std::string& path, const Trajectory& trajectory, TrajectoryFormat format);
 
+// ScannerPose.txt (docs/formats.md): "Scan: N", then the scanner pose as 4
+// rows of 4 numbers, lengths in millimetres or metres.
+struct NumberedPose {
+  long long scan = 0;
+  Pose T = Pose::Identity();
+};
+// Whether the first line that is not blank or a comment starts with "Scan:".
+bool is_scanner_pose_file(const std::string& path);
+// Throws TrajectoryError naming the line: a broken block, a rotation that
+// is not one (orthonormal within 1e-6), a number twice.
+std::vector<NumberedPose> load_scanner_poses(const std::string& path, bool millimetres);
+std::string scanner_pose_text(const std::vector<NumberedPose>& poses, bool millimetres);
+
 }  // namespace vodom

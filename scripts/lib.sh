@@ -13,6 +13,7 @@ VODOM_PACKAGES=(
   libgtest-dev
   libsystemd-dev
   libusb-1.0-0-dev  # camera identity and hotplug
+  libopen3d-dev  # vodom register: ICP and the pose graph (not in vodomd)
   clang libclang-rt-14-dev  # the parser fuzzer
   systemd  # systemd-analyze verify of the unit
   file  # cpack -G DEB finds the programs to strip with it

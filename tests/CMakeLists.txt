@@ -36,8 +36,9 @@ vodom_test(test_drivers unit
   drivers/test_trajectory_file.cpp
   drivers/test_v4l2.cpp)
 vodom_test(test_sequences sequences sequences/test_accuracy.cpp)
-vodom_test(test_cli cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp cli/test_align_cli.cpp cli/test_help_cli.cpp)
-add_dependencies(test_cli vodom)
+vodom_test(test_cli cli cli/test_eval_cli.cpp cli/test_calibrate_cli.cpp cli/test_align_cli.cpp cli/test_help_cli.cpp
+  cli/test_register_cli.cpp)
+add_dependencies(test_cli vodom vodom-register)
 target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)
 
 vodom_test(test_daemon unit daemon/daemon_harness.cpp daemon/test_vodomd.cpp daemon/test_journal.cpp daemon/test_packaging.cpp
@@ -47,6 +48,8 @@ target_compile_definitions(test_daemon PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURC
   VODOM_TEST_OUTPUT_DIR="${CMAKE_BINARY_DIR}/Testing")
 add_dependencies(test_daemon vodomd vodom)
 target_link_libraries(test_daemon PRIVATE vodom_daemon nlohmann_json::nlohmann_json)
+vodom_test(test_register unit register/test_registration.cpp)
+target_link_libraries(test_register PRIVATE vodom_register)
 vodom_test(test_proto unit proto/test_protocol.cpp)
 target_link_libraries(test_proto PRIVATE vodom_proto)
 

@@ -13,7 +13,7 @@ TEST(HelpCli, ListsEverySubcommandAndEachHasItsHelp) {
   std::string out;
   ASSERT_EQ(test::run_command(test::binary("vodom").string() + " --help", &out), 0);
   for (const char* name : {"synth", "run", "eval", "bench", "cameras", "record", "calibrate", "align", "precision",
-                           "pose", "watch", "snapshot", "snapshots", "reset", "health", "view", "load"}) {
+                           "register", "pose", "watch", "snapshot", "snapshots", "reset", "health", "view", "load"}) {
     EXPECT_NE(out.find(std::string("  vodom ") + name + " "), std::string::npos) << name << " missing:\n" << out;
     std::string own;
     EXPECT_EQ(test::run_command(test::binary("vodom").string() + " " + name + " --help 2>&1", &own), 0)

@@ -338,5 +338,55 @@ TEST(Conditions, VisitorsCrossTheViewAndBlurSmearsAFastTurn) {
   EXPECT_LT(detail(smeared[29].left), 0.8 * detail(sharp[29].left));
 }
 
+// The laser scanner on the rig: every ray of the turn and the elevations
+// hits a face of a closed room, at its true range give or take the noise.
+TEST(Synthetic, ScansHitTheRoomsFacesWithTheirRangeNoise) {
+  synth::Scene room = synth::make_scenario("static").scene;
+  room.solids.clear();
+  const synth::Renderer renderer(room, synth::RigOptions{}, 1);
+  Pose T = Pose::Identity();
+  T.linear() = Eigen::AngleAxisd(0.3, Eigen::Vector3d(0.1, 1.0, 0.2).normalized()).toRotationMatrix();
+  T.translation() = Eigen::Vector3d(0.4, -0.2, 0.5);
+  synth::ScanOptions o;
+  o.step_deg = 2.0;
+  for (double sigma : {0.0, 0.002}) {
+    o.range_sigma_m = sigma;
+    const std::vector<synth::ScanPoint> scan = renderer.scan(T, o, 5);
+    // 180 azimuths, elevations -60 to +90 in steps of 2: 76 rows.
+    ASSERT_EQ(scan.size(), 180u * 76u);
+    double sum2 = 0, lowest = 90;
+    for (const auto& p : scan) {
+      const Eigen::Vector3d local = p.position.cast<double>();
+      lowest = std::min(lowest, std::asin(local.z() / local.norm()) * 180 / M_PI);
+      const Eigen::Vector3d w = T * local;
+      double nearest = 1e9;
+      for (int a = 0; a < 3; ++a)
+        nearest = std::min({nearest, std::abs(w[a] - room.room.min[a]), std::abs(w[a] - room.room.max[a])});
+      sum2 += nearest * nearest;
+      EXPECT_GE(p.intensity, 0.0f);
+      EXPECT_LE(p.intensity, 1.0f);
+    }
+    const double rms = std::sqrt(sum2 / static_cast<double>(scan.size()));
+    EXPECT_NEAR(lowest, -60.0, 1e-3);
+    // Off the faces by the range noise (along the ray, mostly across them).
+    if (sigma == 0.0) {
+      EXPECT_LT(rms, 1e-5);
+    } else {
+      EXPECT_GT(rms, 0.5 * sigma);
+      EXPECT_LT(rms, 1.2 * sigma);
+    }
+  }
+  // Nothing beyond the range (the true one: the noise comes on top).
+  o.max_range_m = 2.0;
+  for (const auto& p : renderer.scan(T, o, 5)) EXPECT_LE(p.position.norm(), 2.0 + 6 * o.range_sigma_m);
+}
+
+TEST(Synthetic, StationsAreWhereTheRigStandsStill) {
+  EXPECT_EQ(synth::SyntheticSource(test::small_options("stations", 390)).station_frames(),
+            (std::vector<int>{14, 104, 194, 284, 374}));
+  EXPECT_EQ(synth::SyntheticSource(test::small_options("static", 40)).station_frames(), std::vector<int>{19});
+  EXPECT_TRUE(synth::SyntheticSource(test::small_options("line", 40)).station_frames().empty());
+}
+
 }  // namespace
 }  // namespace vodom

@@ -58,5 +58,42 @@ TEST(TrajectoryFile, BadLinesNameFileAndLine) {
   EXPECT_THROW(parse_trajectory_format("csv"), std::invalid_argument);
 }
 
+// ScannerPose.txt as vodomd writes it and vodom register reads it back.
+TEST(TrajectoryFile, ScannerPosesRoundTripAndBadBlocksNameTheLine) {
+  test::TempDir dir;
+  const std::string path = (dir.path() / "ScannerPose.txt").string();
+  const std::vector<NumberedPose> poses = {{3, test::make_pose({0.1, 0.2, -0.3}, {1.5, -0.25, 4.0})},
+                                           {9, test::make_pose({-0.2, 0.05, 0.1}, {-2.0, 0.0, 12.5})}};
+  for (bool mm : {true, false}) {
+    std::ofstream(path) << "# the day's stations\n" << scanner_pose_text(poses, mm);
+    EXPECT_TRUE(is_scanner_pose_file(path));
+    const std::vector<NumberedPose> back = load_scanner_poses(path, mm);
+    ASSERT_EQ(back.size(), 2u);
+    for (std::size_t i = 0; i < 2; ++i) {
+      EXPECT_EQ(back[i].scan, poses[i].scan);
+      EXPECT_LT((back[i].T.matrix() - poses[i].T.matrix()).cwiseAbs().maxCoeff(), 1e-12);
+    }
+  }
+  // Millimetres read as metres would be a thousand times off: the caller says which.
+  EXPECT_NEAR(load_scanner_poses(path, true)[1].T.translation().z(), 0.0125, 1e-12);
+
+  auto fails_at = [&](const std::string& text, const std::string& where) {
+    std::ofstream(path) << text;
+    try {
+      load_scanner_poses(path, true);
+      ADD_FAILURE() << "accepted: " << text;
+    } catch (const TrajectoryError& e) {
+      EXPECT_NE(std::string(e.what()).find(path + ":" + where), std::string::npos) << e.what();
+    }
+  };
+  const std::string identity = "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n";
+  fails_at("Scan: 1\n" + identity + "Scan: 1\n" + identity, "6: scan 1 again");
+  fails_at("Scan: 1\n1 0 0 0\n0 2 0 0\n0 0 1 0\n0 0 0 1\n", "1: scan 1 is not a rigid pose");
+  fails_at("Scan: 1\n1 0 0 0\n0 1 0 x\n0 0 1 0\n0 0 0 1\n", "3: expected 4 numbers");
+  fails_at("Scan 1\n" + identity, "1: expected 'Scan: N'");
+  std::ofstream(path) << "0.0 0 0 0 0 0 0 1\n";
+  EXPECT_FALSE(is_scanner_pose_file(path));
+}
+
 }  // namespace
 }  // namespace vodom
