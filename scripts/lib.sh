@@ -50,7 +50,7 @@ vodom_build() {
 # The unit suites (and the programs they start) built with AddressSanitizer
 # and UndefinedBehaviorSanitizer, into their own folder.
 VODOM_SANITIZE_BUILD="${VODOM_SANITIZE_BUILD:-$VODOM_ROOT/build-sanitize}"
-VODOM_SANITIZE_TARGETS=(test_core test_proto test_drivers test_daemon vodomd vodom)
+VODOM_SANITIZE_TARGETS=(test_core test_proto test_drivers test_daemon test_register vodomd vodom)
 
 vodom_build_sanitized() {
   local werror=OFF
