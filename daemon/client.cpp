@@ -306,9 +306,15 @@ int client_command(const std::string& command, const std::vector<std::string>& a
         } else {
           for (const auto& s : reply["snapshots"]) {
             const auto& T = s["T_scanner"];
-            std::printf("%5lld  epoch %-3lld %-16s position %.4f %.4f %.4f m\n", s["seq"].get<long long>(),
+            std::printf("%5lld  epoch %-3lld %-16s position %.4f %.4f %.4f m", s["seq"].get<long long>(),
                         s["epoch"].get<long long>(), s["scan"].get<std::string>().c_str(),
                         T[0][3].get<double>(), T[1][3].get<double>(), T[2][3].get<double>());
+            if (s.contains("corrected")) {
+              const auto& C = s["corrected"]["T_scanner"];
+              std::printf("; corrected %.4f %.4f %.4f m", C[0][3].get<double>(), C[1][3].get<double>(),
+                          C[2][3].get<double>());
+            }
+            std::printf("\n");
           }
         }
         if (reply.value("more", false)) {

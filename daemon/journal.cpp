@@ -6,6 +6,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <boost/crc.hpp>
 #include <cerrno>
 #include <cstdio>
@@ -86,6 +87,9 @@ nlohmann::json to_json(const Snapshot& s) {
     j["still"] = {{"frames", s.still_frames}, {"spread_mm", s.spread_mm}, {"spread_deg", s.spread_deg},
                   {"waited_s", s.waited_s}};
   }
+  if (s.T_correction) j["T_correction"] = pose_json(*s.T_correction);
+  if (s.T_scanner_corrected)
+    j["corrected"] = {{"T_scanner", pose_json(*s.T_scanner_corrected)}, {"wall_time", s.corrected_wall_time_s}};
   return j;
 }
 
@@ -110,6 +114,12 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
       s.spread_mm = still.at("spread_mm").get<double>();
       s.spread_deg = still.at("spread_deg").get<double>();
       s.waited_s = still.at("waited_s").get<double>();
+    }
+    // Fields of protocol 1.2.
+    if (j.contains("T_correction")) s.T_correction = pose_from_json(j.at("T_correction"));
+    if (j.contains("corrected")) {
+      s.T_scanner_corrected = pose_from_json(j.at("corrected").at("T_scanner"));
+      s.corrected_wall_time_s = j.at("corrected").at("wall_time").get<double>();
     }
   } catch (const nlohmann::json::exception& e) {
     throw JournalError(std::string("malformed record: ") + e.what());
@@ -212,7 +222,25 @@ void Journal::open_locked() {
       const std::string body = line.substr(9);
       if (end && *end == '\0' && crc == crc32(body)) {
         try {
-          records.push_back(snapshot_from_json(nlohmann::json::parse(body)));
+          const nlohmann::json j = nlohmann::json::parse(body);
+          if (j.contains("correct")) {
+            // A correction of an earlier snapshot.
+            const std::int64_t seq = j.at("correct").get<std::int64_t>();
+            const Pose T = pose_from_json(j.at("T_scanner"));
+            const double t = j.at("wall_time").get<double>();
+            ok = true;
+            auto it = std::find_if(records.begin(), records.end(), [&](const Snapshot& r) { return r.seq == seq; });
+            if (it == records.end()) {
+              report_.push_back(where + " corrects snapshot " + std::to_string(seq) + ", which is not in the journal: skipped");
+            } else {
+              it->T_scanner_corrected = T;
+              it->corrected_wall_time_s = t;
+            }
+            pos = nl + 1;
+            good_end = pos;
+            continue;
+          }
+          records.push_back(snapshot_from_json(j));
           ok = true;
         } catch (const std::exception&) {
           ok = false;
@@ -266,7 +294,25 @@ Snapshot Journal::append(Snapshot snapshot) {
   if (fd_ < 0) open_locked();
   if (fd_ < 0) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);
   snapshot.seq = records_.empty() ? 1 : records_.back().seq + 1;
-  const std::string body = to_json(snapshot).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+  write_record_locked(to_json(snapshot).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
+  records_.push_back(snapshot);
+  return snapshot;
+}
+
+Snapshot Journal::correct(std::int64_t seq, const Pose& T_scanner, double wall_time_s) {
+  std::lock_guard lock(mutex_);
+  if (fd_ < 0) open_locked();
+  auto it = std::find_if(records_.begin(), records_.end(), [&](const Snapshot& r) { return r.seq == seq; });
+  if (it == records_.end()) throw std::out_of_range("there is no snapshot " + std::to_string(seq) + " in the journal");
+  if (fd_ < 0) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);
+  const nlohmann::json j = {{"correct", seq}, {"T_scanner", pose_json(T_scanner)}, {"wall_time", wall_time_s}};
+  write_record_locked(j.dump());
+  it->T_scanner_corrected = T_scanner;
+  it->corrected_wall_time_s = wall_time_s;
+  return *it;
+}
+
+void Journal::write_record_locked(const std::string& body) {
   char crc[16];
   std::snprintf(crc, sizeof crc, "%08x ", crc32(body));
   const std::string record = crc + body + "\n";
@@ -280,9 +326,7 @@ Snapshot Journal::append(Snapshot snapshot) {
   }
   if (calls_.fdatasync(fd_) != 0) fail_append_locked(path_ + ": fsync failed: " + errno_text());
   end_ += static_cast<off_t>(record.size());
-  records_.push_back(snapshot);
   append_problem_.clear();
-  return snapshot;
 }
 
 void Journal::retry() {
@@ -388,7 +432,8 @@ std::optional<std::string> read_state_file(const std::string& path) {
 
 std::string scanner_pose_text(const std::vector<Snapshot>& snapshots, bool millimetres) {
   std::vector<NumberedPose> poses;
-  for (const Snapshot& s : snapshots) poses.push_back({static_cast<long long>(s.seq), s.T_scanner});
+  for (const Snapshot& s : snapshots)
+    poses.push_back({static_cast<long long>(s.seq), s.T_scanner_corrected.value_or(s.T_scanner)});
   return scanner_pose_text(poses, millimetres);
 }
 

@@ -2,7 +2,9 @@
 // snapshot is on disk (written and fsync'ed, the directory too when the file
 // is new) before append() returns, so an acknowledged snapshot survives a
 // crash or a power cut. Each record is one line "<crc32> <json>" so that a
-// torn last record is detected on recovery, reported and cut off.
+// torn last record is detected on recovery, reported and cut off. Besides
+// the snapshots it holds their corrections (`correct`), one record each,
+// applied to their snapshot as the journal is read.
 #pragma once
 
 #include <cstdint>
@@ -39,6 +41,14 @@ struct Snapshot {
   int still_frames = 0;
   double spread_mm = 0, spread_deg = 0;
   double waited_s = 0;  // from the request to the stored pose
+  // The correction vodomd applied to its poses when this one was taken
+  // (`correct`: corrected = T_correction * estimate, scanner frame); none:
+  // the odometer's own.
+  std::optional<Pose> T_correction;
+  // Where the snapshot really was, as a registration found it (`correct`),
+  // and when that was said; the newest correction record wins.
+  std::optional<Pose> T_scanner_corrected;
+  double corrected_wall_time_s = 0;
 };
 
 // A 4x4 pose as JSON rows, and back (throws JournalError if it is not 4x4 numbers).
@@ -89,6 +99,11 @@ class Journal {
   // the disk has it (so a record the disk kept after all is found, and its
   // sequence number is never given twice).
   Snapshot append(Snapshot snapshot);
+  // Appends a correction record for snapshot `seq` (durably, as append()
+  // does) and returns the snapshot with it. Throws std::out_of_range when
+  // there is no such snapshot (nothing is written), JournalError when the
+  // disk refuses.
+  Snapshot correct(std::int64_t seq, const Pose& T_scanner, double wall_time_s);
   // Opens the journal again if it is not open for appending (the disk may be
   // back); appends do this by themselves.
   void retry();
@@ -103,6 +118,8 @@ class Journal {
 
  private:
   void open_locked();
+  // Writes one record line for `body` at the end and syncs it.
+  void write_record_locked(const std::string& body);
   [[noreturn]] void fail_append_locked(const std::string& why);
 
   std::string dir_, path_;
@@ -123,8 +140,9 @@ void replace_state_file(const std::string& path, const std::string& text, bool s
 void remove_state_file(const std::string& path);     // durably; absent is fine
 std::optional<std::string> read_state_file(const std::string& path);  // nullopt: absent
 
-// The thesis' ScannerPose.txt: "Scan: N" and the 4x4 scanner pose, 15
-// significant digits; lengths in mm or m.
+// The thesis' ScannerPose.txt: "Scan: N" and the 4x4 scanner pose (the
+// corrected one where a correction came), 15 significant digits; lengths in
+// mm or m.
 std::string scanner_pose_text(const std::vector<Snapshot>& snapshots, bool millimetres);
 
 }  // namespace vodom

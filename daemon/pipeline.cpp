@@ -229,6 +229,10 @@ void Pipeline::worker_loop() {
       epoch = epoch_;
     }
     const std::int64_t done = monotonic_ns();
+    // The correction is read and the result published under one lock, so
+    // that a `correct` between the two cannot be undone by this frame.
+    std::unique_lock slot(slot_mutex_);
+    const Pose correction = correction_cam_;
     Latest l;
     l.has_frame = true;
     l.frame = result.index;
@@ -237,8 +241,8 @@ void Pipeline::worker_loop() {
     l.t_wall_ns = c->t_wall_ns;
     l.tracking = result.state;
     l.epoch = epoch;
-    l.T_origin_cam = result.T_origin_cam;
-    l.T_scanner = alignment_.T_scanner_odometer * result.T_origin_cam * alignment_.T_odometer_scanner;
+    l.T_origin_cam = correction * result.T_origin_cam;
+    l.T_scanner = alignment_.T_scanner_odometer * l.T_origin_cam * alignment_.T_odometer_scanner;
     if (result.covariance) {
       // T_scanner = A T B = (A T_estimate B) exp(adjoint(B^-1) xi).
       const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
@@ -253,11 +257,9 @@ void Pipeline::worker_loop() {
     l.image = result.rectified_left;
     const PoseSample sample{l.frame, l.t_source_ns,         l.t_monotonic_ns, l.t_wall_ns,   l.tracking,
                             result.segment_start, l.epoch, l.T_origin_cam, l.T_scanner, l.covariance};
-    {
-      std::lock_guard lock(slot_mutex_);
-      // A result computed before a reset must not overwrite the reset pose.
-      if (l.epoch >= latest_.epoch) latest_ = std::move(l);
-    }
+    // A result computed before a reset must not overwrite the reset pose.
+    if (l.epoch >= latest_.epoch) latest_ = std::move(l);
+    slot.unlock();
     {
       std::lock_guard lock(history_mutex_);
       history_.add(sample);
@@ -314,11 +316,31 @@ std::int64_t Pipeline::reset() {
   std::lock_guard lock(odometer_mutex_);
   odometer_->reset_origin();
   std::lock_guard slot(slot_mutex_);
+  correction_cam_ = Pose::Identity();
   ++epoch_;
   latest_.epoch = epoch_;
   latest_.T_origin_cam = Pose::Identity();
   latest_.T_scanner = alignment_.T_scanner_odometer * alignment_.T_odometer_scanner;
   return epoch_;
+}
+
+bool Pipeline::set_correction(std::int64_t epoch, const Pose& T_correction) {
+  std::lock_guard lock(odometer_mutex_);
+  if (epoch != epoch_) return false;
+  // T_scanner = A T B with A = Tlv, B = Tvl = A^-1: C T_scanner = A (B C A) T B.
+  const Pose A = alignment_.T_scanner_odometer, B = alignment_.T_odometer_scanner;
+  const Pose next = B * T_correction * A;
+  std::lock_guard slot(slot_mutex_);
+  const Pose step = next * correction_cam_.inverse(Eigen::Isometry);
+  correction_cam_ = next;
+  latest_.T_origin_cam = step * latest_.T_origin_cam;
+  latest_.T_scanner = A * latest_.T_origin_cam * B;
+  return true;
+}
+
+Pose Pipeline::correction() const {
+  std::lock_guard lock(slot_mutex_);
+  return alignment_.T_scanner_odometer * correction_cam_ * alignment_.T_odometer_scanner;
 }
 
 double Pipeline::capture_idle_s() const {

@@ -102,6 +102,12 @@ class Pipeline {
   // The current pose becomes the origin; returns the new epoch. Blocks at
   // most one frame's processing: call it off the network thread.
   std::int64_t reset();
+  // From now on every pose is T_correction * the odometer's estimate
+  // (scanner poses; `correct`), in `epoch` only: false, and nothing done,
+  // when the epoch has moved on. The latest pose follows at once.
+  bool set_correction(std::int64_t epoch, const Pose& T_correction);
+  // The correction in force (identity: none), scanner frame.
+  Pose correction() const;
   std::string source_description() const { return description_; }
   // Seconds since each thread last showed it is alive and moving.
   double capture_idle_s() const;
@@ -133,6 +139,7 @@ class Pipeline {
 
   mutable std::mutex slot_mutex_;
   Latest latest_;
+  Pose correction_cam_ = Pose::Identity();  // under slot_mutex_: the correction as it acts on T_origin_cam
   std::int64_t epoch_;
   mutable std::mutex history_mutex_;
   PoseHistory history_;

@@ -19,6 +19,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "core/metrics.h"
 #include "daemon/log.h"
 #include "proto/base64.h"
 #include "proto/protocol.h"
@@ -75,6 +76,7 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   }
 
   bool trusted() const { return trusted_; }
+  bool watching() const { return watching_; }
   // The client's address (TCP clients only).
   const std::optional<asio::ip::address>& address() const { return address_; }
   const std::string& peer() const { return peer_; }
@@ -251,6 +253,7 @@ Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, J
       version_(std::move(version)),
       started_ns_(monotonic_ns()),
       site_(std::move(site)),
+      first_seq_this_run_(journal.last_seq() + 1),
       held_timer_(io) {
   for (const std::string& a : config_.allow) allow_.push_back(parse_network(a));
 }
@@ -678,6 +681,9 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
     case proto::Command::set_origin:
       set_origin(session, r);
       return false;
+    case proto::Command::correct:
+      correct(session, r);
+      return false;
     case proto::Command::reset:
       answer_later(session, [this, id = r.id]() -> json {
         const std::int64_t epoch = pipeline_.reset();
@@ -692,8 +698,9 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
         }
         return proto::ok_reply("reset", id, fields);
       });
-      // The site origin held in the old epoch only.
+      // The site origin held in the old epoch only, and so did a correction.
       site_.reset();
+      live_correction_seq_ = 0;
       return false;
     case proto::Command::view:
       answer_later(session, [this, id = r.id]() -> json { return view_fields(id); });
@@ -734,6 +741,7 @@ void Server::take_snapshot(const proto::Request& r, Reply done) {
 
 void Server::store_snapshot(Snapshot s, const json& id, Reply done) {
   if (site_ && site_->epoch == s.epoch) s.T_site = site_->T_site_origin * s.T_scanner;
+  if (const Pose C = pipeline_.correction(); !C.isApprox(Pose::Identity(), 1e-15)) s.T_correction = C;
   asio::post(pool_, [this, s, id, done = std::move(done)] {
     json reply;
     try {
@@ -831,23 +839,36 @@ void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Re
   });
 }
 
-void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
-  Pose T_site_scanner = Pose::Identity();
+namespace {
+
+// A pose of a request: rigid to 1e-4 (a pose typed with a few decimals is
+// about that), then made exactly rigid (the nearest rotation); or nothing.
+std::optional<Pose> rigid_pose(const std::array<double, 16>& rows) {
+  Pose T = Pose::Identity();
   for (int row = 0; row < 4; ++row)
-    for (int col = 0; col < 4; ++col) T_site_scanner.matrix()(row, col) = (*r.T_site_scanner)[4 * row + col];
-  // A surveyed pose typed with a few decimals is rigid to about 1e-4; it is
-  // made exactly rigid (the nearest rotation) before use.
-  if (!rigid_transform(T_site_scanner, 1e-4)) {
-    reply_and_resume(session, proto::error_reply({"bad_argument",
-                                                  "\"T_site_scanner\" is not a rigid transform (an orthonormal "
-                                                  "rotation with determinant +1, to 1e-4, and a last row 0 0 0 1)",
-                                                  r.id}));
+    for (int col = 0; col < 4; ++col) T.matrix()(row, col) = rows[static_cast<std::size_t>(4 * row + col)];
+  if (!rigid_transform(T, 1e-4)) return std::nullopt;
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(T.linear(), Eigen::ComputeFullU | Eigen::ComputeFullV);
+  T.linear() = svd.matrixU() * svd.matrixV().transpose();
+  return T;
+}
+
+proto::Error not_rigid(const std::string& name, const json& id) {
+  return {"bad_argument",
+          "\"" + name + "\" is not a rigid transform (an orthonormal rotation with determinant +1, to 1e-4, and a "
+          "last row 0 0 0 1)",
+          id};
+}
+
+}  // namespace
+
+void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
+  const std::optional<Pose> given = rigid_pose(*r.T_site_scanner);
+  if (!given) {
+    reply_and_resume(session, proto::error_reply(not_rigid("T_site_scanner", r.id)));
     return;
   }
-  {
-    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(T_site_scanner.linear(), Eigen::ComputeFullU | Eigen::ComputeFullV);
-    T_site_scanner.linear() = svd.matrixU() * svd.matrixV().transpose();
-  }
+  const Pose T_site_scanner = *given;
   const PoseReport report = pipeline_.report();
   if (report.state != PublicState::tracking) {
     proto::Error refusal{"not_tracking",
@@ -877,6 +898,71 @@ void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto
     asio::post(io_, [this, session, origin, stored, reply = std::move(reply)] {
       // A reset while it was being written wins: the origin belongs to the old epoch.
       if (stored) site_ = origin;
+      reply_and_resume(session, reply);
+    });
+  });
+}
+
+void Server::correct(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
+  const std::optional<Pose> given = rigid_pose(*r.T_scanner);
+  if (!given) {
+    reply_and_resume(session, proto::error_reply(not_rigid("T_scanner", r.id)));
+    return;
+  }
+  const Pose T = *given;
+  const std::int64_t seq = *r.seq;
+  const std::int64_t epoch = pipeline_.latest().epoch;
+  const bool newest = seq >= live_correction_seq_;
+  asio::post(pool_, [this, session, T, seq, epoch, newest, id = r.id] {
+    json reply;
+    json event;
+    bool applied = false;
+    try {
+      const Snapshot s = journal_.correct(seq, T, seconds(wall_ns()));
+      // What the odometer would have said at the snapshot without any
+      // correction, and the correction that makes it say T there.
+      const Pose estimate = s.T_correction.value_or(Pose::Identity()).inverse(Eigen::Isometry) * s.T_scanner;
+      const Pose correction = T * estimate.inverse(Eigen::Isometry);
+      std::string why;
+      if (s.epoch != epoch) {
+        why = "snapshot " + std::to_string(seq) + " is of epoch " + std::to_string(s.epoch) + ", the pose now of epoch " +
+              std::to_string(epoch) + ": stored; the pose now is not moved";
+      } else if (s.seq < first_seq_this_run_) {
+        why = "snapshot " + std::to_string(seq) + " was taken before vodomd last started: stored; the pose now is not moved";
+      } else if (!newest) {
+        why = "a newer snapshot's correction holds the pose now: stored; the pose now is not moved";
+      } else {
+        applied = pipeline_.set_correction(epoch, correction);
+        if (!applied) why = "the origin was reset meanwhile: stored; the pose now is not moved";
+      }
+      const double mm = 1e3 * (T.translation() - s.T_scanner.translation()).norm();
+      const double deg = rotation_angle_deg(s.T_scanner.linear().transpose() * T.linear());
+      json fields = {{"seq", seq},
+                     {"applied", applied},
+                     {"correction_mm", mm},
+                     {"correction_deg", deg},
+                     {"T_scanner", matrix_json(s.T_scanner)},
+                     {"T_scanner_corrected", matrix_json(T)}};
+      if (!why.empty()) fields["note"] = why;
+      reply = proto::ok_reply("correct", id, fields);
+      event = proto::ok_reply("event", nullptr,
+                              {{"event", "corrected"}, {"seq", seq}, {"applied", applied}, {"correction_mm", mm},
+                               {"correction_deg", deg}});
+      log::info("snapshot " + std::to_string(seq) + " corrected by " + std::to_string(mm) + " mm, " +
+                std::to_string(deg) + " deg" + (applied ? "; the pose follows" : "; " + why));
+    } catch (const std::out_of_range& e) {
+      proto::Error refusal{"unknown_snapshot", e.what(), id};
+      refusal.details = {{"seq", seq}};
+      reply = proto::error_reply(refusal);
+    } catch (const std::exception& e) {
+      log::error(e.what());
+      reply = proto::error_reply({"journal_failed", std::string("correction not stored: ") + e.what(), id});
+    }
+    asio::post(io_, [this, session, seq, applied, reply = std::move(reply), event = std::move(event)] {
+      if (applied) live_correction_seq_ = std::max(live_correction_seq_, seq);
+      if (!event.is_null())
+        for (const auto& other : sessions_)
+          if (other->watching()) other->send(event);
       reply_and_resume(session, reply);
     });
   });

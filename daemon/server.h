@@ -93,6 +93,7 @@ class Server {
   void snapshot_at_rest(const proto::Request& request, std::int64_t asked_ns, Reply done);
   void store_snapshot(Snapshot snapshot, const nlohmann::ordered_json& id, Reply done);
   void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
+  void correct(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
   void save_held_pose_soon();
   std::optional<HeldPose> held_pose_now() const;  // of the latest frame; none before the first
 
@@ -109,6 +110,11 @@ class Server {
   std::int64_t started_ns_;
   bool stopped_ = false;
   std::optional<SiteOrigin> site_;  // read and written on the network thread only
+  // The live pose follows a correction of a snapshot taken since this start,
+  // in the current epoch, and no older than the one it follows already
+  // (network thread only).
+  std::int64_t first_seq_this_run_ = 1;
+  std::int64_t live_correction_seq_ = 0;
   boost::asio::steady_timer held_timer_;
   std::int64_t held_frame_ = -2;    // the frame last saved as the held pose
   std::int64_t held_epoch_ = -1;

@@ -15,7 +15,8 @@ constexpr Name kNames[] = {{"pose", Command::pose},       {"snapshot", Command::
                            {"snapshots", Command::snapshots}, {"reset", Command::reset},
                            {"health", Command::health},   {"watch", Command::watch},
                            {"version", Command::version}, {"help", Command::help},
-                           {"view", Command::view},       {"set_origin", Command::set_origin}};
+                           {"view", Command::view},       {"set_origin", Command::set_origin},
+                           {"correct", Command::correct}};
 
 std::optional<Command> command_named(const std::string& name) {
   for (const Name& n : kNames)
@@ -90,6 +91,9 @@ ParseResult parse_words(std::string_view line) {
     case Command::set_origin:
       return error("bad_argument",
                    "set_origin takes a pose: {\"cmd\":\"set_origin\",\"T_site_scanner\":[[...],[...],[...],[...]]}");
+    case Command::correct:
+      return error("bad_argument",
+                   "correct takes a snapshot and a pose: {\"cmd\":\"correct\",\"seq\":N,\"T_scanner\":[[...],[...],[...],[...]]}");
     default:
       if (!rest.empty()) return error("bad_argument", std::string(to_string(r.command)) + " takes no argument");
   }
@@ -105,7 +109,8 @@ const char* to_string(Command command) {
 }
 
 bool is_control(Command command) {
-  return command == Command::snapshot || command == Command::reset || command == Command::set_origin;
+  return command == Command::snapshot || command == Command::reset || command == Command::set_origin ||
+         command == Command::correct;
 }
 
 ParseResult parse_request(std::string_view line) {
@@ -164,7 +169,8 @@ ParseResult parse_request(std::string_view line) {
         return error("bad_argument", "\"" + key + "\" must be a time in seconds", id);
       r.time_base = key;
       r.t_ns = static_cast<std::int64_t>(std::llround(v.get<double>() * 1e9));
-    } else if (key == "T_site_scanner" && r.command == Command::set_origin) {
+    } else if ((key == "T_site_scanner" && r.command == Command::set_origin) ||
+               (key == "T_scanner" && r.command == Command::correct)) {
       std::array<double, 16> m{};
       bool good = v.is_array() && v.size() == 4;
       for (std::size_t row = 0; good && row < 4; ++row) {
@@ -174,8 +180,12 @@ ParseResult parse_request(std::string_view line) {
           if (good) m[4 * row + col] = v[row][col].get<double>();
         }
       }
-      if (!good) return error("bad_argument", "\"T_site_scanner\" must be a 4x4 array of numbers (rows)", id);
-      r.T_site_scanner = m;
+      if (!good) return error("bad_argument", "\"" + key + "\" must be a 4x4 array of numbers (rows)", id);
+      (r.command == Command::correct ? r.T_scanner : r.T_site_scanner) = m;
+    } else if (key == "seq" && r.command == Command::correct) {
+      if (!v.is_number_integer() || v.get<std::int64_t>() < 1)
+        return error("bad_argument", "\"seq\" must be a snapshot's sequence number (1 or more)", id);
+      r.seq = v.get<std::int64_t>();
     } else if (key == "enable" && r.command == Command::watch) {
       if (!v.is_boolean()) return error("bad_argument", "\"enable\" must be true or false", id);
       r.enable = v.get<bool>();
@@ -190,6 +200,8 @@ ParseResult parse_request(std::string_view line) {
   }
   if (r.command == Command::set_origin && !r.T_site_scanner)
     return error("bad_argument", "set_origin needs \"T_site_scanner\"", id);
+  if (r.command == Command::correct && (!r.seq || !r.T_scanner))
+    return error("bad_argument", "correct needs \"seq\" and \"T_scanner\"", id);
   return r;
 }
 
@@ -227,6 +239,8 @@ std::vector<std::pair<std::string, std::string>> command_help() {
           {"snapshots", "stored snapshots; optional \"since\": N, \"limit\": N (500), \"format\": \"json\" | \"text\""},
           {"reset", "the current pose becomes the new origin; clears the site origin (control)"},
           {"set_origin", "\"T_site_scanner\": 4x4: the current scanner pose is that pose of the site (control)"},
+          {"correct", "\"seq\": N, \"T_scanner\": 4x4: snapshot N was really there (a registration's result); "
+                      "the pose goes on from it (control)"},
           {"health", "cameras, sync, pipeline rate and latency, state, uptime, recent errors"},
           {"watch", "stream pose reports: \"enable\": true|false, \"rate\": Hz (default 10)"},
           {"view", "latest left image with the tracked features, JPEG in base64"},

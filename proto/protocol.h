@@ -16,9 +16,9 @@
 namespace vodom::proto {
 
 constexpr int kProtocolMajor = 1;
-constexpr int kProtocolMinor = 1;
+constexpr int kProtocolMinor = 2;
 
-enum class Command { pose, snapshot, snapshots, reset, health, watch, version, help, view, set_origin };
+enum class Command { pose, snapshot, snapshots, reset, health, watch, version, help, view, set_origin, correct };
 
 const char* to_string(Command command);
 // Commands that change state: allowed only to trusted clients.
@@ -40,6 +40,8 @@ struct Request {
   std::optional<std::string> time_base;
   std::int64_t t_ns = 0;
   std::optional<std::array<double, 16>> T_site_scanner;  // set_origin: row-major 4x4
+  std::optional<std::int64_t> seq;                      // correct: the snapshot
+  std::optional<std::array<double, 16>> T_scanner;      // correct: where it really was, row-major 4x4
 };
 
 struct Error {

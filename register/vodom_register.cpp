@@ -6,6 +6,8 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
+#include <boost/asio.hpp>
 #include <boost/program_options.hpp>
 #include <cmath>
 #include <cstdio>
@@ -124,8 +126,51 @@ Pose perturbed(const Pose& T, double metres, double degrees, std::mt19937& rng) 
   return T * D;
 }
 
+// The refined poses sent to a running vodomd as `correct` commands, oldest
+// snapshot first (the newest one then holds the pose there). One line a
+// scan: what vodomd answered.
+std::vector<std::string> feed_back(const std::string& host, int port, const std::string& token,
+                                   const std::vector<std::pair<long long, Pose>>& corrections) {
+  namespace asio = boost::asio;
+  asio::io_context io;
+  asio::ip::tcp::socket socket(io);
+  boost::system::error_code ec;
+  asio::connect(socket, asio::ip::tcp::resolver(io).resolve(host, std::to_string(port), ec), ec);
+  if (ec) throw std::runtime_error("--feedback: cannot connect to " + host + ":" + std::to_string(port) + ": " + ec.message());
+  asio::streambuf in;
+  auto read_line = [&]() {
+    asio::read_until(socket, in, '\n', ec);
+    if (ec) throw std::runtime_error("--feedback: vodomd closed the connection: " + ec.message());
+    std::istream stream(&in);
+    std::string line;
+    std::getline(stream, line);
+    return json::parse(line, nullptr, false);
+  };
+  read_line();  // the banner
+  std::vector<std::string> out;
+  for (const auto& [seq, T] : corrections) {
+    json request = {{"cmd", "correct"}, {"seq", seq}, {"T_scanner", pose_json(T)}};
+    if (!token.empty()) request["token"] = token;
+    asio::write(socket, asio::buffer(request.dump() + "\n"), ec);
+    if (ec) throw std::runtime_error("--feedback: cannot send to vodomd: " + ec.message());
+    const json reply = read_line();
+    char text[256];
+    if (reply.value("ok", false)) {
+      std::snprintf(text, sizeof text, "snapshot %lld: corrected by %.1f mm, %.3f deg%s", seq,
+                    reply.value("correction_mm", 0.0), reply.value("correction_deg", 0.0),
+                    reply.value("applied", false) ? "; the pose follows" : "");
+      out.push_back(std::string(text) + (reply.contains("note") ? " (" + reply["note"].get<std::string>() + ")" : ""));
+    } else {
+      std::snprintf(text, sizeof text, "snapshot %lld: refused: ", seq);
+      out.push_back(text + (reply.is_object() && reply.contains("error") ? reply["error"].value("message", reply.dump())
+                                                                        : std::string("no answer")));
+    }
+  }
+  return out;
+}
+
 int run(int argc, char** argv) {
-  std::string scans_dir, poses_path, out_path, merged_path, units = "mm", truth_path;
+  std::string scans_dir, poses_path, out_path, merged_path, units = "mm", truth_path, feedback, token;
   std::vector<std::string> files;
   bool as_json = false, compare = false;
   reg::Options options;
@@ -147,6 +192,9 @@ int run(int argc, char** argv) {
       "compare", po::bool_switch(&compare),
       "also register every pair from the odometer's prior, a prior 0.5 m / 10 deg off, and the identity")(
       "truth", po::value(&truth_path), "--compare: the true scanner poses (TUM), else the refined ones are the reference")(
+      "feedback", po::value(&feedback),
+      "HOST[:PORT]: send the refined poses to that vodomd as corrections of its snapshots (ScannerPose.txt input)")(
+      "token", po::value(&token), "--feedback: vodomd's control token, when it has one")(
       "files", po::value(&files)->multitoken(), "PLY scans");
   po::positional_options_description positional;
   positional.add("files", -1);
@@ -162,8 +210,8 @@ int run(int argc, char** argv) {
     throw UsageError(e.what());
   }
   if (units != "mm" && units != "m") throw UsageError("--units must be mm or m");
-  if (out_path.empty() && merged_path.empty() && !compare && !as_json)
-    throw UsageError("nothing to write: give --out FILE (and/or --merged, --json, --compare)");
+  if (out_path.empty() && merged_path.empty() && !compare && !as_json && feedback.empty())
+    throw UsageError("nothing to write: give --out FILE (and/or --merged, --json, --compare, --feedback)");
   if (!(options.voxel_m >= 0.005 && options.voxel_m <= 1.0)) throw UsageError("--voxel must be within 0.005..1 m");
   if (!(options.start_distance_m > 0)) throw UsageError("--reach must be positive");
 
@@ -175,6 +223,8 @@ int run(int argc, char** argv) {
   } else {
     poses.stamped = load_trajectory(poses_path, TrajectoryFormat::tum);
   }
+  if (!feedback.empty() && !poses.scanner_pose)
+    throw UsageError("--feedback needs the poses as ScannerPose.txt: its scan numbers are the snapshots' to correct");
   bool by_number = false;
   const auto pose_of = match(paths, poses, by_number);
   std::vector<std::string> warnings;
@@ -322,6 +372,24 @@ int run(int argc, char** argv) {
     save_ply_cloud(merged_path, all);
   }
 
+  if (!feedback.empty()) {
+    std::string host = feedback;
+    int port = 7460;
+    if (const auto colon = feedback.rfind(':'); colon != std::string::npos) {
+      host = feedback.substr(0, colon);
+      try {
+        port = std::stoi(feedback.substr(colon + 1));
+      } catch (const std::exception&) {
+        throw UsageError("--feedback " + feedback + ": expected HOST or HOST:PORT");
+      }
+    }
+    std::vector<std::pair<long long, Pose>> corrections;
+    for (std::size_t i = 0; i < paths.size(); ++i)
+      if (pose_of[i] && result.scans[i].registered) corrections.emplace_back(poses.numbered[*pose_of[i]].scan, result.scans[i].refined);
+    std::sort(corrections.begin(), corrections.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    report["feedback"] = feed_back(host, port, token, corrections);
+  }
+
   if (as_json) {
     std::cout << report.dump(2) << "\n";
   } else {
@@ -340,6 +408,10 @@ int run(int argc, char** argv) {
                   s["correction_mm"].get<double>(), s["correction_deg"].get<double>(), s["fitness"].get<double>(),
                   s["rmse_mm"].get<double>(), free.empty() ? "none" : free.c_str(),
                   s.value("fixed", false) ? " (holds the gauge)" : "");
+    }
+    if (report.contains("feedback")) {
+      std::printf("\nfed back to %s:\n", feedback.c_str());
+      for (const auto& line : report["feedback"]) std::printf("  %s\n", line.get<std::string>().c_str());
     }
     if (report.contains("compare")) {
       const json& c = report["compare"];

@@ -48,6 +48,14 @@ target_compile_definitions(test_daemon PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURC
   VODOM_TEST_OUTPUT_DIR="${CMAKE_BINARY_DIR}/Testing")
 add_dependencies(test_daemon vodomd vodom)
 target_link_libraries(test_daemon PRIVATE vodom_daemon nlohmann_json::nlohmann_json)
+# The slow loop: vodomd, vodom register and its feedback together over a
+# rendered walk (a minute; not under the sanitizers, which vodom-register
+# is not built with).
+vodom_test(test_slow_loop sequences daemon/daemon_harness.cpp daemon/test_slow_loop.cpp)
+target_compile_definitions(test_slow_loop PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  VODOM_TEST_OUTPUT_DIR="${CMAKE_BINARY_DIR}/Testing")
+add_dependencies(test_slow_loop vodomd vodom vodom-register)
+target_link_libraries(test_slow_loop PRIVATE vodom_daemon nlohmann_json::nlohmann_json)
 vodom_test(test_register unit register/test_registration.cpp)
 target_link_libraries(test_register PRIVATE vodom_register)
 vodom_test(test_proto unit proto/test_protocol.cpp)

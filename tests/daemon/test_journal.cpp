@@ -39,6 +39,37 @@ TEST(Journal, RecordsSurviveReopenWithIncreasingSequence) {
   EXPECT_EQ(j.append(sample("c")).seq, 3);
 }
 
+// A correction is a record of its own: read back onto its snapshot, the
+// newest winning, without taking a sequence number.
+TEST(Journal, CorrectionsAreReadBackOntoTheirSnapshots) {
+  test::TempDir dir;
+  const Pose first = test::make_pose({0.0, 0.1, 0.0}, {1.6, -0.2, 3.0});
+  const Pose second = test::make_pose({0.0, 0.11, 0.0}, {1.61, -0.2, 3.01});
+  {
+    Journal j(dir.str());
+    j.append(sample("a"));
+    j.append(sample("b"));
+    EXPECT_THROW(j.correct(7, first, 10.0), std::out_of_range);
+    const Snapshot a = j.correct(1, first, 10.0);
+    EXPECT_EQ(a.label, "a");
+    ASSERT_TRUE(a.T_scanner_corrected);
+    j.correct(1, second, 11.0);
+    EXPECT_EQ(j.append(sample("c")).seq, 3);
+  }
+  Journal j(dir.str());
+  EXPECT_TRUE(j.recovery_report().empty());
+  const std::vector<Snapshot> all = j.since(0);
+  ASSERT_EQ(all.size(), 3u);
+  ASSERT_TRUE(all[0].T_scanner_corrected);
+  EXPECT_LT((all[0].T_scanner_corrected->matrix() - second.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  EXPECT_EQ(all[0].corrected_wall_time_s, 11.0);
+  EXPECT_FALSE(all[1].T_scanner_corrected);
+  // The original pose stays as it was stored; the thesis' text gives the corrected one.
+  EXPECT_LT((all[0].T_scanner.matrix() - sample("a").T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  EXPECT_NE(scanner_pose_text({all[0]}, false).find(" 1.61\n"), std::string::npos) << scanner_pose_text({all[0]}, false);
+  EXPECT_EQ(j.append(sample("d")).seq, 4);
+}
+
 TEST(Journal, TornTailIsReportedAndCut) {
   test::TempDir dir;
   std::string path;

@@ -431,6 +431,88 @@ TEST(Vodomd, SiteOriginSurvivesSigkillAndARestartAndResetClearsIt) {
   }
 }
 
+// The slow loop's way back (docs/api.md, `correct`): a registration says
+// where a snapshot really was; the pose goes on from there, later snapshots
+// agree with it, watchers hear of it, and the journal keeps it across a
+// restart.
+TEST(Vodomd, ACorrectionMovesThePoseOnAndStaysInTheJournal) {
+  test::TempDir dir;
+  const std::string state = (dir.path() / "state").string();
+  const std::vector<std::string> args = {"--source", "synthetic:static", "--set", "synthetic_size=160x128",
+                                         "--set", "loop=true"};
+  Pose corrected;
+  {
+    test::Daemon daemon(state, args);
+    ASSERT_TRUE(daemon.ready()) << daemon.log_text();
+    test::LineClient c(daemon.unix_socket()), watcher(daemon.unix_socket());
+    c.read_json();
+    watcher.read_json();
+    test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking" && p["frame"].get<int>() > 10; }, 30);
+    const json snap = c.request(R"({"cmd":"snapshot","wait":false})");
+    ASSERT_TRUE(snap["ok"].get<bool>()) << snap.dump();
+    const Pose stored = pose_of(snap["T_scanner"]);
+    ASSERT_TRUE(watcher.request(R"({"cmd":"watch","enable":true,"rate":5})")["ok"].get<bool>());
+
+    // Refused: no such snapshot, not a rigid pose, fields missing.
+    const std::string seq = std::to_string(snap["seq"].get<int>());
+    EXPECT_EQ(c.request(R"({"cmd":"correct","seq":99,"T_scanner":)" + matrix_text(stored) + "}")["error"]["code"],
+              "unknown_snapshot");
+    EXPECT_EQ(c.request(R"({"cmd":"correct","seq":)" + seq + R"(,"T_scanner":[[1,0,0,0],[0,1,0,0],[0,0,2,0],[0,0,0,1]]})")
+                  ["error"]["code"],
+              "bad_argument");
+    EXPECT_EQ(c.request(R"({"cmd":"correct","seq":)" + seq + "}")["error"]["code"], "bad_argument");
+    EXPECT_EQ(c.request("correct")["error"]["code"], "bad_argument");
+
+    // Really it was 10 cm and 1.1 degrees away.
+    corrected = stored * test::make_pose({0.0, 0.02, 0.0}, {0.1, 0.0, 0.05});
+    const json fixed = c.request(R"({"cmd":"correct","seq":)" + seq + R"(,"T_scanner":)" + matrix_text(corrected) + "}");
+    ASSERT_TRUE(fixed["ok"].get<bool>()) << fixed.dump();
+    EXPECT_TRUE(fixed["applied"].get<bool>()) << fixed.dump();
+    EXPECT_NEAR(fixed["correction_mm"].get<double>(), 1e3 * std::hypot(0.1, 0.05), 1.0);
+    // The rig stands still: the pose now is the corrected one (the
+    // odometer's own jitter at rest is well below a millimetre).
+    const json now = test::wait_for_pose(c, [&](const json& p) { return p["frame"] > fixed.value("frame", 0); }, 5);
+    const Pose T_now = pose_of(now["T_scanner"]);
+    EXPECT_LT(1e3 * (T_now.translation() - corrected.translation()).norm(), 2.0) << now.dump();
+    EXPECT_LT(rotation_angle_deg(T_now.linear().transpose() * corrected.linear()), 0.05);
+    // The watcher hears of it.
+    bool heard = false;
+    for (int i = 0; i < 20 && !heard; ++i) {
+      const json line = watcher.read_json(2);
+      heard = line.value("class", "") == "event" && line.value("event", "") == "corrected" && line["seq"] == snap["seq"];
+    }
+    EXPECT_TRUE(heard);
+    // A later snapshot agrees with the correction and says it was taken under it.
+    const json later = c.request(R"({"cmd":"snapshot","wait":false})");
+    ASSERT_TRUE(later["ok"].get<bool>()) << later.dump();
+    EXPECT_LT(1e3 * (pose_of(later["T_scanner"]).translation() - corrected.translation()).norm(), 2.0);
+    EXPECT_TRUE(later.contains("T_correction")) << later.dump();
+    const json list = c.request(R"({"cmd":"snapshots"})");
+    ASSERT_EQ(list["snapshots"].size(), 2u);
+    EXPECT_LT((pose_of(list["snapshots"][0]["corrected"]["T_scanner"]).matrix() - corrected.matrix()).cwiseAbs().maxCoeff(),
+              1e-12);
+    EXPECT_LT((pose_of(list["snapshots"][0]["T_scanner"]).matrix() - stored.matrix()).cwiseAbs().maxCoeff(), 1e-12);
+    EXPECT_EQ(daemon.stop(), 0);
+  }
+  {
+    // After a restart the journal still knows; a correction of a snapshot
+    // from before the start is stored but moves nothing.
+    test::Daemon daemon(state, args);
+    ASSERT_TRUE(daemon.ready()) << daemon.log_text();
+    test::LineClient c(daemon.unix_socket());
+    c.read_json();
+    const json list = c.request(R"({"cmd":"snapshots"})");
+    ASSERT_EQ(list["snapshots"].size(), 2u) << list.dump();
+    EXPECT_LT((pose_of(list["snapshots"][0]["corrected"]["T_scanner"]).matrix() - corrected.matrix()).cwiseAbs().maxCoeff(),
+              1e-12);
+    test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 30);
+    const json again = c.request(R"({"cmd":"correct","seq":1,"T_scanner":)" + matrix_text(corrected) + "}");
+    ASSERT_TRUE(again["ok"].get<bool>()) << again.dump();
+    EXPECT_FALSE(again["applied"].get<bool>());
+    EXPECT_NE(again["note"].get<std::string>().find("before vodomd last started"), std::string::npos) << again.dump();
+  }
+}
+
 TEST(Vodomd, ARestartLongAfterTheLastPoseStartsANewOrigin) {
   test::TempDir dir;
   const std::string state = (dir.path() / "state").string();
