@@ -132,9 +132,7 @@ void save_trajectory(const std::string& path, const Trajectory& trajectory, Traj
 namespace {
 
 // The lines of a text file without comments and blank lines, with their numbers.
-std::vector<std::pair<int, std::string>> content_lines(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw TrajectoryError(path + ": cannot open the file");
+std::vector<std::pair<int, std::string>> content_lines(std::istream& in) {
   std::vector<std::pair<int, std::string>> lines;
   std::string line;
   for (int n = 1; std::getline(in, line); ++n) {
@@ -146,6 +144,15 @@ std::vector<std::pair<int, std::string>> content_lines(const std::string& path) 
   return lines;
 }
 
+std::vector<std::pair<int, std::string>> content_lines(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw TrajectoryError(path + ": cannot open the file");
+  return content_lines(in);
+}
+
+std::vector<NumberedPose> scanner_poses(const std::vector<std::pair<int, std::string>>& lines, const std::string& path,
+                                        bool millimetres);
+
 }  // namespace
 
 bool is_scanner_pose_file(const std::string& path) {
@@ -154,7 +161,18 @@ bool is_scanner_pose_file(const std::string& path) {
 }
 
 std::vector<NumberedPose> load_scanner_poses(const std::string& path, bool millimetres) {
-  const auto lines = content_lines(path);
+  return scanner_poses(content_lines(path), path, millimetres);
+}
+
+std::vector<NumberedPose> parse_scanner_poses(const std::string& text, const std::string& origin, bool millimetres) {
+  std::istringstream in(text);
+  return scanner_poses(content_lines(in), origin, millimetres);
+}
+
+namespace {
+
+std::vector<NumberedPose> scanner_poses(const std::vector<std::pair<int, std::string>>& lines, const std::string& path,
+                                        bool millimetres) {
   std::vector<NumberedPose> poses;
   for (std::size_t i = 0; i < lines.size();) {
     const std::string where = path + ":" + std::to_string(lines[i].first) + ": ";
@@ -186,6 +204,8 @@ std::vector<NumberedPose> load_scanner_poses(const std::string& path, bool milli
   }
   return poses;
 }
+
+}  // namespace
 
 std::string scanner_pose_text(const std::vector<NumberedPose>& poses, bool millimetres) {
   std::string out;

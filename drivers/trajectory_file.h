@@ -42,6 +42,8 @@ bool is_scanner_pose_file(const std::string& path);
 // Throws TrajectoryError naming the line: a broken block, a rotation that
 // is not one (orthonormal within 1e-6), a number twice.
 std::vector<NumberedPose> load_scanner_poses(const std::string& path, bool millimetres);
+// The same from text (a `snapshots` reply's); `origin` names it in errors.
+std::vector<NumberedPose> parse_scanner_poses(const std::string& text, const std::string& origin, bool millimetres);
 std::string scanner_pose_text(const std::vector<NumberedPose>& poses, bool millimetres);
 
 }  // namespace vodom

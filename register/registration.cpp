@@ -405,6 +405,7 @@ Result register_scans(const std::vector<ScanInput>& scans, const Options& option
       if (out.fitness < p.fitness) {
         out.fitness = p.fitness;
         out.rmse_m = p.rmse_m;
+        out.overlap = p.overlap;
       }
       if (p.b == i) {
         information += p.information;

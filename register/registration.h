@@ -98,7 +98,7 @@ struct ScanResult {
   Pose prior = Pose::Identity(), refined = Pose::Identity();
   double correction_mm = 0, correction_deg = 0;  // refined against prior
   std::vector<Direction> unconstrained;          // in the poses' frame
-  double fitness = 0, rmse_m = 0;                // of its best pair
+  double fitness = 0, rmse_m = 0, overlap = 0;   // of its best pair (by fitness)
 };
 
 struct Result {

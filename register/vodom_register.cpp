@@ -126,34 +126,81 @@ Pose perturbed(const Pose& T, double metres, double degrees, std::mt19937& rng) 
   return T * D;
 }
 
-// The refined poses sent to a running vodomd as `correct` commands, oldest
-// snapshot first (the newest one then holds the pose there). One line a
-// scan: what vodomd answered.
-std::vector<std::string> feed_back(const std::string& host, int port, const std::string& token,
-                                   const std::vector<std::pair<long long, Pose>>& corrections) {
-  namespace asio = boost::asio;
-  asio::io_context io;
-  asio::ip::tcp::socket socket(io);
-  boost::system::error_code ec;
-  asio::connect(socket, asio::ip::tcp::resolver(io).resolve(host, std::to_string(port), ec), ec);
-  if (ec) throw std::runtime_error("--feedback: cannot connect to " + host + ":" + std::to_string(port) + ": " + ec.message());
-  asio::streambuf in;
-  auto read_line = [&]() {
-    asio::read_until(socket, in, '\n', ec);
-    if (ec) throw std::runtime_error("--feedback: vodomd closed the connection: " + ec.message());
-    std::istream stream(&in);
+// A line connection to a running vodomd (docs/api.md): its banner read,
+// then one request and its reply at a time.
+class Vodomd {
+ public:
+  explicit Vodomd(const std::string& address) : socket_(io_) {
+    std::string host = address;
+    int port = 7460;
+    if (const auto colon = address.rfind(':'); colon != std::string::npos) {
+      host = address.substr(0, colon);
+      try {
+        port = std::stoi(address.substr(colon + 1));
+      } catch (const std::exception&) {
+        throw UsageError(address + ": expected HOST or HOST:PORT");
+      }
+    }
+    name_ = host + ":" + std::to_string(port);
+    boost::system::error_code ec;
+    boost::asio::connect(socket_, boost::asio::ip::tcp::resolver(io_).resolve(host, std::to_string(port), ec), ec);
+    if (ec) throw std::runtime_error("cannot connect to vodomd at " + name_ + ": " + ec.message());
+    read_line();  // the banner
+  }
+  json request(const json& r) {
+    boost::system::error_code ec;
+    boost::asio::write(socket_, boost::asio::buffer(r.dump() + "\n"), ec);
+    if (ec) throw std::runtime_error("cannot send to vodomd at " + name_ + ": " + ec.message());
+    return read_line();
+  }
+  const std::string& name() const { return name_; }
+
+ private:
+  json read_line() {
+    boost::system::error_code ec;
+    boost::asio::read_until(socket_, in_, '\n', ec);
+    if (ec) throw std::runtime_error("vodomd at " + name_ + " closed the connection: " + ec.message());
+    std::istream stream(&in_);
     std::string line;
     std::getline(stream, line);
     return json::parse(line, nullptr, false);
-  };
-  read_line();  // the banner
+  }
+  boost::asio::io_context io_;
+  boost::asio::ip::tcp::socket socket_;
+  boost::asio::streambuf in_;
+  std::string name_;
+};
+
+// Every snapshot of a running vodomd, as ScannerPose.txt gives them (the
+// corrected pose where there is one), in metres.
+std::vector<NumberedPose> snapshots_of(const std::string& address) {
+  Vodomd vodomd(address);
+  std::vector<NumberedPose> out;
+  std::int64_t since = 0;
+  for (;;) {
+    const json reply = vodomd.request({{"cmd", "snapshots"}, {"format", "text"}, {"limit", 5000}, {"since", since}});
+    if (!reply.value("ok", false))
+      throw std::runtime_error("vodomd at " + vodomd.name() + " refused its snapshots: " + reply.dump());
+    const auto page = parse_scanner_poses(reply["text"].get<std::string>(), "the snapshots of " + vodomd.name(),
+                                          reply.value("units", "mm") == "mm");
+    out.insert(out.end(), page.begin(), page.end());
+    if (!reply.value("more", false)) break;
+    since = reply["last_seq"].get<std::int64_t>();
+  }
+  return out;
+}
+
+// The refined poses sent to a running vodomd as `correct` commands, oldest
+// snapshot first (the newest one then holds the pose there). One line a
+// scan: what vodomd answered.
+std::vector<std::string> feed_back(const std::string& address, const std::string& token,
+                                   const std::vector<std::pair<long long, Pose>>& corrections) {
+  Vodomd vodomd(address);
   std::vector<std::string> out;
   for (const auto& [seq, T] : corrections) {
     json request = {{"cmd", "correct"}, {"seq", seq}, {"T_scanner", pose_json(T)}};
     if (!token.empty()) request["token"] = token;
-    asio::write(socket, asio::buffer(request.dump() + "\n"), ec);
-    if (ec) throw std::runtime_error("--feedback: cannot send to vodomd: " + ec.message());
-    const json reply = read_line();
+    const json reply = vodomd.request(request);
     char text[256];
     if (reply.value("ok", false)) {
       std::snprintf(text, sizeof text, "snapshot %lld: corrected by %.1f mm, %.3f deg%s", seq,
@@ -170,17 +217,18 @@ std::vector<std::string> feed_back(const std::string& host, int port, const std:
 }
 
 int run(int argc, char** argv) {
-  std::string scans_dir, poses_path, out_path, merged_path, units = "mm", truth_path, feedback, token;
+  std::string scans_dir, poses_path, host, out_path, merged_path, units = "mm", truth_path, feedback, token;
   std::vector<std::string> files;
   bool as_json = false, compare = false;
   reg::Options options;
   int fix = -1;
   po::options_description o(
-      "vodom register --scans DIR|FILE.ply... --poses FILE --out FILE [--json] [--merged OUT.ply] [--fix N] "
-      "[--compare [--truth FILE]]");
+      "vodom register --scans DIR|FILE.ply... (--poses FILE | --host HOST[:PORT]) --out FILE [--json] "
+      "[--merged OUT.ply] [--fix N] [--compare [--truth FILE]] [--feedback HOST[:PORT]]");
   o.add_options()("help,h", "this help")("scans", po::value(&scans_dir), "a folder of PLY scans (in name order)")(
-      "poses", po::value(&poses_path)->required(),
+      "poses", po::value(&poses_path),
       "the scanner poses: ScannerPose.txt (vodom snapshots --text) or TUM, one per scan")(
+      "host", po::value(&host), "HOST[:PORT]: the poses are the snapshots of that running vodomd instead")(
       "units", po::value(&units), "lengths of a ScannerPose.txt: mm (default) or m")(
       "out", po::value(&out_path), "the refined poses, in the format of --poses")(
       "json", po::bool_switch(&as_json), "the report as JSON")(
@@ -191,7 +239,9 @@ int run(int argc, char** argv) {
       "how far off a prior may be, metres: the first correspondence distance (default 0.6)")(
       "compare", po::bool_switch(&compare),
       "also register every pair from the odometer's prior, a prior 0.5 m / 10 deg off, and the identity")(
-      "truth", po::value(&truth_path), "--compare: the true scanner poses (TUM), else the refined ones are the reference")(
+      "truth", po::value(&truth_path),
+      "the true scanner poses (TUM, one per scan: a render's scans/truth.txt): every pose is judged against them, "
+      "and --compare's reference (else the refined poses)")(
       "feedback", po::value(&feedback),
       "HOST[:PORT]: send the refined poses to that vodomd as corrections of its snapshots (ScannerPose.txt input)")(
       "token", po::value(&token), "--feedback: vodomd's control token, when it has one")(
@@ -210,18 +260,24 @@ int run(int argc, char** argv) {
     throw UsageError(e.what());
   }
   if (units != "mm" && units != "m") throw UsageError("--units must be mm or m");
-  if (out_path.empty() && merged_path.empty() && !compare && !as_json && feedback.empty())
-    throw UsageError("nothing to write: give --out FILE (and/or --merged, --json, --compare, --feedback)");
+  if (out_path.empty() && merged_path.empty() && !compare && !as_json && feedback.empty() && truth_path.empty())
+    throw UsageError("nothing to write: give --out FILE (or --merged, --json, --compare, --truth, --feedback)");
   if (!(options.voxel_m >= 0.005 && options.voxel_m <= 1.0)) throw UsageError("--voxel must be within 0.005..1 m");
   if (!(options.start_distance_m > 0)) throw UsageError("--reach must be positive");
 
+  if (poses_path.empty() == host.empty()) throw UsageError("give the poses: --poses FILE or --host HOST[:PORT]");
   const std::vector<fs::path> paths = scan_files(scans_dir, files);
   PoseFile poses;
-  poses.scanner_pose = is_scanner_pose_file(poses_path);
-  if (poses.scanner_pose) {
-    poses.numbered = load_scanner_poses(poses_path, units == "mm");
+  if (!host.empty()) {
+    poses.scanner_pose = true;
+    poses.numbered = snapshots_of(host);
   } else {
-    poses.stamped = load_trajectory(poses_path, TrajectoryFormat::tum);
+    poses.scanner_pose = is_scanner_pose_file(poses_path);
+    if (poses.scanner_pose) {
+      poses.numbered = load_scanner_poses(poses_path, units == "mm");
+    } else {
+      poses.stamped = load_trajectory(poses_path, TrajectoryFormat::tum);
+    }
   }
   if (!feedback.empty() && !poses.scanner_pose)
     throw UsageError("--feedback needs the poses as ScannerPose.txt: its scan numbers are the snapshots' to correct");
@@ -277,6 +333,7 @@ int run(int argc, char** argv) {
     if (s.registered) {
       j["fitness"] = s.fitness;
       j["rmse_mm"] = 1e3 * s.rmse_m;
+      j["overlap"] = s.overlap;
       json free = json::array();
       for (const reg::Direction& d : s.unconstrained) free.push_back(d.text());
       j["unconstrained"] = free;
@@ -298,15 +355,40 @@ int run(int argc, char** argv) {
     report["pairs"].push_back(j);
   }
 
+  // The true poses, one per scan in the scans' order (renders: scans/truth.txt).
+  Trajectory truth;
+  if (!truth_path.empty()) {
+    truth = load_trajectory(truth_path, TrajectoryFormat::tum);
+    if (truth.size() != paths.size())
+      throw UsageError("--truth has " + std::to_string(truth.size()) + " poses for " + std::to_string(paths.size()) +
+                       " scans");
+    // Every pose against the truth, both taken relative to the scan that holds the gauge.
+    const std::size_t f = static_cast<std::size_t>(options.fix);
+    double prior_mm = 0, prior_deg = 0, refined_mm = 0, refined_deg = 0;
+    for (std::size_t i = 0; i < paths.size(); ++i) {
+      if (!inputs[i].prior) continue;
+      const Pose t = truth[f].T.inverse(Eigen::Isometry) * truth[i].T;
+      const Pose p = inputs[f].prior->inverse(Eigen::Isometry) * *inputs[i].prior;
+      const Pose r = result.scans[f].refined.inverse(Eigen::Isometry) * result.scans[i].refined;
+      json& j = report["scans"][i];
+      j["prior_error_mm"] = 1e3 * (p.translation() - t.translation()).norm();
+      j["prior_error_deg"] = angle_deg(p.linear().transpose() * t.linear());
+      j["error_mm"] = 1e3 * (r.translation() - t.translation()).norm();
+      j["error_deg"] = angle_deg(r.linear().transpose() * t.linear());
+      prior_mm = std::max(prior_mm, j["prior_error_mm"].get<double>());
+      prior_deg = std::max(prior_deg, j["prior_error_deg"].get<double>());
+      refined_mm = std::max(refined_mm, j["error_mm"].get<double>());
+      refined_deg = std::max(refined_deg, j["error_deg"].get<double>());
+    }
+    report["truth"] = {{"prior_error_mm", prior_mm}, {"prior_error_deg", prior_deg}, {"error_mm", refined_mm},
+                       {"error_deg", refined_deg}};
+  }
+
   if (compare) {
     // The thesis' experiment: how often ICP reaches the true alignment from
     // the odometer's prior, from a prior far off, and from nothing.
     std::vector<std::optional<Pose>> reference(paths.size());
-    if (!truth_path.empty()) {
-      const Trajectory truth = load_trajectory(truth_path, TrajectoryFormat::tum);
-      if (truth.size() != paths.size())
-        throw UsageError("--truth has " + std::to_string(truth.size()) + " poses for " +
-                         std::to_string(paths.size()) + " scans");
+    if (!truth.empty()) {
       for (std::size_t i = 0; i < paths.size(); ++i) reference[i] = truth[i].T;
     } else {
       for (std::size_t i = 0; i < paths.size(); ++i)
@@ -373,28 +455,18 @@ int run(int argc, char** argv) {
   }
 
   if (!feedback.empty()) {
-    std::string host = feedback;
-    int port = 7460;
-    if (const auto colon = feedback.rfind(':'); colon != std::string::npos) {
-      host = feedback.substr(0, colon);
-      try {
-        port = std::stoi(feedback.substr(colon + 1));
-      } catch (const std::exception&) {
-        throw UsageError("--feedback " + feedback + ": expected HOST or HOST:PORT");
-      }
-    }
     std::vector<std::pair<long long, Pose>> corrections;
     for (std::size_t i = 0; i < paths.size(); ++i)
       if (pose_of[i] && result.scans[i].registered) corrections.emplace_back(poses.numbered[*pose_of[i]].scan, result.scans[i].refined);
     std::sort(corrections.begin(), corrections.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
-    report["feedback"] = feed_back(host, port, token, corrections);
+    report["feedback"] = feed_back(feedback, token, corrections);
   }
 
   if (as_json) {
     std::cout << report.dump(2) << "\n";
   } else {
     for (const std::string& w : warnings) std::cerr << "warning: " << w << "\n";
-    std::printf("%-16s %10s %9s %8s %8s  %s\n", "scan", "corr. mm", "corr. deg", "fitness", "RMSE mm",
+    std::printf("%-16s %10s %9s %8s %8s %8s  %s\n", "scan", "corr. mm", "corr. deg", "fitness", "RMSE mm", "overlap",
                 "unconstrained (the odometer's pose holds there)");
     for (const json& s : report["scans"]) {
       if (!s.value("registered", false)) {
@@ -404,10 +476,17 @@ int run(int argc, char** argv) {
       }
       std::string free;
       for (const auto& d : s["unconstrained"]) free += (free.empty() ? "" : ", ") + d.get<std::string>();
-      std::printf("%-16s %10.1f %9.3f %8.2f %8.2f  %s%s\n", s["scan"].get<std::string>().c_str(),
+      std::printf("%-16s %10.1f %9.3f %8.2f %8.2f %8.2f  %s%s\n", s["scan"].get<std::string>().c_str(),
                   s["correction_mm"].get<double>(), s["correction_deg"].get<double>(), s["fitness"].get<double>(),
-                  s["rmse_mm"].get<double>(), free.empty() ? "none" : free.c_str(),
+                  s["rmse_mm"].get<double>(), s["overlap"].get<double>(), free.empty() ? "none" : free.c_str(),
                   s.value("fixed", false) ? " (holds the gauge)" : "");
+    }
+    if (report.contains("truth")) {
+      const json& t = report["truth"];
+      std::printf("\nagainst --truth (relative to the scan holding the gauge), largest: the poses given %.1f mm, "
+                  "%.3f deg; registered %.2f mm, %.4f deg\n",
+                  t["prior_error_mm"].get<double>(), t["prior_error_deg"].get<double>(), t["error_mm"].get<double>(),
+                  t["error_deg"].get<double>());
     }
     if (report.contains("feedback")) {
       std::printf("\nfed back to %s:\n", feedback.c_str());

@@ -9,7 +9,6 @@
 
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 
 #include "core/metrics.h"
 #include "daemon/journal.h"
@@ -65,13 +64,12 @@ TEST(SlowLoop, FeedingTheRegistrationBackHoldsEveryStationToOneStationsDrift) {
     std::snprintf(name, sizeof name, "%03d.ply", static_cast<int>(k + 1));
     scans.push_back((seq / "scans" / name).string());
     if (k == 0) continue;
-    // Register the scans so far from the snapshots' poses and feed it back.
-    const fs::path poses = dir.path() / "ScannerPose.txt";
-    std::ofstream(poses) << c.request(R"({"cmd":"snapshots","format":"text"})")["text"].get<std::string>();
-    // The seed profile drifts about 12 % here (0.56 m a move): the first
-    // correspondences reach a metre.
-    std::string command = test::binary("vodom").string() + " register --reach 1.0 --poses " + poses.string() +
-                          " --feedback 127.0.0.1:" + std::to_string(daemon.port());
+    // Register the scans so far from the snapshots' poses (asked of vodomd
+    // itself) and feed it back. The seed profile drifts about 12 % here
+    // (0.56 m a move): the first correspondences reach a metre.
+    const std::string address = "127.0.0.1:" + std::to_string(daemon.port());
+    std::string command =
+        test::binary("vodom").string() + " register --reach 1.0 --host " + address + " --feedback " + address;
     for (const std::string& s : scans) command += " " + s;
     std::string log;
     ASSERT_EQ(test::run_command(command + " 2>&1", &log), 0) << log;

@@ -76,6 +76,15 @@ TEST(TrajectoryFile, ScannerPosesRoundTripAndBadBlocksNameTheLine) {
   }
   // Millimetres read as metres would be a thousand times off: the caller says which.
   EXPECT_NEAR(load_scanner_poses(path, true)[1].T.translation().z(), 0.0125, 1e-12);
+  // From text (a `snapshots` reply), the same, and errors name the origin given.
+  EXPECT_EQ(parse_scanner_poses(scanner_pose_text(poses, true), "vodomd", true).size(), 2u);
+  EXPECT_NEAR(parse_scanner_poses(scanner_pose_text(poses, true), "vodomd", true)[1].T.translation().z(), 12.5, 1e-12);
+  try {
+    parse_scanner_poses("Scan: 1\n1 0 0\n", "vodomd at box:7460", true);
+    ADD_FAILURE() << "a cut block accepted";
+  } catch (const TrajectoryError& e) {
+    EXPECT_NE(std::string(e.what()).find("vodomd at box:7460:1:"), std::string::npos) << e.what();
+  }
 
   auto fails_at = [&](const std::string& text, const std::string& where) {
     std::ofstream(path) << text;
