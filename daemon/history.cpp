@@ -79,11 +79,14 @@ MeanPose mean_pose(const std::vector<PoseSample>& samples) {
     const PoseSample& s = samples[i];
     if (s.tracking != TrackingState::tracking || s.epoch != samples.front().epoch) return m;
     if (i > 0 && s.segment_start) return m;
+    // A correction (`correct`) in the window moved the poses: not one still stretch.
+    if (s.T_correction.matrix() != samples.front().T_correction.matrix()) return m;
     cam.push_back(s.T_origin_cam);
     scanner.push_back(s.T_scanner);
   }
   m.usable = true;
   m.frames = static_cast<int>(samples.size());
+  m.T_correction = samples.front().T_correction;
   m.T_origin_cam = mean_of(cam);
   m.T_scanner = mean_of(scanner);
   for (const Pose& T : scanner) {

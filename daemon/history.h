@@ -23,6 +23,7 @@ struct PoseSample {
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
   std::optional<Matrix6> covariance;  // of T_scanner, as Latest's
+  Pose T_correction = Pose::Identity();  // as Latest's
 };
 
 // Which of a sample's stamps a time refers to (docs/api.md, `pose`).
@@ -57,6 +58,7 @@ struct MeanPose {
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
   double spread_mm = 0, spread_deg = 0;  // of the scanner pose: largest distance and angle from the mean
+  Pose T_correction = Pose::Identity();  // the one all the samples were taken under
 };
 MeanPose mean_pose(const std::vector<PoseSample>& samples);
 

@@ -214,13 +214,14 @@ void Journal::open_locked() {
     }
     const std::string line = content.substr(pos, nl - pos);
     const std::size_t space = line.find(' ');
-    bool ok = false;
+    bool ok = false, sound = false;  // read, and its checksum holds
     if (space == 8) {
       const std::string hex = line.substr(0, 8);
       char* end = nullptr;
       const unsigned long crc = std::strtoul(hex.c_str(), &end, 16);
       const std::string body = line.substr(9);
       if (end && *end == '\0' && crc == crc32(body)) {
+        sound = true;
         try {
           const nlohmann::json j = nlohmann::json::parse(body);
           if (j.contains("correct")) {
@@ -250,7 +251,8 @@ void Journal::open_locked() {
     if (!ok) {
       // A bad record in the middle cannot come from a torn write: keep what
       // follows, but say so loudly.
-      report_.push_back(where + " fails its checksum: skipped");
+      report_.push_back(where + (sound ? " is not a record vodomd writes (its checksum holds): skipped"
+                                       : " fails its checksum: skipped"));
     } else if (records.size() > 1 && records.back().seq <= records[records.size() - 2].seq) {
       report_.push_back(where + " has a sequence number that does not increase: skipped");
       records.pop_back();
@@ -302,6 +304,8 @@ Snapshot Journal::append(Snapshot snapshot) {
 Snapshot Journal::correct(std::int64_t seq, const Pose& T_scanner, double wall_time_s) {
   std::lock_guard lock(mutex_);
   if (fd_ < 0) open_locked();
+  // Which snapshots there are is known only once the journal could be read.
+  if (!readable_) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);
   auto it = std::find_if(records_.begin(), records_.end(), [&](const Snapshot& r) { return r.seq == seq; });
   if (it == records_.end()) throw std::out_of_range("there is no snapshot " + std::to_string(seq) + " in the journal");
   if (fd_ < 0) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);

@@ -243,6 +243,7 @@ void Pipeline::worker_loop() {
     l.epoch = epoch;
     l.T_origin_cam = correction * result.T_origin_cam;
     l.T_scanner = alignment_.T_scanner_odometer * l.T_origin_cam * alignment_.T_odometer_scanner;
+    l.T_correction = alignment_.T_scanner_odometer * correction * alignment_.T_odometer_scanner;
     if (result.covariance) {
       // T_scanner = A T B = (A T_estimate B) exp(adjoint(B^-1) xi).
       const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
@@ -255,8 +256,9 @@ void Pipeline::worker_loop() {
     l.latency_ms = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
     l.feature_views = std::move(result.feature_views);
     l.image = result.rectified_left;
-    const PoseSample sample{l.frame, l.t_source_ns,         l.t_monotonic_ns, l.t_wall_ns,   l.tracking,
-                            result.segment_start, l.epoch, l.T_origin_cam, l.T_scanner, l.covariance};
+    const PoseSample sample{l.frame,  l.t_source_ns,        l.t_monotonic_ns, l.t_wall_ns,
+                            l.tracking, result.segment_start, l.epoch,        l.T_origin_cam,
+                            l.T_scanner, l.covariance,        l.T_correction};
     // A result computed before a reset must not overwrite the reset pose.
     if (l.epoch >= latest_.epoch) latest_ = std::move(l);
     slot.unlock();
@@ -317,6 +319,8 @@ std::int64_t Pipeline::reset() {
   odometer_->reset_origin();
   std::lock_guard slot(slot_mutex_);
   correction_cam_ = Pose::Identity();
+  correction_seq_ = 0;
+  latest_.T_correction = Pose::Identity();
   ++epoch_;
   latest_.epoch = epoch_;
   latest_.T_origin_cam = Pose::Identity();
@@ -324,23 +328,21 @@ std::int64_t Pipeline::reset() {
   return epoch_;
 }
 
-bool Pipeline::set_correction(std::int64_t epoch, const Pose& T_correction) {
+Pipeline::Correction Pipeline::set_correction(std::int64_t epoch, std::int64_t seq, const Pose& T_correction) {
   std::lock_guard lock(odometer_mutex_);
-  if (epoch != epoch_) return false;
+  if (epoch != epoch_) return Correction::epoch_moved;
   // T_scanner = A T B with A = Tlv, B = Tvl = A^-1: C T_scanner = A (B C A) T B.
   const Pose A = alignment_.T_scanner_odometer, B = alignment_.T_odometer_scanner;
   const Pose next = B * T_correction * A;
   std::lock_guard slot(slot_mutex_);
+  if (seq < correction_seq_) return Correction::newer_holds;
   const Pose step = next * correction_cam_.inverse(Eigen::Isometry);
   correction_cam_ = next;
+  correction_seq_ = seq;
   latest_.T_origin_cam = step * latest_.T_origin_cam;
   latest_.T_scanner = A * latest_.T_origin_cam * B;
-  return true;
-}
-
-Pose Pipeline::correction() const {
-  std::lock_guard lock(slot_mutex_);
-  return alignment_.T_scanner_odometer * correction_cam_ * alignment_.T_odometer_scanner;
+  latest_.T_correction = T_correction;
+  return Correction::applied;
 }
 
 double Pipeline::capture_idle_s() const {

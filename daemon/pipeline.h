@@ -42,6 +42,9 @@ struct Latest {
   // Of T_scanner, on the origin frame's axes (covariance_on_fixed_axes);
   // absent for a method that gives none.
   std::optional<Matrix6> covariance;
+  // The correction the pose is under (`correct`): T_scanner = T_correction *
+  // the odometer's estimate; identity: none.
+  Pose T_correction = Pose::Identity();
   int features = 0, tracked = 0, inliers = 0;
   double quality = 0;
   double latency_ms = 0;  // capture to result
@@ -103,11 +106,11 @@ class Pipeline {
   // most one frame's processing: call it off the network thread.
   std::int64_t reset();
   // From now on every pose is T_correction * the odometer's estimate
-  // (scanner poses; `correct`), in `epoch` only: false, and nothing done,
-  // when the epoch has moved on. The latest pose follows at once.
-  bool set_correction(std::int64_t epoch, const Pose& T_correction);
-  // The correction in force (identity: none), scanner frame.
-  Pose correction() const;
+  // (scanner poses; `correct` of snapshot `seq`), in `epoch` only, and
+  // unless a newer snapshot's correction holds already; the latest pose
+  // follows at once.
+  enum class Correction { applied, epoch_moved, newer_holds };
+  Correction set_correction(std::int64_t epoch, std::int64_t seq, const Pose& T_correction);
   std::string source_description() const { return description_; }
   // Seconds since each thread last showed it is alive and moving.
   double capture_idle_s() const;
@@ -139,7 +142,10 @@ class Pipeline {
 
   mutable std::mutex slot_mutex_;
   Latest latest_;
-  Pose correction_cam_ = Pose::Identity();  // under slot_mutex_: the correction as it acts on T_origin_cam
+  // Under slot_mutex_: the correction as it acts on T_origin_cam, and the
+  // snapshot it came from.
+  Pose correction_cam_ = Pose::Identity();
+  std::int64_t correction_seq_ = 0;
   std::int64_t epoch_;
   mutable std::mutex history_mutex_;
   PoseHistory history_;

@@ -253,7 +253,7 @@ Server::Server(asio::io_context& io, const Config& config, Pipeline& pipeline, J
       version_(std::move(version)),
       started_ns_(monotonic_ns()),
       site_(std::move(site)),
-      first_seq_this_run_(journal.last_seq() + 1),
+      started_wall_s_(seconds(wall_ns())),
       held_timer_(io) {
   for (const std::string& a : config_.allow) allow_.push_back(parse_network(a));
 }
@@ -698,9 +698,8 @@ bool Server::handle(const std::shared_ptr<SessionBase>& session, const std::stri
         }
         return proto::ok_reply("reset", id, fields);
       });
-      // The site origin held in the old epoch only, and so did a correction.
+      // The site origin held in the old epoch only.
       site_.reset();
-      live_correction_seq_ = 0;
       return false;
     case proto::Command::view:
       answer_later(session, [this, id = r.id]() -> json { return view_fields(id); });
@@ -741,7 +740,6 @@ void Server::take_snapshot(const proto::Request& r, Reply done) {
 
 void Server::store_snapshot(Snapshot s, const json& id, Reply done) {
   if (site_ && site_->epoch == s.epoch) s.T_site = site_->T_site_origin * s.T_scanner;
-  if (const Pose C = pipeline_.correction(); !C.isApprox(Pose::Identity(), 1e-15)) s.T_correction = C;
   asio::post(pool_, [this, s, id, done = std::move(done)] {
     json reply;
     try {
@@ -768,6 +766,7 @@ void Server::snapshot_now(const proto::Request& r, Reply done) {
   s.T_origin_cam = l.T_origin_cam;
   s.T_scanner = l.T_scanner;
   s.covariance = l.covariance;
+  if (l.T_correction.matrix() != Pose::Identity().matrix()) s.T_correction = l.T_correction;
   store_snapshot(s, r.id, std::move(done));
 }
 
@@ -805,6 +804,7 @@ void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Re
     s.spread_mm = mean.spread_mm;
     s.spread_deg = mean.spread_deg;
     s.waited_s = waited_s;
+    if (mean.T_correction.matrix() != Pose::Identity().matrix()) s.T_correction = mean.T_correction;
     store_snapshot(s, r.id, std::move(done));
     return;
   }
@@ -847,7 +847,8 @@ std::optional<Pose> rigid_pose(const std::array<double, 16>& rows) {
   Pose T = Pose::Identity();
   for (int row = 0; row < 4; ++row)
     for (int col = 0; col < 4; ++col) T.matrix()(row, col) = rows[static_cast<std::size_t>(4 * row + col)];
-  if (!rigid_transform(T, 1e-4)) return std::nullopt;
+  // Beyond a thousand kilometres it is no pose of a building.
+  if (!rigid_transform(T, 1e-4) || T.translation().norm() > 1e6) return std::nullopt;
   const Eigen::JacobiSVD<Eigen::Matrix3d> svd(T.linear(), Eigen::ComputeFullU | Eigen::ComputeFullV);
   T.linear() = svd.matrixU() * svd.matrixV().transpose();
   return T;
@@ -855,8 +856,8 @@ std::optional<Pose> rigid_pose(const std::array<double, 16>& rows) {
 
 proto::Error not_rigid(const std::string& name, const json& id) {
   return {"bad_argument",
-          "\"" + name + "\" is not a rigid transform (an orthonormal rotation with determinant +1, to 1e-4, and a "
-          "last row 0 0 0 1)",
+          "\"" + name + "\" is not a rigid transform (an orthonormal rotation with determinant +1, to 1e-4, a "
+          "last row 0 0 0 1, and a translation within 1e6 m)",
           id};
 }
 
@@ -912,8 +913,7 @@ void Server::correct(const std::shared_ptr<SessionBase>& session, const proto::R
   const Pose T = *given;
   const std::int64_t seq = *r.seq;
   const std::int64_t epoch = pipeline_.latest().epoch;
-  const bool newest = seq >= live_correction_seq_;
-  asio::post(pool_, [this, session, T, seq, epoch, newest, id = r.id] {
+  asio::post(pool_, [this, session, T, seq, epoch, id = r.id] {
     json reply;
     json event;
     bool applied = false;
@@ -927,13 +927,20 @@ void Server::correct(const std::shared_ptr<SessionBase>& session, const proto::R
       if (s.epoch != epoch) {
         why = "snapshot " + std::to_string(seq) + " is of epoch " + std::to_string(s.epoch) + ", the pose now of epoch " +
               std::to_string(epoch) + ": stored; the pose now is not moved";
-      } else if (s.seq < first_seq_this_run_) {
+      } else if (s.wall_time_s < started_wall_s_) {
         why = "snapshot " + std::to_string(seq) + " was taken before vodomd last started: stored; the pose now is not moved";
-      } else if (!newest) {
-        why = "a newer snapshot's correction holds the pose now: stored; the pose now is not moved";
       } else {
-        applied = pipeline_.set_correction(epoch, correction);
-        if (!applied) why = "the origin was reset meanwhile: stored; the pose now is not moved";
+        switch (pipeline_.set_correction(epoch, seq, correction)) {
+          case Pipeline::Correction::applied:
+            applied = true;
+            break;
+          case Pipeline::Correction::epoch_moved:
+            why = "the origin was reset meanwhile: stored; the pose now is not moved";
+            break;
+          case Pipeline::Correction::newer_holds:
+            why = "a newer snapshot's correction holds the pose now: stored; the pose now is not moved";
+            break;
+        }
       }
       const double mm = 1e3 * (T.translation() - s.T_scanner.translation()).norm();
       const double deg = rotation_angle_deg(s.T_scanner.linear().transpose() * T.linear());
@@ -958,8 +965,9 @@ void Server::correct(const std::shared_ptr<SessionBase>& session, const proto::R
       log::error(e.what());
       reply = proto::error_reply({"journal_failed", std::string("correction not stored: ") + e.what(), id});
     }
-    asio::post(io_, [this, session, seq, applied, reply = std::move(reply), event = std::move(event)] {
-      if (applied) live_correction_seq_ = std::max(live_correction_seq_, seq);
+    asio::post(io_, [this, session, applied, reply = std::move(reply), event = std::move(event)] {
+      // The held pose moved with the correction: saved at the next second's look.
+      if (applied) held_frame_ = -2;
       if (!event.is_null())
         for (const auto& other : sessions_)
           if (other->watching()) other->send(event);

@@ -110,11 +110,10 @@ class Server {
   std::int64_t started_ns_;
   bool stopped_ = false;
   std::optional<SiteOrigin> site_;  // read and written on the network thread only
-  // The live pose follows a correction of a snapshot taken since this start,
-  // in the current epoch, and no older than the one it follows already
-  // (network thread only).
-  std::int64_t first_seq_this_run_ = 1;
-  std::int64_t live_correction_seq_ = 0;
+  // The live pose follows a correction of a snapshot taken since this start
+  // (its frame's wall time; the pipeline checks the epoch, and that no newer
+  // one holds).
+  double started_wall_s_ = 0;
   boost::asio::steady_timer held_timer_;
   std::int64_t held_frame_ = -2;    // the frame last saved as the held pose
   std::int64_t held_epoch_ = -1;

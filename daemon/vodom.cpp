@@ -116,7 +116,7 @@ int cmd_synth(const std::vector<std::string>& args) {
       "scan-noise", po::value(&scan.range_sigma_m), "range noise, standard deviation in metres (default 0.002)");
   o.add(laser);
   const po::variables_map vm = parse(args, o, "vodom synth --scenario NAME --out DIR [--size WxH] [--frames N] [--seed N]");
-  if (scan_every < 0) throw UsageError("--scan-every must be positive");
+  if (scan_every < 0) throw UsageError("--scan-every must not be negative (0: at the stations)");
   if (scan_every > 0) scans = true;
   if (!(scan.step_deg >= 0.05 && scan.step_deg <= 10)) throw UsageError("--scan-step must be within 0.05..10 degrees");
   if (!(scan.max_range_m > 0)) throw UsageError("--scan-range must be positive");
@@ -1003,7 +1003,8 @@ const std::vector<Subcommand>& subcommands() {
        cmd_align},
       {"precision", "--calibration C.yml --rect X,Y,W,H LEFT RIGHT [LEFT RIGHT ...]", cmd_precision},
       {"register",
-       "--scans DIR|F.ply... --poses ScannerPose.txt|TUM --out FILE [--json] [--merged OUT.ply] [--fix N] [--compare]",
+       "(--scans DIR | F.ply...) (--poses ScannerPose.txt|TUM | --host H[:P]) [--out FILE] [--json] [--merged OUT.ply] "
+       "[--fix N] [--truth TUM] [--compare] [--feedback H[:P]]",
        cmd_register},
       {"pose", "[--at SECONDS [--clock wall|monotonic|source]] [--host H] [--port P] [--unix PATH] [--json]   "
                "the current pose, or the pose at a time",

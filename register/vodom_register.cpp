@@ -9,6 +9,7 @@
 #include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
 #include <boost/asio.hpp>
 #include <boost/program_options.hpp>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -18,6 +19,7 @@
 #include <nlohmann/json.hpp>
 #include <random>
 #include <sstream>
+#include <thread>
 
 #include "drivers/point_files.h"
 #include "drivers/trajectory_file.h"
@@ -192,15 +194,22 @@ std::vector<NumberedPose> snapshots_of(const std::string& address) {
 
 // The refined poses sent to a running vodomd as `correct` commands, oldest
 // snapshot first (the newest one then holds the pose there). One line a
-// scan: what vodomd answered.
+// scan: what vodomd answered; `refused` counts the refusals.
 std::vector<std::string> feed_back(const std::string& address, const std::string& token,
-                                   const std::vector<std::pair<long long, Pose>>& corrections) {
+                                   const std::vector<std::pair<long long, Pose>>& corrections, int& refused) {
   Vodomd vodomd(address);
   std::vector<std::string> out;
+  refused = 0;
   for (const auto& [seq, T] : corrections) {
     json request = {{"cmd", "correct"}, {"seq", seq}, {"T_scanner", pose_json(T)}};
     if (!token.empty()) request["token"] = token;
-    const json reply = vodomd.request(request);
+    json reply = vodomd.request(request);
+    // Control commands are rate-limited per address: wait as told, and again.
+    for (int tries = 0; tries < 20 && reply.contains("error") && reply["error"].value("code", "") == "rate_limited";
+         ++tries) {
+      std::this_thread::sleep_for(std::chrono::duration<double>(std::min(5.0, reply["error"].value("retry_after_s", 0.5))));
+      reply = vodomd.request(request);
+    }
     char text[256];
     if (reply.value("ok", false)) {
       std::snprintf(text, sizeof text, "snapshot %lld: corrected by %.1f mm, %.3f deg%s", seq,
@@ -208,6 +217,7 @@ std::vector<std::string> feed_back(const std::string& address, const std::string
                     reply.value("applied", false) ? "; the pose follows" : "");
       out.push_back(std::string(text) + (reply.contains("note") ? " (" + reply["note"].get<std::string>() + ")" : ""));
     } else {
+      ++refused;
       std::snprintf(text, sizeof text, "snapshot %lld: refused: ", seq);
       out.push_back(text + (reply.is_object() && reply.contains("error") ? reply["error"].value("message", reply.dump())
                                                                         : std::string("no answer")));
@@ -218,6 +228,7 @@ std::vector<std::string> feed_back(const std::string& address, const std::string
 
 int run(int argc, char** argv) {
   std::string scans_dir, poses_path, host, out_path, merged_path, units = "mm", truth_path, feedback, token;
+  int feedback_refused = 0;
   std::vector<std::string> files;
   bool as_json = false, compare = false;
   reg::Options options;
@@ -283,6 +294,9 @@ int run(int argc, char** argv) {
     throw UsageError("--feedback needs the poses as ScannerPose.txt: its scan numbers are the snapshots' to correct");
   bool by_number = false;
   const auto pose_of = match(paths, poses, by_number);
+  if (!feedback.empty() && !by_number)
+    throw UsageError("--feedback needs every scan's file name to end in its snapshot's number (007.ply: snapshot 7), "
+                     "so that each correction goes to its own snapshot");
   std::vector<std::string> warnings;
   if (!by_number && poses.size() != paths.size())
     warnings.push_back(std::to_string(paths.size()) + " scans and " + std::to_string(poses.size()) +
@@ -455,11 +469,14 @@ int run(int argc, char** argv) {
   }
 
   if (!feedback.empty()) {
+    // What registration moved (a pose it left as it was says nothing new).
     std::vector<std::pair<long long, Pose>> corrections;
     for (std::size_t i = 0; i < paths.size(); ++i)
-      if (pose_of[i] && result.scans[i].registered) corrections.emplace_back(poses.numbered[*pose_of[i]].scan, result.scans[i].refined);
+      if (pose_of[i] && result.scans[i].registered &&
+          (result.scans[i].correction_mm > 1e-3 || result.scans[i].correction_deg > 1e-5))
+        corrections.emplace_back(poses.numbered[*pose_of[i]].scan, result.scans[i].refined);
     std::sort(corrections.begin(), corrections.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
-    report["feedback"] = feed_back(feedback, token, corrections);
+    report["feedback"] = feed_back(feedback, token, corrections, feedback_refused);
   }
 
   if (as_json) {
@@ -500,6 +517,10 @@ int run(int argc, char** argv) {
                   n, c["reference"].get<std::string>().c_str(), c["converged"]["prior"].get<int>(),
                   c["converged"]["perturbed"].get<int>(), c["converged"]["identity"].get<int>());
     }
+  }
+  if (feedback_refused > 0) {
+    std::cerr << "vodom register: " << feedback_refused << " correction(s) refused by vodomd (see above)\n";
+    return 1;
   }
   return 0;
 }

@@ -99,6 +99,16 @@ TEST(RegisterCli, ScansOfTheStationsRegisteredAroundBadInput) {
     points += load_ply_points((scans / f).string()).size();
   EXPECT_EQ(load_ply_points(merged).size(), points);
 
+  // Feedback only where each scan names its snapshot: a scan called
+  // otherwise would send a correction to the wrong one.
+  std::filesystem::copy_file(scans / "002.ply", dir.path() / "hall.ply");
+  ASSERT_EQ(test::run_command(test::binary("vodom").string() + " register --poses " + pose_file + " --feedback 127.0.0.1:1 " +
+                                  (scans / "001.ply").string() + " " + (dir.path() / "hall.ply").string() + " 2>&1",
+                              &log),
+            2)
+      << log;
+  EXPECT_NE(log.find("--feedback needs every scan's file name to end in its snapshot's number"), std::string::npos) << log;
+
   // A broken pose file is named with its line, and nothing is written.
   std::ofstream(pose_file) << "Scan: 1\n1 0 0 0\n0 1 0 0\n0 0 1\n";
   std::filesystem::remove(out);

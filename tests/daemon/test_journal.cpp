@@ -1,9 +1,11 @@
 // The snapshot journal: durability format, torn-tail recovery, sequence numbers.
 #include <gtest/gtest.h>
 
-#include <filesystem>
+#include <boost/crc.hpp>
 #include <cerrno>
+#include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 
 #include "daemon/journal.h"
@@ -68,6 +70,36 @@ TEST(Journal, CorrectionsAreReadBackOntoTheirSnapshots) {
   EXPECT_LT((all[0].T_scanner.matrix() - sample("a").T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
   EXPECT_NE(scanner_pose_text({all[0]}, false).find(" 1.61\n"), std::string::npos) << scanner_pose_text({all[0]}, false);
   EXPECT_EQ(j.append(sample("d")).seq, 4);
+}
+
+// A record whose checksum holds but which is no record vodomd writes (a
+// correction of a snapshot that is not there, fields of the wrong kind) is
+// said as such and skipped; the snapshots around it stay.
+TEST(Journal, ARecordOfAnotherKindIsSaidAndSkipped) {
+  test::TempDir dir;
+  std::string path;
+  {
+    Journal j(dir.str());
+    j.append(sample("a"));
+    path = j.path();
+  }
+  auto line = [](const std::string& body) {
+    boost::crc_32_type crc;
+    crc.process_bytes(body.data(), body.size());
+    char head[16];
+    std::snprintf(head, sizeof head, "%08x ", crc.checksum());
+    return head + body + "\n";
+  };
+  std::ofstream(path, std::ios::app) << line(R"({"correct":"one","T_scanner":[],"wall_time":1})")
+                                     << line(R"({"correct":9,"T_scanner":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]],"wall_time":1})");
+  Journal j(dir.str());
+  ASSERT_EQ(j.recovery_report().size(), 2u);
+  EXPECT_NE(j.recovery_report()[0].find("record 2 is not a record vodomd writes"), std::string::npos)
+      << j.recovery_report()[0];
+  EXPECT_NE(j.recovery_report()[1].find("record 3 corrects snapshot 9, which is not in the journal"), std::string::npos)
+      << j.recovery_report()[1];
+  EXPECT_EQ(j.since(0).size(), 1u);
+  EXPECT_EQ(j.append(sample("b")).seq, 2);
 }
 
 TEST(Journal, TornTailIsReportedAndCut) {

@@ -465,13 +465,16 @@ TEST(Vodomd, ACorrectionMovesThePoseOnAndStaysInTheJournal) {
 
     // Really it was 10 cm and 1.1 degrees away.
     corrected = stored * test::make_pose({0.0, 0.02, 0.0}, {0.1, 0.0, 0.05});
+    const int before = c.request("pose")["frame"].get<int>();
     const json fixed = c.request(R"({"cmd":"correct","seq":)" + seq + R"(,"T_scanner":)" + matrix_text(corrected) + "}");
     ASSERT_TRUE(fixed["ok"].get<bool>()) << fixed.dump();
     EXPECT_TRUE(fixed["applied"].get<bool>()) << fixed.dump();
     EXPECT_NEAR(fixed["correction_mm"].get<double>(), 1e3 * std::hypot(0.1, 0.05), 1.0);
     // The rig stands still: the pose now is the corrected one (the
     // odometer's own jitter at rest is well below a millimetre).
-    const json now = test::wait_for_pose(c, [&](const json& p) { return p["frame"] > fixed.value("frame", 0); }, 5);
+    // The first pose right after it, and one of a frame computed afterwards.
+    EXPECT_LT(1e3 * (pose_of(c.request("pose")["T_scanner"]).translation() - corrected.translation()).norm(), 2.0);
+    const json now = test::wait_for_pose(c, [&](const json& p) { return p["frame"].get<int>() > before + 2; }, 5);
     const Pose T_now = pose_of(now["T_scanner"]);
     EXPECT_LT(1e3 * (T_now.translation() - corrected.translation()).norm(), 2.0) << now.dump();
     EXPECT_LT(rotation_angle_deg(T_now.linear().transpose() * corrected.linear()), 0.05);

@@ -164,6 +164,21 @@ ProcessSample sample_process(pid_t pid) {
   return s;
 }
 
+// The process as it settles: vodomd opens files for a moment (the held
+// pose is replaced each second: its temporary file and the directory's
+// descriptor), so the descriptors are the fewest of a few looks a tenth of a
+// second apart. A leak stays in every look.
+ProcessSample settled_sample(pid_t pid) {
+  ProcessSample s = sample_process(pid);
+  for (int look = 0; look < 4; ++look) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    const ProcessSample again = sample_process(pid);
+    s.descriptors = std::min(s.descriptors, again.descriptors);
+    s.threads = std::min(s.threads, again.threads);
+  }
+  return s;
+}
+
 json health_of(int port) {
   try {
     test::LineClient c(port);
@@ -421,7 +436,7 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     Row r{};
     r.cameras_ok = cameras_in;
     r.t_s = seconds_since(t0);
-    r.p = sample_process(d.pid());
+    r.p = settled_sample(d.pid());
     std::error_code ec;
     const std::string journal = h.contains("journal") ? h["journal"].value("path", std::string()) : std::string();
     r.journal_kb = static_cast<double>(fs::file_size(journal, ec)) / 1024.0;
