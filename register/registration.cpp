@@ -297,7 +297,7 @@ Result register_scans(const std::vector<ScanInput>& scans, const Options& option
   if (options.fix < 0 || options.fix >= n) throw std::invalid_argument("the fixed scan is not one of the scans");
   if (!scans[static_cast<std::size_t>(options.fix)].prior)
     throw std::invalid_argument("the fixed scan " + scans[static_cast<std::size_t>(options.fix)].name + " has no pose");
-  std::vector<std::unique_ptr<PreparedScan>> prepared(scans.size());
+  std::vector<std::shared_ptr<const PreparedScan>> prepared(scans.size());
   for (int i = 0; i < n; ++i) {
     const ScanInput& s = scans[static_cast<std::size_t>(i)];
     ScanResult& out = result.scans[static_cast<std::size_t>(i)];
@@ -310,7 +310,7 @@ Result register_scans(const std::vector<ScanInput>& scans, const Options& option
       out.problem = "too few points (" + std::to_string(s.points.size()) + ")";
       continue;
     }
-    prepared[static_cast<std::size_t>(i)] = std::make_unique<PreparedScan>(s.points, options);
+    prepared[static_cast<std::size_t>(i)] = std::make_shared<const PreparedScan>(s.points, options);
   }
   auto T_between = [&](int a, int b) { return scans[static_cast<std::size_t>(a)].prior->inverse() * *scans[static_cast<std::size_t>(b)].prior; };
 
@@ -438,6 +438,7 @@ Result register_scans(const std::vector<ScanInput>& scans, const Options& option
     for (Direction& d : free) d.axis = out.refined.linear() * d.axis;
     out.unconstrained = free;
   }
+  result.prepared = std::move(prepared);
   return result;
 }
 

@@ -104,6 +104,9 @@ struct ScanResult {
 struct Result {
   std::vector<PairResult> pairs;
   std::vector<ScanResult> scans;  // in the input's order
+  // The scans as registration prepared them (null: not prepared), for more
+  // pairs of the same scans (`--compare`).
+  std::vector<std::shared_ptr<const PreparedScan>> prepared;
 };
 
 Result register_scans(const std::vector<ScanInput>& scans, const Options& options);

@@ -408,10 +408,10 @@ int run(int argc, char** argv) {
       for (std::size_t i = 0; i < paths.size(); ++i)
         if (result.scans[i].registered) reference[i] = result.scans[i].refined;
     }
-    std::vector<std::unique_ptr<reg::PreparedScan>> prepared(paths.size());
+    // The scans as registration prepared them, those with a reference.
+    std::vector<std::shared_ptr<const reg::PreparedScan>> prepared(paths.size());
     for (std::size_t i = 0; i < paths.size(); ++i)
-      if (inputs[i].prior && inputs[i].points.size() >= 100 && reference[i])
-        prepared[i] = std::make_unique<reg::PreparedScan>(inputs[i].points, options);
+      if (reference[i]) prepared[i] = result.prepared[i];
     std::mt19937 rng(7);
     const char* starts[] = {"prior", "perturbed", "identity"};
     int tried = 0;
