@@ -12,6 +12,7 @@ add_library(vodom_core
   keyframe_odometer.cpp
   metrics.cpp
   motion.cpp
+  place.cpp
   precision.cpp
   profile.cpp
   remap.cpp

@@ -31,6 +31,8 @@ void KeyframeOdometer::reset_origin() {
   const Pose T_new_old = T_origin_cam_.inverse(Eigen::Isometry);
   keyframe_.T_origin_kf = T_new_old * keyframe_.T_origin_kf;
   for (WindowEntry& entry : window_) entry.T_origin_kf = T_new_old * entry.T_origin_kf;
+  for (MapKeyframe& m : map_) m.kf.T_origin_kf = T_new_old * m.kf.T_origin_kf;
+  T_held_ = T_new_old * T_held_;
   T_origin_cam_ = Pose::Identity();
   // The current pose is exact by definition; the keyframe is as uncertain
   // as the motion that leads from it to here.
@@ -50,6 +52,11 @@ Matrix6 KeyframeOdometer::reported_covariance() const {
 
 void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
   forget_reference();
+  // A new start: nothing kept from before relates to this pose.
+  map_.clear();
+  segment_ = 0;
+  next_segment_ = 1;
+  seeking_ = false;
   T_last_cur_ = Pose::Identity();
   T_origin_cam_ = T_origin_cam;
   covariance_kf_ = covariance_cam_ = covariance_step_ = Matrix6::Zero();
@@ -65,6 +72,7 @@ void KeyframeOdometer::ensure_maps(cv::Size size) {
   if (maps_.size == size) return;
   // A keyframe of another image size is no reference for these images.
   forget_reference();
+  map_.clear();
   maps_ = make_rectification_maps(calibration_, size);
   // Pixels of the rectified images that see the scene, less a border where
   // tracking windows would reach outside.
@@ -171,7 +179,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   existing.reserve(carried.size());
   // The window gains this frame as its newest keyframe, with the landmarks it carries.
   if (!connected) window_.clear();
-  WindowEntry entry{T_origin_cam_, {}};
+  WindowEntry entry{T_origin_cam_, {}, keyframes_made_ + 1};
   entry.sightings.reserve(carried.size());
   for (const Sighting& s : carried) {
     Eigen::Vector3d point;
@@ -261,6 +269,59 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
     window_.back().sightings.push_back({kf.tracks[i].landmark, kf.tracks[i].ref, kf.tracks[i].weight});
   }
   if (adjustment.report.improved) apply_adjustment(adjustment);
+  // Kept for relocalization once a frame has been tracked against it (a
+  // keyframe of sensor noise in the dark never is).
+  ++keyframes_made_;
+  keep_pending_ = true;
+  made_tracks_ = kf.tracks;
+}
+
+void KeyframeOdometer::keep_keyframe() {
+  keep_pending_ = false;
+  if (new_segment_pending_) {
+    // The first keyframe after a loss that relocalization did not repair:
+    // a new segment begins at the held pose.
+    new_segment_pending_ = false;
+    segment_ = next_segment_++;
+    segment_start_ns_ = frame_t_ns_;
+  }
+  const RelocalizationParams& rp = params_.relocalization;
+  if (!rp.enabled || rp.keyframes <= 0) return;
+  MapKeyframe m;
+  if (static_cast<int>(map_.size()) >= rp.keyframes) {
+    // The oldest makes room, and lends its image buffers.
+    m = std::move(map_.front());
+    map_.pop_front();
+  }
+  m.id = keyframes_made_;
+  m.segment = segment_;
+  m.kf.tracks = std::move(made_tracks_);
+  made_tracks_.clear();
+  m.kf.T_origin_kf = keyframe_.T_origin_kf;
+  m.kf.brightness[0] = keyframe_.brightness[0];
+  m.kf.brightness[1] = keyframe_.brightness[1];
+  m.kf.initial_tracks = keyframe_.initial_tracks;
+  keyframe_.left.image(0).copyTo(m.left);
+  keyframe_.right.image(0).copyTo(m.right);
+  m.covariance = covariance_kf_;
+  m.travelled_m = travelled_kf_m_;
+  m.turned_rad = turned_kf_rad_;
+  m.t_ns = frame_t_ns_;
+  m.place = {};
+  m.place_points.clear();
+  m.described = false;
+  map_.push_back(std::move(m));
+}
+
+void KeyframeOdometer::start_seeking() {
+  if (!seeking_) {
+    seeking_ = true;
+    lost_at_ns_ = last_tracked_ns_;
+  }
+  // Held from here; a segment begun after an earlier loss is left, and its
+  // own recognition starts over.
+  T_held_ = T_origin_cam_;
+  new_segment_pending_ = true;
 }
 
 KeyframeOdometer::WindowAdjustment KeyframeOdometer::adjust_window() const {
@@ -288,7 +349,16 @@ KeyframeOdometer::WindowAdjustment KeyframeOdometer::adjust_window() const {
 }
 
 void KeyframeOdometer::apply_adjustment(const WindowAdjustment& a) {
-  for (std::size_t k = 0; k < window_.size(); ++k) window_[k].T_origin_kf = a.problem.T_origin_kf[k];
+  for (std::size_t k = 0; k < window_.size(); ++k) {
+    window_[k].T_origin_kf = a.problem.T_origin_kf[k];
+    // The kept keyframe of the same id follows (the newest is kept after this).
+    for (auto m = map_.rbegin(); m != map_.rend(); ++m) {
+      if (m->id == window_[k].id) {
+        m->kf.T_origin_kf = window_[k].T_origin_kf;
+        break;
+      }
+    }
+  }
   // The current frame is the newest keyframe: its pose and points follow.
   keyframe_.T_origin_kf = window_.back().T_origin_kf;
   T_origin_cam_ = keyframe_.T_origin_kf;
@@ -313,20 +383,204 @@ double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
 
 }  // namespace
 
+KeyframeOdometer::Measurement KeyframeOdometer::measure(const Keyframe& kf, const Pyramid pyramids[2],
+                                                       const Pose& T_kf_predicted, const Pose& T_kf_last) const {
+  // Where the keyframe's features should be now, by the prediction.
+  const Pose T_predicted_kf = T_kf_predicted.inverse(Eigen::Isometry);
+  const std::size_t n = kf.tracks.size();
+  std::vector<cv::Point2f> from[2], guess[2];
+  std::vector<float> scales;
+  scales.reserve(n);
+  for (int side = 0; side < 2; ++side) from[side].reserve(n), guess[side].reserve(n);
+  const cv::Size size = pyramids[0].size;
+  auto in_image = [&](double x, double y) { return x >= 0 && y >= 0 && x < size.width && y < size.height; };
+  for (const Track& t : kf.tracks) {
+    from[0].emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));
+    from[1].emplace_back(static_cast<float>(t.ref.z()), static_cast<float>(t.ref.y()));
+    const Eigen::Vector3d q = T_predicted_kf * t.point;
+    StereoObservation g = t.last;
+    float scale = 1.0f;
+    if (q.z() > 0.05) {
+      const StereoObservation p = rig_.project(q);
+      if (in_image(p.x(), p.y()) && in_image(p.z(), p.y())) g = p;
+      // Nearer now than in the keyframe, its surroundings look larger by the ratio of the depths.
+      scale = static_cast<float>(t.point.z() / q.z());
+    }
+    scales.push_back(scale);
+    guess[0].emplace_back(static_cast<float>(g.x()), static_cast<float>(g.y()));
+    guess[1].emplace_back(static_cast<float>(g.z()), static_cast<float>(g.y()));
+  }
+  // Keyframe to current frame in each camera, side by side.
+  FlowResult flow[2];
+  const Pyramid* kf_pyramid[2] = {&kf.left, &kf.right};
+  const cv::Mat* valid[2] = {&valid_left_, &valid_right_};
+  cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
+    for (int i = range.start; i < range.end; ++i) {
+      flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.tracking,
+                              params_.checks.forward_backward_px, *valid[i], scales);
+    }
+  });
+
+  Measurement m;
+  m.correspondences.reserve(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!flow[0].ok[i] || !flow[1].ok[i]) continue;
+    const cv::Point2f& l = flow[0].points[i];
+    const cv::Point2f& r = flow[1].points[i];
+    if (std::abs(l.y - r.y) > params_.checks.row_px) continue;
+    StereoCorrespondence c;
+    c.ref = kf.tracks[i].ref;
+    c.point_ref = kf.tracks[i].point;
+    c.weight = kf.tracks[i].weight;
+    c.cur = StereoObservation(l.x, 0.5 * (l.y + r.y), r.x);
+    if (!rig_.triangulate(c.cur, c.point_cur)) continue;
+    m.correspondences.push_back(c);
+    m.track_of.push_back(i);
+  }
+  m.motion = estimate_motion_robust(rig_, m.correspondences, {T_kf_predicted, T_kf_last, Pose::Identity()},
+                                    params_.robust, frames_);
+  return m;
+}
+
+bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brightness[2], bool others_only,
+                                  double blind_s, Pyramid pyramids[2], double matched_brightness[2],
+                                  Measurement& m) {
+  const RelocalizationParams& rp = params_.relocalization;
+  if (!rp.enabled) return false;
+  std::vector<std::size_t> order;
+  for (std::size_t i = 0; i < map_.size(); ++i) {
+    if (!others_only || map_[i].segment != segment_) order.push_back(i);
+  }
+  if (order.empty()) {
+    // Nothing left to rejoin (the kept places of before have been replaced):
+    // this segment stays on its own.
+    if (others_only) seeking_ = false;
+    return false;
+  }
+  // The kept keyframes nearest to where the odometer thinks it is first;
+  // the rest take turns for the other tries.
+  const Eigen::Vector3d here = T_origin_cam_.translation();
+  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+    return (map_[a].kf.T_origin_kf.translation() - here).squaredNorm() <
+           (map_[b].kf.T_origin_kf.translation() - here).squaredNorm();
+  });
+  std::vector<std::size_t> tries{order[0]};
+  for (int j = 1; j < rp.candidates_per_frame && j < static_cast<int>(order.size()); ++j) {
+    const std::size_t rest = order.size() - 1;
+    tries.push_back(order[1 + (attempts_ * static_cast<std::size_t>(rp.candidates_per_frame - 1) +
+                               static_cast<std::size_t>(j - 1)) % rest]);
+  }
+  ++attempts_;
+  // FAST's threshold follows the noise of the last image measured, as the
+  // grid detection's does.
+  const int threshold = std::clamp(static_cast<int>(std::lround(4.0 * noise_sigma_)), 5, 20);
+  const PlaceFeatures current = detect_and_describe(rectified[0], rp, threshold);
+  if (current.descriptors.rows < rp.min_inliers) return false;
+  // The segment's own motion since the loss: the truth is T_held * B * S for
+  // the motion B while blind, which must be one the rig can make.
+  const Pose S = T_held_.inverse(Eigen::Isometry) * T_origin_cam_;
+  const Pose S_inv = S.inverse(Eigen::Isometry);
+  auto plausible = [&](const Pose& T_origin_cur) {
+    const Pose B = T_held_.inverse(Eigen::Isometry) * T_origin_cur * S_inv;
+    const double angle_deg = Eigen::AngleAxisd(B.rotation()).angle() * 180.0 / M_PI;
+    return B.translation().norm() <= rp.max_speed_mps * blind_s + rp.slack_m &&
+           angle_deg <= rp.max_turn_dps * blind_s + rp.slack_deg;
+  };
+  for (std::size_t c : tries) {
+    MapKeyframe& k = map_[c];
+    if (!k.described) {
+      std::vector<cv::Point2f> refs;
+      refs.reserve(k.kf.tracks.size());
+      for (const Track& t : k.kf.tracks) refs.emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));
+      k.place = describe_points(k.left, refs);
+      k.place_points.clear();
+      for (const Track& t : k.kf.tracks) k.place_points.push_back(t.point);
+      k.described = true;
+    }
+    const PlaceMatch place = match_place(k.place, k.place_points, current, rig_, rp);
+    if (!place.found || !plausible(k.kf.T_origin_kf * place.T_kf_cur)) continue;
+    // Confirmed by the method itself: the keyframe's features tracked from
+    // the guess, in its own images, at its brightness.
+    Keyframe candidate;
+    candidate.tracks = k.kf.tracks;
+    candidate.T_origin_kf = k.kf.T_origin_kf;
+    candidate.initial_tracks = k.kf.initial_tracks;
+    Pyramid current_pyramids[2];
+    double matched[2] = {brightness[0], brightness[1]};
+    for (int i = 0; i < 2; ++i) {
+      candidate.brightness[i] = k.kf.brightness[i];
+      build_pyramid(i == 0 ? k.left : k.right, pyramid_params(), i == 0 ? candidate.left : candidate.right);
+      cv::Mat image = rectified[i];
+      if (brightness[i] > 1.0 && std::abs(k.kf.brightness[i] / brightness[i] - 1.0) > 1e-3) {
+        rectified[i].convertTo(image, CV_8U, k.kf.brightness[i] / brightness[i]);
+        matched[i] = k.kf.brightness[i];
+      }
+      build_pyramid(image, pyramid_params(), current_pyramids[i]);
+    }
+    Measurement confirm = measure(candidate, current_pyramids, place.T_kf_cur, place.T_kf_cur);
+    const Pose D = place.T_kf_cur.inverse(Eigen::Isometry) * confirm.motion.T_ref_cur;
+    if (confirm.motion.status != MotionStatus::ok || confirm.motion.inliers < rp.confirm_inliers) continue;
+    if (D.translation().norm() > rp.confirm_m ||
+        Eigen::AngleAxisd(D.rotation()).angle() * 180.0 / M_PI > rp.confirm_deg ||
+        !plausible(k.kf.T_origin_kf * confirm.motion.T_ref_cur)) {
+      continue;
+    }
+    // The kept keyframe is the reference again; the old one's buffers serve the next frame.
+    if (!keyframe_.left.empty()) spare_[0] = std::move(keyframe_.left);
+    if (!keyframe_.right.empty()) spare_[1] = std::move(keyframe_.right);
+    keyframe_ = std::move(candidate);
+    have_keyframe_ = true;
+    for (int i = 0; i < 2; ++i) {
+      pyramids[i] = std::move(current_pyramids[i]);
+      matched_brightness[i] = matched[i];
+    }
+    // Its window starts again from it: the next keyframe carries its landmarks.
+    window_.clear();
+    WindowEntry entry{keyframe_.T_origin_kf, {}, k.id};
+    for (const Track& t : keyframe_.tracks) entry.sightings.push_back({t.landmark, t.ref, t.weight});
+    window_.push_back(std::move(entry));
+    covariance_kf_ = k.covariance;
+    travelled_kf_m_ = k.travelled_m;
+    turned_kf_rad_ = k.turned_rad;
+    // The segment begun after the loss (if any) is joined: its kept
+    // keyframes move with it into the recognised one's frame.
+    const Pose T_joined = k.kf.T_origin_kf * confirm.motion.T_ref_cur * T_origin_cam_.inverse(Eigen::Isometry);
+    const int joined_from = segment_;
+    const int joined_to = k.segment;
+    if (joined_from != joined_to) {
+      for (MapKeyframe& other : map_) {
+        if (other.segment != joined_from) continue;
+        other.segment = joined_to;
+        other.kf.T_origin_kf = T_joined * other.kf.T_origin_kf;
+      }
+    }
+    segment_ = joined_to;
+    new_segment_pending_ = false;
+    seeking_ = false;
+    m = std::move(confirm);
+    return true;
+  }
+  return false;
+}
+
 OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   OdometryResult result = result_for(frame, T_origin_cam_);
+  frame_t_ns_ = frame.t_ns;
   cv::Mat grey[2];
   if (!grey_pair(frame, grey)) {
     result.state = started_ ? TrackingState::lost : TrackingState::initializing;
     result.covariance = reported_covariance();
+    result.segment = segment_;
     return result;
   }
   ensure_maps(grey[0].size());
   if (frame.discontinuity && started_) {
-    // Frames from before the gap are no reference: start again where we are.
+    // Frames from before the gap are no reference: start again where we
+    // are, unless a kept place is recognised.
     result.segment_start = true;
     forget_reference();
     T_last_cur_ = Pose::Identity();
+    start_seeking();
   }
   // Each image into a buffer with the margin the tracking pyramids need, so
   // that the pyramids use it in place.
@@ -363,6 +617,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     r.covariance = reported_covariance();
     r.noise_sigma = noise_sigma_;
     r.cells_covered = cells_covered_;
+    r.segment = segment_;
     r.features = static_cast<int>(keyframe_.tracks.size());
     r.feature_views.reserve(keyframe_.tracks.size());
     const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
@@ -372,96 +627,78 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     }
     return r;
   };
+  const double since_lost_s = 1e-9 * static_cast<double>(frame.t_ns - lost_at_ns_);
+  Measurement m;
+  bool relocalized = false;
   if (!have_keyframe_) {
-    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
-    // Before the first keyframe the odometer is starting; after, it has lost the scene.
-    result.state = started_ && !result.segment_start ? TrackingState::lost : TrackingState::initializing;
-    started_ = true;
-    // Lost: there was no keyframe to measure this frame against (the last
-    // one had too few features).
-    result.motion = have_keyframe_ && result.state != TrackingState::lost ? MotionStatus::ok
-                                                                           : MotionStatus::too_few_points;
-    result.keyframe = have_keyframe_;
-    return finish(result);
-  }
-
-  // Where the keyframe's features should be now, by constant velocity.
-  Keyframe& kf = keyframe_;
-  const Pose T_kf_predicted = T_kf_last_ * T_last_cur_;
-  const Pose T_predicted_kf = T_kf_predicted.inverse(Eigen::Isometry);
-  const std::size_t n = kf.tracks.size();
-  std::vector<cv::Point2f> from[2], guess[2];
-  std::vector<float> scales;
-  scales.reserve(n);
-  for (int side = 0; side < 2; ++side) from[side].reserve(n), guess[side].reserve(n);
-  const cv::Size size = rectified[0].size();
-  auto in_image = [&](double x, double y) { return x >= 0 && y >= 0 && x < size.width && y < size.height; };
-  for (const Track& t : kf.tracks) {
-    from[0].emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));
-    from[1].emplace_back(static_cast<float>(t.ref.z()), static_cast<float>(t.ref.y()));
-    const Eigen::Vector3d q = T_predicted_kf * t.point;
-    StereoObservation g = t.last;
-    float scale = 1.0f;
-    if (q.z() > 0.05) {
-      const StereoObservation p = rig_.project(q);
-      if (in_image(p.x(), p.y()) && in_image(p.z(), p.y())) g = p;
-      // Nearer now than in the keyframe, its surroundings look larger by the ratio of the depths.
-      scale = static_cast<float>(t.point.z() / q.z());
+    // Lost (or after a gap): a place kept from before, if this view is one.
+    relocalized = started_ && seeking_ &&
+                  relocalize(rectified, brightness, false, since_lost_s, pyramids, brightness, m);
+    if (!relocalized) {
+      make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
+      // Before the first keyframe the odometer is starting; after, it has lost the scene.
+      result.state = started_ && !result.segment_start ? TrackingState::lost : TrackingState::initializing;
+      started_ = true;
+      // Lost: there was no keyframe to measure this frame against (the last
+      // one had too few features).
+      result.motion = have_keyframe_ && result.state != TrackingState::lost ? MotionStatus::ok
+                                                                             : MotionStatus::too_few_points;
+      result.keyframe = have_keyframe_;
+      return finish(result);
     }
-    scales.push_back(scale);
-    guess[0].emplace_back(static_cast<float>(g.x()), static_cast<float>(g.y()));
-    guess[1].emplace_back(static_cast<float>(g.z()), static_cast<float>(g.y()));
-  }
-  // Keyframe to current frame in each camera, side by side.
-  FlowResult flow[2];
-  const Pyramid* kf_pyramid[2] = {&kf.left, &kf.right};
-  const cv::Mat* valid[2] = {&valid_left_, &valid_right_};
-  cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
-    for (int i = range.start; i < range.end; ++i) {
-      flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.tracking,
-                              params_.checks.forward_backward_px, *valid[i], scales);
+  } else {
+    // Keyframe to current frame, from the constant-velocity prediction.
+    m = measure(keyframe_, pyramids, T_kf_last_ * T_last_cur_, T_kf_last_);
+    if (m.motion.status != MotionStatus::ok) {
+      result.tracked = static_cast<int>(m.correspondences.size());
+      result.motion = m.motion.status;
+      result.inliers = m.motion.inliers;
+      result.residual_px = m.motion.rms_px;
+      result.sigma_m = m.motion.translation_sigma_m;
+      // Too little evidence: hold the pose, start a new keyframe here. The next
+      // segment continues from the held pose, so nothing jumps.
+      result.state = TrackingState::lost;
+      T_last_cur_ = Pose::Identity();
+      start_seeking();
+      make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
+      result.keyframe = have_keyframe_;
+      return finish(result);
     }
-  });
-
-  std::vector<StereoCorrespondence> correspondences;
-  std::vector<std::size_t> track_of;
-  correspondences.reserve(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    if (!flow[0].ok[i] || !flow[1].ok[i]) continue;
-    const cv::Point2f& l = flow[0].points[i];
-    const cv::Point2f& r = flow[1].points[i];
-    if (std::abs(l.y - r.y) > params_.checks.row_px) continue;
-    StereoCorrespondence c;
-    c.ref = kf.tracks[i].ref;
-    c.point_ref = kf.tracks[i].point;
-    c.weight = kf.tracks[i].weight;
-    c.cur = StereoObservation(l.x, 0.5 * (l.y + r.y), r.x);
-    if (!rig_.triangulate(c.cur, c.point_cur)) continue;
-    correspondences.push_back(c);
-    track_of.push_back(i);
+    // A segment begun after a loss looks for the places of before now and then.
+    const RelocalizationParams& rp = params_.relocalization;
+    if (seeking_ && !new_segment_pending_ && frames_ % static_cast<std::uint64_t>(std::max(1, rp.retry_every)) == 0) {
+      Measurement rejoin;
+      Pyramid rejoined[2];
+      double rejoined_brightness[2];
+      const double blind_s = 1e-9 * static_cast<double>(segment_start_ns_ - lost_at_ns_);
+      if (relocalize(rectified, brightness, true, blind_s, rejoined, rejoined_brightness, rejoin)) {
+        relocalized = true;
+        m = std::move(rejoin);
+        for (int i = 0; i < 2; ++i) {
+          pyramids[i] = std::move(rejoined[i]);
+          brightness[i] = rejoined_brightness[i];
+        }
+      }
+    }
   }
-  result.tracked = static_cast<int>(correspondences.size());
-
-  const RobustMotionEstimate motion = estimate_motion_robust(
-      rig_, correspondences, {T_kf_predicted, T_kf_last_, Pose::Identity()}, params_.robust, frames_);
+  const RobustMotionEstimate& motion = m.motion;
+  result.tracked = static_cast<int>(m.correspondences.size());
   result.motion = motion.status;
   result.inliers = motion.inliers;
   result.residual_px = motion.rms_px;
   result.sigma_m = motion.translation_sigma_m;
-  if (motion.status != MotionStatus::ok) {
-    // Too little evidence: hold the pose, start a new keyframe here. The next
-    // segment continues from the held pose, so nothing jumps.
-    result.state = TrackingState::lost;
-    T_last_cur_ = Pose::Identity();
-    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
-    result.keyframe = have_keyframe_;
-    return finish(result);
-  }
-
+  Keyframe& kf = keyframe_;
+  const Pose T_before = T_origin_cam_;
   const Pose T_kf_cur = motion.T_ref_cur;
-  T_last_cur_ = T_kf_last_.inverse(Eigen::Isometry) * T_kf_cur;
+  if (relocalized) {
+    keep_pending_ = false;  // the keyframe is a kept one
+  } else if (keep_pending_) {
+    keep_keyframe();
+  }
+  T_last_cur_ = relocalized ? Pose::Identity() : T_kf_last_.inverse(Eigen::Isometry) * T_kf_cur;
   T_kf_last_ = T_kf_cur;
   T_origin_cam_ = kf.T_origin_kf * T_kf_cur;
+  last_tracked_ns_ = frame.t_ns;
   // First order: the keyframe's uncertainty carried to here, plus this motion's.
   const Matrix6 carry = adjoint(T_kf_cur.inverse(Eigen::Isometry));
   covariance_step_ = motion.covariance;
@@ -475,10 +712,10 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   // Only the inliers stay with the keyframe.
   std::vector<Track> kept;
   std::vector<Sighting> seen;
-  for (std::size_t k = 0; k < correspondences.size(); ++k) {
+  for (std::size_t k = 0; k < m.correspondences.size(); ++k) {
     if (!motion.inlier[k]) continue;
-    Track t = kf.tracks[track_of[k]];
-    t.last = correspondences[k].cur;
+    Track t = kf.tracks[m.track_of[k]];
+    t.last = m.correspondences[k].cur;
     kept.push_back(t);
     seen.push_back({t.landmark, t.last, t.weight});
   }
@@ -496,6 +733,13 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   } else {
     spare_[0] = std::move(pyramids[0]);
     spare_[1] = std::move(pyramids[1]);
+  }
+  if (relocalized) {
+    // The jump as reported: after the window's adjustment, if this frame
+    // became a keyframe.
+    result.relocalized = true;
+    result.T_jump = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
+    result.T_prev_cur = result.T_jump;
   }
   return finish(result);
 }

@@ -16,6 +16,7 @@
 #include "core/image.h"
 #include "core/odometer.h"
 #include "core/params.h"
+#include "core/place.h"
 #include "core/stereo_motion.h"
 
 namespace vodom {
@@ -35,6 +36,7 @@ struct KeyframeParams {
   KeyframeSelection selection;
   WindowParams window;
   UncertaintyParams uncertainty;
+  RelocalizationParams relocalization;
 };
 
 class KeyframeOdometer final : public Odometer {
@@ -73,7 +75,39 @@ class KeyframeOdometer final : public Odometer {
   struct WindowEntry {
     Pose T_origin_kf;
     std::vector<Sighting> sightings;
+    std::uint64_t id = 0;  // of its keyframe
   };
+  // A keyframe kept for relocalization: as it was made, with its rectified
+  // images (its pyramids are built again when it is tried) and, once it has
+  // been tried, its place descriptors.
+  struct MapKeyframe {
+    std::uint64_t id = 0;
+    int segment = 0;
+    Keyframe kf;  // without pyramids
+    cv::Mat left, right;
+    Matrix6 covariance = Matrix6::Zero();
+    double travelled_m = 0, turned_rad = 0;
+    std::int64_t t_ns = 0;
+    PlaceFeatures place;
+    std::vector<Eigen::Vector3d> place_points;  // of its tracks, by PlaceFeatures::index
+    bool described = false;
+  };
+  // The frame measured against a keyframe: its tracked correspondences and the motion.
+  struct Measurement {
+    std::vector<StereoCorrespondence> correspondences;
+    std::vector<std::size_t> track_of;  // the keyframe track of each correspondence
+    RobustMotionEstimate motion;
+  };
+  Measurement measure(const Keyframe& kf, const Pyramid pyramids[2], const Pose& T_kf_predicted,
+                      const Pose& T_kf_last) const;
+  // The current frame recognised against the kept keyframes (of another
+  // segment only, when `others_only`): on success the keyframe is that one,
+  // `pyramids` are the current frame's brought to its brightness and `m`
+  // the confirming measurement.
+  bool relocalize(const cv::Mat rectified[2], const double brightness[2], bool others_only, double blind_s,
+                  Pyramid pyramids[2], double matched_brightness[2], Measurement& m);
+  // The newly made keyframe kept for relocalization.
+  void keep_keyframe();
 
   // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
   // (observed in this frame) and adding grid detections in the empty cells;
@@ -126,6 +160,21 @@ class KeyframeOdometer final : public Odometer {
   double noise_sigma_ = 0.0;    // of the last keyframe's left image, grey levels
   double cells_covered_ = 0.0;  // share of the grid's cells holding a feature of the last keyframe
   std::deque<WindowEntry> window_;
+  // Relocalization: the kept keyframes (oldest first), the keyframes made,
+  // the current segment and the next one's number, whether the odometer is
+  // looking for a kept place (lost, or in a segment begun after a loss), the
+  // last well-tracked frame's time and the pose the current segment began at.
+  std::deque<MapKeyframe> map_;
+  std::uint64_t keyframes_made_ = 0;
+  bool keep_pending_ = false;       // the keyframe is kept once a frame is tracked against it
+  std::vector<Track> made_tracks_;  // its tracks as made
+  int segment_ = 0, next_segment_ = 1;
+  bool seeking_ = false, new_segment_pending_ = false;
+  std::int64_t frame_t_ns_ = 0, last_tracked_ns_ = 0, lost_at_ns_ = 0, segment_start_ns_ = 0;
+  Pose T_held_ = Pose::Identity();  // the pose when the odometer was last lost
+  std::uint64_t attempts_ = 0;
+  // A loss or a gap: the held pose is kept, and relocalization sought.
+  void start_seeking();
 };
 
 }  // namespace vodom

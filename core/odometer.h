@@ -58,6 +58,16 @@ struct OdometryResult {
   double noise_sigma = 0.0;
   double cells_covered = 0.0;
   bool segment_start = false;   // after a gap in the stream: a new start from the held pose
+  // Keyframe method: the segment this pose belongs to, counted from 0 (the
+  // first since the odometer started): a loss or a gap that relocalization
+  // does not repair starts the next one from the held pose, whose relation
+  // to the first is then unknown.
+  int segment = 0;
+  // This frame recognised a place kept from before the loss or gap and the
+  // pose continues from there (segment: that place's); the pose jumped by
+  // T_jump = T_before^-1 * T_origin_cam.
+  bool relocalized = false;
+  Pose T_jump = Pose::Identity();
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;
   std::vector<FeatureView> feature_views;

@@ -145,4 +145,38 @@ struct WindowParams {
   int iterations = 4;
 };
 
+// Relocalization of the keyframe method after a loss (docs/architecture.md,
+// "Relocalization"): the last keyframes are kept with their images, and a
+// view after a loss is recognised against them.
+struct RelocalizationParams {
+  bool enabled = true;
+  int keyframes = 24;           // kept, newest first; each holds its two rectified images
+  int features = 1000;          // corners of the current view described
+  int levels = 4;               // of the current view's pyramid (a place seen nearer again)
+  double level_scale = 1.25;
+  double ratio = 0.8;           // a match's distance against the second best's
+  int max_distance = 64;        // Hamming, of 256 bits
+  double pnp_px = 2.0;          // PnP RANSAC's inlier limit
+  int pnp_iterations = 300;
+  int min_inliers = 30;         // of the PnP consensus
+  double min_inlier_ratio = 0.3;
+  int candidates_per_frame = 2;  // keyframes tried on one frame
+  int retry_every = 4;           // frames, while a segment started after a loss is not joined
+  // The tracking that confirms a place: as well measured as any tracked
+  // frame (RobustParams' limits), with at least this many inliers, and
+  // within this of the descriptors' own estimate (PnP), which it does not
+  // depend on.
+  int confirm_inliers = 40;
+  double confirm_m = 0.05;
+  double confirm_deg = 1.0;
+  // How far the rig can have gone while the odometer was blind: a place
+  // farther from the held pose than this speed times the time without
+  // tracking (plus the slack) is not where the rig is, however well it
+  // matches (a painting that hangs twice, a row of pillars).
+  double max_speed_mps = 2.0;
+  double max_turn_dps = 180.0;
+  double slack_m = 0.3;
+  double slack_deg = 20.0;
+};
+
 }  // namespace vodom

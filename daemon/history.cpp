@@ -87,6 +87,7 @@ MeanPose mean_pose(const std::vector<PoseSample>& samples) {
   m.usable = true;
   m.frames = static_cast<int>(samples.size());
   m.T_correction = samples.front().T_correction;
+  m.segment = samples.front().segment;
   m.T_origin_cam = mean_of(cam);
   m.T_scanner = mean_of(scanner);
   for (const Pose& T : scanner) {

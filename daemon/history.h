@@ -18,7 +18,10 @@ struct PoseSample {
   std::int64_t frame = 0;
   std::int64_t t_source_ns = 0, t_monotonic_ns = 0, t_wall_ns = 0;
   TrackingState tracking = TrackingState::initializing;
-  bool segment_start = false;  // the first frame after a gap or a restart
+  // The first frame after a gap or a restart, or one the odometer
+  // relocalized (its pose jumped to a place it recognised).
+  bool segment_start = false;
+  int segment = 0;  // the odometer's (Latest::segment)
   std::int64_t epoch = 0;
   Pose T_origin_cam = Pose::Identity();
   Pose T_scanner = Pose::Identity();
@@ -59,6 +62,7 @@ struct MeanPose {
   Pose T_scanner = Pose::Identity();
   double spread_mm = 0, spread_deg = 0;  // of the scanner pose: largest distance and angle from the mean
   Pose T_correction = Pose::Identity();  // the one all the samples were taken under
+  int segment = 0;                       // the samples'
 };
 MeanPose mean_pose(const std::vector<PoseSample>& samples);
 

@@ -88,6 +88,7 @@ nlohmann::json to_json(const Snapshot& s) {
                   {"waited_s", s.waited_s}};
   }
   if (s.T_correction) j["T_correction"] = pose_json(*s.T_correction);
+  j["segment"] = s.segment;
   if (s.T_scanner_corrected)
     j["corrected"] = {{"T_scanner", pose_json(*s.T_scanner_corrected)}, {"wall_time", s.corrected_wall_time_s}};
   return j;
@@ -117,6 +118,8 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
     }
     // Fields of protocol 1.2.
     if (j.contains("T_correction")) s.T_correction = pose_from_json(j.at("T_correction"));
+    // Of protocol 1.3.
+    if (j.contains("segment")) s.segment = j.at("segment").get<int>();
     if (j.contains("corrected")) {
       s.T_scanner_corrected = pose_from_json(j.at("corrected").at("T_scanner"));
       s.corrected_wall_time_s = j.at("corrected").at("wall_time").get<double>();

@@ -49,6 +49,10 @@ struct Snapshot {
   // and when that was said; the newest correction record wins.
   std::optional<Pose> T_scanner_corrected;
   double corrected_wall_time_s = 0;
+  // The odometer's segment the pose belongs to (0: the first since vodomd
+  // started; another: begun after a loss that relocalization did not
+  // repair, its relation to the first unknown).
+  int segment = 0;
 };
 
 // A 4x4 pose as JSON rows, and back (throws JournalError if it is not 4x4 numbers).

@@ -249,6 +249,11 @@ void Pipeline::worker_loop() {
       const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
       l.covariance = covariance_on_fixed_axes(l.T_scanner, carry * *result.covariance * carry.transpose());
     }
+    l.segment = result.segment;
+    l.relocalizations = latest_.relocalizations + (result.relocalized ? 1 : 0);
+    l.relocalized_frame = result.relocalized ? result.index : latest_.relocalized_frame;
+    l.relocalized_mm = result.relocalized ? 1e3 * result.T_jump.translation().norm() : latest_.relocalized_mm;
+    l.relocalized_deg = result.relocalized ? rotation_angle_deg(result.T_jump.linear()) : latest_.relocalized_deg;
     l.features = result.features;
     l.tracked = result.tracked;
     l.inliers = result.inliers;
@@ -256,9 +261,18 @@ void Pipeline::worker_loop() {
     l.latency_ms = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
     l.feature_views = std::move(result.feature_views);
     l.image = result.rectified_left;
-    const PoseSample sample{l.frame,  l.t_source_ns,        l.t_monotonic_ns, l.t_wall_ns,
-                            l.tracking, result.segment_start, l.epoch,        l.T_origin_cam,
-                            l.T_scanner, l.covariance,        l.T_correction};
+    const PoseSample sample{l.frame,
+                            l.t_source_ns,
+                            l.t_monotonic_ns,
+                            l.t_wall_ns,
+                            l.tracking,
+                            result.segment_start || result.relocalized,
+                            l.segment,
+                            l.epoch,
+                            l.T_origin_cam,
+                            l.T_scanner,
+                            l.covariance,
+                            l.T_correction};
     // A result computed before a reset must not overwrite the reset pose.
     if (l.epoch >= latest_.epoch) latest_ = std::move(l);
     slot.unlock();

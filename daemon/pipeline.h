@@ -47,6 +47,12 @@ struct Latest {
   Pose T_correction = Pose::Identity();
   int features = 0, tracked = 0, inliers = 0;
   double quality = 0;
+  // The odometer's segment (OdometryResult::segment: 0 is the first since
+  // vodomd started), and its relocalizations so far with the newest one's
+  // frame and jump.
+  int segment = 0;
+  std::int64_t relocalizations = 0, relocalized_frame = -1;
+  double relocalized_mm = 0, relocalized_deg = 0;
   double latency_ms = 0;  // capture to result
   std::vector<FeatureView> feature_views;
   cv::Mat image;  // rectified left

@@ -65,6 +65,8 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   }
 
   void set_watch(bool enable, double rate_hz) {
+    // Events from now on: a relocalization before the watch began is not news.
+    if (enable && !watching_) relocalizations_seen_ = server_.report().latest.relocalizations;
     watching_ = enable;
     watch_period_ = std::chrono::microseconds(static_cast<std::int64_t>(1e6 / rate_hz));
     watch_timer_.cancel();
@@ -88,7 +90,19 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
     watch_timer_.expires_after(watch_period_);
     watch_timer_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
       if (ec || self->closed_ || !self->watching_) return;
-      self->send(proto::ok_reply("pose", nullptr, self->server_.pose_fields(self->server_.report())));
+      const PoseReport report = self->server_.report();
+      const Latest& l = report.latest;
+      if (l.relocalizations > self->relocalizations_seen_) {
+        // The odometer recognised a place from before a loss: the pose jumped there.
+        self->relocalizations_seen_ = l.relocalizations;
+        self->send(proto::ok_reply("event", nullptr,
+                                   {{"event", "relocalized"},
+                                    {"frame", l.relocalized_frame},
+                                    {"segment", l.segment},
+                                    {"jump_mm", l.relocalized_mm},
+                                    {"jump_deg", l.relocalized_deg}}));
+      }
+      self->send(proto::ok_reply("pose", nullptr, self->server_.pose_fields(report)));
       self->arm_watch();
     });
   }
@@ -111,6 +125,7 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   asio::steady_timer idle_, watch_timer_;
   std::chrono::microseconds watch_period_{100000};
   bool watching_ = false;
+  std::int64_t relocalizations_seen_ = 0;
   std::deque<std::string> out_;
   std::size_t queued_bytes_ = 0;
   bool closed_ = false;
@@ -467,6 +482,7 @@ json Server::pose_fields(const PoseReport& report) const {
             {"age_ms", l.has_frame ? 1e-6 * static_cast<double>(monotonic_ns() - l.t_monotonic_ns) : -1.0}};
   const json placed = placed_fields(l.epoch, l.T_origin_cam, l.T_scanner, l.covariance);
   for (auto it = placed.begin(); it != placed.end(); ++it) j[it.key()] = it.value();
+  j["segment"] = l.segment;
   j["features"] = l.features;
   j["tracked"] = l.tracked;
   j["inliers"] = l.inliers;
@@ -767,6 +783,7 @@ void Server::snapshot_now(const proto::Request& r, Reply done) {
   s.T_scanner = l.T_scanner;
   s.covariance = l.covariance;
   if (l.T_correction.matrix() != Pose::Identity().matrix()) s.T_correction = l.T_correction;
+  s.segment = l.segment;
   store_snapshot(s, r.id, std::move(done));
 }
 
@@ -805,6 +822,7 @@ void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Re
     s.spread_deg = mean.spread_deg;
     s.waited_s = waited_s;
     if (mean.T_correction.matrix() != Pose::Identity().matrix()) s.T_correction = mean.T_correction;
+    s.segment = mean.segment;
     store_snapshot(s, r.id, std::move(done));
     return;
   }

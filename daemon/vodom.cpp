@@ -233,7 +233,7 @@ int cmd_run(const std::vector<std::string>& args) {
     log.open(log_out);
     if (!log) throw SourceError(log_out + ": cannot write the frame log");
     log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-           "segment_start,quality,noise_sigma,cells_covered\n";
+           "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,jump_m,jump_deg\n";
   }
   Trajectory trajectory;
   std::map<TrackingState, int> states;
@@ -252,7 +252,9 @@ int cmd_run(const std::vector<std::string>& args) {
           << to_string(result.motion) << ',' << result.features << ',' << result.tracked << ',' << result.inliers
           << ',' << result.residual_px << ',' << result.residual_rms_m << ',' << result.sigma_m << ','
           << (result.keyframe ? 1 : 0) << ',' << (result.segment_start ? 1 : 0) << ',' << result.quality << ','
-          << result.noise_sigma << ',' << result.cells_covered << '\n';
+          << result.noise_sigma << ',' << result.cells_covered << ',' << result.segment << ','
+          << (result.relocalized ? 1 : 0) << ',' << result.T_jump.translation().norm() << ','
+          << Eigen::AngleAxisd(result.T_jump.rotation()).angle() * 180.0 / M_PI << '\n';
     }
     if (tty) {
       std::fprintf(stderr, "\rframe %zu/%zu  %-12s features %4d  tracked %4d  inliers %4d", trajectory.size(),

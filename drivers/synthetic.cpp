@@ -435,7 +435,7 @@ Scene make_plaster_hall() {
 
 const std::vector<std::string>& scenario_names() {
   static const std::vector<std::string> names = {"line",        "turntable", "promenade", "static", "stations",
-                                                 "textureless", "plaster",   "chessboard"};
+                                                 "textureless", "plaster",   "blackout",  "chessboard"};
   return names;
 }
 
@@ -540,6 +540,34 @@ Scenario make_scenario(const std::string& name) {
       const double yaw = -0.45 * (1.0 - smoothstep(std::min(1.0, walk / 0.8)));
       const double distance = 10.6 * a;
       return walking(Eigen::Vector3d(x, 0.0, z), yaw, distance, 1.0 - smoothstep((walk - 0.7) / 0.3));
+    };
+  } else if (name == "blackout") {
+    sc.description =
+        "three stations in a hall of paintings; the lenses covered for 2 s at the second and for 1 s walking on";
+    sc.scene = make_hall();
+    sc.default_frames = 400;
+    // 20 fps: station A for 40 frames, 80 frames to B (2.5 m), B for 120
+    // frames (covered 160-199), 100 frames to C (4 m; covered 280-299, while
+    // the rig walks 1.2 m at its fastest), C for 60 frames.
+    sc.covered = {{160.0 / 399, 200.0 / 399}, {280.0 / 399, 300.0 / 399}};
+    sc.T_world_left = [](double s) {
+      struct Station {
+        double x, z, yaw;
+      };
+      static const Station st[] = {{0.0, 0.0, 0.0}, {0.3, 2.5, 0.25}, {-0.2, 6.5, -0.2}};
+      const double f = s * 399.0;
+      auto move = [&](int k, double a) {
+        const double e = smoothstep(a);
+        const double z = st[k].z + e * (st[k + 1].z - st[k].z);
+        return walking(Eigen::Vector3d(st[k].x + e * (st[k + 1].x - st[k].x), 0.0, z),
+                       st[k].yaw + e * (st[k + 1].yaw - st[k].yaw), z, bump(e));
+      };
+      auto at = [&](int k) { return make_pose({st[k].x, 0.0, st[k].z}, st[k].yaw, -0.03); };
+      if (f <= 40) return at(0);
+      if (f < 120) return move(0, (f - 40) / 80.0);
+      if (f <= 240) return at(1);
+      if (f < 340) return move(1, (f - 240) / 100.0);
+      return at(2);
     };
   } else if (name == "chessboard") {
     sc.description = "a 9x6 chessboard of 40 mm squares held still in twelve poses in front of the rig";
@@ -1063,6 +1091,12 @@ void SyntheticSource::render_conditions(int frame, cv::Mat& left, cv::Mat& right
   }
 }
 
+bool SyntheticSource::covered(int frame) const {
+  const double s = frames_ > 1 ? static_cast<double>(frame) / (frames_ - 1) : 0.0;
+  return std::any_of(scenario_.covered.begin(), scenario_.covered.end(),
+                     [s](const auto& c) { return s >= c.first && s < c.second; });
+}
+
 std::optional<StereoFrame> SyntheticSource::next() {
   if (next_ >= frames_) return std::nullopt;
   StereoFrame frame;
@@ -1070,7 +1104,15 @@ std::optional<StereoFrame> SyntheticSource::next() {
   frame.t_ns = t_ns(next_);
   frame.t_ns_right = frame.t_ns;
   const double s = frames_ > 1 ? static_cast<double>(next_) / (frames_ - 1) : 0.0;
-  if (scenario_.T_left_board) {
+  if (covered(next_)) {
+    // A hand over the lenses: a little light through the fingers, evenly,
+    // and the sensor's noise.
+    const std::uint64_t base = seed_ * 0x9E3779B97F4A7C15ULL + static_cast<std::uint64_t>(next_) * 2;
+    const double sigma = renderer_.rig().noise_sigma * (conditions_.dim ? 3.0 : 1.0);
+    const cv::Mat dark(renderer_.rig().size, CV_32F, cv::Scalar(6.0));
+    frame.left = renderer_.expose(dark.clone(), base, sigma);
+    frame.right = renderer_.expose(dark.clone(), base + 1, sigma);
+  } else if (scenario_.T_left_board) {
     renderer_.render_chessboard(scenario_.T_left_board(s), scenario_.board_inner, scenario_.board_square_m,
                                 static_cast<std::uint64_t>(next_) * 2 + 1, frame.left, frame.right);
   } else if (conditions_.any()) {

@@ -77,6 +77,9 @@ struct Scenario {
   // Set for calibration scenarios: a chessboard in front of the rig instead
   // of the scene, its pose in the raw left camera frame at time s.
   std::function<Pose(double)> T_left_board;
+  // Stretches of normalised time [from, to) while a hand covers both
+  // lenses: the images are a dark, even field with sensor noise.
+  std::vector<std::pair<double, double>> covered;
   cv::Size board_inner{9, 6};
   double board_square_m = 0.04;
 };
@@ -223,6 +226,8 @@ class SyntheticSource : public FrameSource {
   // The scan stations: the middle frame of every stretch where the rig
   // stands still for at least `min_frames` frames (the scan waits for it).
   std::vector<int> station_frames(int min_frames = 10) const;
+  // Whether both lenses are covered at frame i (Scenario::covered).
+  bool covered(int frame) const;
   // The scan of frame i: the scene then (visitors too), from the scanner on the rig.
   std::vector<ScanPoint> scan(int frame, const ScanOptions& options) const;
 

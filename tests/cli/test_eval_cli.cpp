@@ -95,13 +95,15 @@ TEST(RunCli, SynthRunEvalChain) {
   ASSERT_TRUE(std::getline(log, header));
   EXPECT_EQ(header,
             "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-            "segment_start,quality,noise_sigma,cells_covered");
+            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,jump_m,jump_deg");
   int lines = 0, tracking = 0, keyframes = 0;
   while (std::getline(log, line)) {
     std::vector<std::string> cells;
     std::istringstream in(line);
     for (std::string cell; std::getline(in, cell, ',');) cells.push_back(cell);
-    ASSERT_EQ(cells.size(), 15u) << line;
+    ASSERT_EQ(cells.size(), 19u) << line;
+    EXPECT_EQ(cells[15], "0") << line;  // one segment: nothing was lost
+    EXPECT_EQ(cells[16], "0") << line;
     EXPECT_EQ(std::stoi(cells[0]), lines) << line;
     tracking += cells[2] == "tracking";
     keyframes += cells[10] == "1";

@@ -113,7 +113,14 @@ TEST_P(EveryOdometer, ResetOriginMakesTheCurrentPoseTheOrigin) {
 
 TEST_P(EveryOdometer, AGapStartsANewSegmentFromTheHeldPose) {
   synth::SyntheticSource source(test::small_options("line", 200));
-  const auto odometer = make(source.calibration());
+  std::unique_ptr<Odometer> odometer = make(source.calibration());
+  if (GetParam() == "default") {
+    // Without relocalization: the keyframe method would recognise the hall
+    // of before the gap (KeyframeOdometer.AfterAGapTheKeptPlaceIsRecognised).
+    KeyframeParams params;
+    params.relocalization.enabled = false;
+    odometer = std::make_unique<KeyframeOdometer>(source.calibration(), params);
+  }
   Pose held = Pose::Identity();
   for (int index = 0; index < 45; ++index) {
     auto f = source.next();
@@ -175,6 +182,97 @@ TEST(KeyframeOdometer, AStereoWindowWiderThanTheTemporalOneTracks) {
     OdometryResult r;
     for (int i = 0; i < 6; ++i) ASSERT_NO_THROW(r = odometer.process(*source.next())) << "frame " << i;
     EXPECT_EQ(r.state, TrackingState::tracking) << (stereo_wider ? "stereo" : "temporal") << " window wider";
+  }
+}
+
+// The frames of `line` (a walk of 20 m in 200 frames) with frames
+// [gap_from, gap_to) missing; the first after the gap is marked.
+std::vector<StereoFrame> with_gap(synth::SyntheticSource& source, int frames, int gap_from, int gap_to) {
+  std::vector<StereoFrame> out;
+  for (int index = 0; index < frames; ++index) {
+    auto f = source.next();
+    if (index >= gap_from && index < gap_to) continue;
+    f->discontinuity = index == gap_to;
+    out.push_back(std::move(*f));
+  }
+  return out;
+}
+
+// After a gap of half a second (1.1 m walked unseen) the keyframe method
+// recognises the hall it kept from before the gap: the pose continues from
+// the true place, not from the held one, and as well as if it had seen the
+// whole walk.
+TEST(KeyframeOdometer, AfterAGapTheKeptPlaceIsRecognised) {
+  synth::SyntheticSource source(test::small_options("line", 200));
+  auto truth_of = [&](std::int64_t index) {
+    return source.T_world_rect(0).inverse() * source.T_world_rect(static_cast<double>(index));
+  };
+  // The same frames without the gap: what the walk itself drifts.
+  double seen_m = 0, seen_deg = 0;
+  {
+    KeyframeOdometer odometer(source.calibration(), KeyframeParams{});
+    for (const StereoFrame& f : with_gap(source, 40, 0, 0)) {
+      const OdometryResult r = odometer.process(f);
+      seen_m = std::max(seen_m, distance_m(r.T_origin_cam, truth_of(f.index)));
+      seen_deg = std::max(seen_deg, angle_deg(r.T_origin_cam, truth_of(f.index)));
+    }
+  }
+  source.rewind();
+  KeyframeOdometer odometer(source.calibration(), KeyframeParams{});
+  Pose held = Pose::Identity();
+  double gap_m = 0, gap_deg = 0;
+  for (const StereoFrame& f : with_gap(source, 40, 20, 30)) {
+    const OdometryResult r = odometer.process(f);
+    if (f.index < 20) {
+      held = r.T_origin_cam;
+      continue;
+    }
+    EXPECT_EQ(r.state, TrackingState::tracking) << f.index;
+    EXPECT_EQ(r.segment, 0) << f.index;
+    EXPECT_EQ(r.relocalized, f.index == 30) << f.index;
+    if (f.index == 30) {
+      EXPECT_TRUE(r.segment_start);
+      const Pose walked = truth_of(19).inverse() * truth_of(30);
+      EXPECT_NEAR((held.inverse() * r.T_origin_cam).translation().norm(), walked.translation().norm(), 0.02)
+          << "the jump";
+      EXPECT_LT(distance_m(r.T_jump, held.inverse() * r.T_origin_cam), 1e-9);
+    }
+    gap_m = std::max(gap_m, distance_m(r.T_origin_cam, truth_of(f.index)));
+    gap_deg = std::max(gap_deg, angle_deg(r.T_origin_cam, truth_of(f.index)));
+  }
+  std::printf("[ figures  ] 4 m of line at 320x256: largest error %.2f mm, %.3f deg seen throughout; %.2f mm, %.3f deg "
+              "with 1.1 m unseen\n",
+              1e3 * seen_m, seen_deg, 1e3 * gap_m, gap_deg);
+  // Measured: 11.2 mm, 0.072 deg without the gap; 17.9 mm, 0.043 deg with
+  // it (the relocalized frame is measured against a keyframe 1.7 m behind;
+  // held instead, the pose would be 1.1 m off).
+  EXPECT_LT(gap_m, 0.025);
+  EXPECT_LT(gap_deg, seen_deg + 0.05);
+}
+
+// A place is taken only where the rig can have gone while blind: frames
+// 1.1 m further down the hall that come 50 ms after the last ones seen are
+// recognised (an odometer that may move at any speed takes them), but not
+// believed (the default profile starts a new segment from the held pose).
+TEST(KeyframeOdometer, APlaceFartherThanTheRigCanHaveGoneIsNotTaken) {
+  synth::SyntheticSource source(test::small_options("line", 200));
+  std::vector<StereoFrame> frames = with_gap(source, 40, 20, 30);
+  for (StereoFrame& f : frames) {
+    if (f.index >= 30) f.t_ns -= 10 * 50'000'000;  // as if only 50 ms had passed
+  }
+  for (const bool any_speed : {true, false}) {
+    KeyframeParams params;
+    if (any_speed) params.relocalization.max_speed_mps = 1e6;
+    KeyframeOdometer odometer(source.calibration(), params);
+    bool relocalized = false;
+    int segment = 0;
+    for (const StereoFrame& f : frames) {
+      const OdometryResult r = odometer.process(f);
+      relocalized |= r.relocalized;
+      segment = r.segment;
+    }
+    EXPECT_EQ(relocalized, any_speed) << (any_speed ? "at any speed" : "at 2 m/s");
+    EXPECT_EQ(segment, any_speed ? 0 : 1) << (any_speed ? "at any speed" : "at 2 m/s");
   }
 }
 

@@ -31,6 +31,7 @@ using test::PathErrors;
 struct ProfileRun {
   std::vector<Pose> estimate, truth;
   std::vector<TrackingState> states;
+  std::vector<bool> relocalized;
   std::vector<double> quality;
   int lost = 0;
   bool all_finite = true;
@@ -101,6 +102,7 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
     covariances.push_back(result.state == TrackingState::tracking ? result.covariance : std::nullopt);
     r.lost += result.state == TrackingState::lost;
     r.states.push_back(result.state);
+    r.relocalized.push_back(result.relocalized);
     r.quality.push_back(result.quality);
     r.all_finite &= result.T_origin_cam.matrix().allFinite();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
@@ -317,6 +319,22 @@ const std::vector<Case>& cases() {
     c.seed = scaled(seed_band(standing(bounds(423, 8.96, 146.4, 361.6, 7.88, 0.112), 36.6, 3.53)), 1.02488, 0.004);
     v.push_back(c);
 
+    c = named("blackout");
+    // Lost while the lenses are covered (60 frames), relocalized on the
+    // first frame after each cover; judged over the whole path, the held
+    // frames included (an odometer that stays where it lost the view is
+    // 1.2 m off after the second). The default profile only: the thesis'
+    // method has nothing to relocalize with.
+    c.expect_lost = true;
+    c.reference = false;
+    // default measured: 1189 mm, 6.36 deg (the held pose at the end of the
+    // blind walk), ATE 156 mm, end 8.12 mm, 0.0276 deg; scale 1.00665 (the
+    // held frames pull the similarity); station to station 10.5 mm, 0.0417
+    // deg; standing 0.153 mm, 0.0022 deg (the cover at station B included)
+    c.standard = scaled(stations(bounds(1783, 9.55, 234, 12.2, 0.0414), 15.7, 0.0626, 0.23, 0.0033), 1.00665,
+                        0.002);
+    v.push_back(c);
+
     c = named("kitti-turn");
     c.recording = true;
     // Its ground truth's translation scale disagrees with the images by
@@ -436,13 +454,19 @@ Both run_case(const Case& c) {
 
 // The largest error of a step (position, metres) into a frame reported as
 // tracking: while lost the pose is held (that is not motion reported), and
-// the step out of a loss is judged like any other.
+// the step out of a loss is judged like any other. A relocalized frame says
+// where the rig is now relative to before the loss: its step is judged from
+// the last frame tracked before the loss.
 double largest_tracked_step_error(const ProfileRun& r) {
   double worst = 0;
+  std::size_t last_tracked = 0, before_loss = 0;
   for (std::size_t i = 1; i < r.estimate.size(); ++i) {
+    if (r.states[i] == TrackingState::lost && r.states[i - 1] != TrackingState::lost) before_loss = last_tracked;
     if (r.states[i] != TrackingState::tracking) continue;
-    const Eigen::Vector3d est = (r.estimate[i - 1].inverse() * r.estimate[i]).translation();
-    const Eigen::Vector3d gt = (r.truth[i - 1].inverse() * r.truth[i]).translation();
+    const std::size_t from = r.relocalized[i] ? before_loss : i - 1;
+    last_tracked = i;
+    const Eigen::Vector3d est = (r.estimate[from].inverse() * r.estimate[i]).translation();
+    const Eigen::Vector3d gt = (r.truth[from].inverse() * r.truth[i]).translation();
     worst = std::max(worst, (est - gt).norm());
   }
   return worst;
@@ -463,6 +487,58 @@ TEST(Accuracy, Promenade) { run_case(case_named("promenade")); }
 TEST(Accuracy, StaticDoesNotDrift) { run_case(case_named("static")); }
 
 TEST(Accuracy, Stations) { run_case(case_named("stations")); }
+
+// The largest position and rotation error of the frames [from, to) against
+// the truth, both from their first pose.
+std::pair<double, double> error_over(const ProfileRun& r, std::size_t from, std::size_t to) {
+  double position = 0, rotation = 0;
+  const Pose truth0 = r.truth.front().inverse(Eigen::Isometry), estimate0 = r.estimate.front().inverse(Eigen::Isometry);
+  for (std::size_t i = from; i < to && i < r.estimate.size(); ++i) {
+    const Pose e = (truth0 * r.truth[i]).inverse(Eigen::Isometry) * (estimate0 * r.estimate[i]);
+    position = std::max(position, e.translation().norm());
+    rotation = std::max(rotation, rotation_angle_deg(e.linear()));
+  }
+  return {position, rotation};
+}
+
+// The lenses covered for 2 s at a station and for 1 s walking on: lost
+// while blind (nothing reported as tracking), relocalized on the first frame
+// back, and every station after within what the walk to it drifts.
+TEST(Accuracy, BlackoutsAreRelocalized) {
+  const Case& c = case_named("blackout");
+  const Both b = run_case(c);
+  const ProfileRun& r = b.standard;
+  synth::SyntheticSource source(options_of(c));
+  int relocalized = 0;
+  for (std::size_t i = 0; i < r.states.size(); ++i) {
+    if (source.covered(static_cast<int>(i))) {
+      EXPECT_EQ(r.states[i], TrackingState::lost) << "frame " << i << " is covered";
+    } else if (i > 0) {
+      EXPECT_EQ(r.states[i], TrackingState::tracking) << "frame " << i << " sees";
+    }
+    if (r.relocalized[i]) {
+      ++relocalized;
+      EXPECT_TRUE(i == 200 || i == 300) << "frame " << i << " relocalized";
+    }
+  }
+  EXPECT_EQ(relocalized, 2);
+  // Station B before and after its cover, and station C after the walk.
+  const auto [before_mm, before_deg] = error_over(r, 120, 160);
+  const auto [after_mm, after_deg] = error_over(r, 200, 240);
+  const auto [c_mm, c_deg] = error_over(r, 340, 400);
+  std::printf("[ figures  ] blackout: station B %.2f mm / %.4f deg before its cover, %.2f mm / %.4f deg after; "
+              "station C %.2f mm / %.4f deg\n",
+              1e3 * before_mm, before_deg, 1e3 * after_mm, after_deg, 1e3 * c_mm, c_deg);
+  // default measured: B 3.72 mm / 0.0264 deg before, 3.76 mm / 0.0262 deg
+  // after; C 8.15 mm / 0.0281 deg (at B the cover added 0.04 mm; C is 4 m
+  // further, and the walk to it drifts like any other). Held instead of
+  // relocalized, C would be 1.2 m off.
+  EXPECT_LE(after_mm, before_mm + 0.0005);
+  EXPECT_LE(after_mm, 0.005);
+  EXPECT_LE(after_deg, 0.1);
+  EXPECT_LE(c_mm, 0.0122);
+  EXPECT_LE(c_deg, 0.1);
+}
 
 TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
   const Both b = run_case(case_named("textureless"));
@@ -586,7 +662,7 @@ TEST_P(NegativeControl, EveryBoundRejectsAFrozenAndADriftingOdometer) {
 
 INSTANTIATE_TEST_SUITE_P(Cases, NegativeControl,
                          ::testing::Values("line", "turntable", "promenade", "stations", "textureless",
-                                           "plaster", "kitti-turn", "euroc-static", "stations-visitors",
+                                           "plaster", "blackout", "kitti-turn", "euroc-static", "stations-visitors",
                                            "stations-flicker", "stations-banding", "stations-exposure", "stations-dim",
                                            "stations-fast"),
                          [](const auto& info) {
