@@ -604,5 +604,73 @@ TEST(Vodomd, ConfigErrorsNameTheKey) {
   EXPECT_NE(out.find("/nonexistent: folder not found"), std::string::npos) << out;
 }
 
+// The lenses covered at a station and again while walking on (`blackout`,
+// 320x256, replayed at its 20 fps): while blind a snapshot is refused,
+// watchers hear of each relocalization, the station's snapshot after its
+// cover agrees with the one before, and the next station's is where the rig
+// is, not where the odometer went blind.
+TEST(Vodomd, AfterABlackoutThePoseIsRelocalizedAndWatchersAreTold) {
+  test::TempDir dir;
+  const std::string seq = (dir.path() / "blackout").string();
+  synth::SyntheticSource source(test::small_options("blackout", 0, {320, 256}));
+  synth::write_sequence(source, seq);
+  test::Daemon daemon((dir.path() / "state").string(), {"--source", seq, "--realtime"});
+  ASSERT_TRUE(daemon.ready()) << daemon.log_text();
+  test::LineClient c(daemon.unix_socket()), watcher(daemon.unix_socket());
+  c.read_json();
+  watcher.read_json();
+  ASSERT_TRUE(watcher.request(R"({"cmd":"watch","enable":true,"rate":20})")["ok"].get<bool>());
+  // The watch stream, read as it comes: the poses say where the replay is,
+  // and the events are kept.
+  std::vector<json> events;
+  auto reach = [&](int frame) {
+    for (int n = 0; n < 2000; ++n) {
+      const json j = watcher.read_json(10);
+      ASSERT_FALSE(j.is_null()) << "the watch stream stopped";
+      if (j.value("class", "") == "event" && j.value("event", "") == "relocalized") events.push_back(j);
+      if (j.value("class", "") == "pose" && j["frame"].get<int>() >= frame) return;
+    }
+    FAIL() << "frame " << frame << " never came";
+  };
+  auto snapshot = [&](const std::string& scan) {
+    return c.request(R"({"cmd":"snapshot","scan":")" + scan + R"("})", 10);
+  };
+  // Station B stands from frame 120 to 240, covered from 160 to 200.
+  reach(125);
+  const json before = snapshot("B before");
+  ASSERT_TRUE(before["ok"].get<bool>()) << before.dump();
+  EXPECT_EQ(before["segment"], 0);
+  reach(170);
+  const json blind = snapshot("blind");
+  EXPECT_EQ(blind["error"]["code"], "not_tracking") << blind.dump();
+  reach(206);
+  const json after = snapshot("B after");
+  ASSERT_TRUE(after["ok"].get<bool>()) << after.dump();
+  EXPECT_EQ(after["segment"], 0);
+  const Pose T_before = pose_of(before["T_scanner"]), T_after = pose_of(after["T_scanner"]);
+  EXPECT_LT(1e3 * (T_after.translation() - T_before.translation()).norm(), 1.0);
+  EXPECT_LT(rotation_angle_deg(T_before.linear().transpose() * T_after.linear()), 0.02);
+  // Station C from frame 340, after 1.2 m walked blind (covered 280 to 300).
+  reach(350);
+  const json at_c = snapshot("C");
+  ASSERT_TRUE(at_c["ok"].get<bool>()) << at_c.dump();
+  EXPECT_EQ(at_c["segment"], 0);
+  const Pose truth = source.T_world_rect(0).inverse() * source.T_world_rect(at_c["frame"].get<double>());
+  const double c_mm = 1e3 * (pose_of(at_c["T"]).translation() - truth.translation()).norm();
+  // Measured 44 mm at 320x256 (the walk's own drift); held, it would be 1.2 m.
+  EXPECT_LT(c_mm, 100.0) << at_c.dump();
+  reach(360);
+  ASSERT_EQ(events.size(), 2u);
+  EXPECT_NEAR(events[0]["frame"].get<double>(), 200, 3);
+  EXPECT_LT(events[0]["jump_mm"].get<double>(), 2.0);
+  EXPECT_NEAR(events[1]["frame"].get<double>(), 300, 3);
+  EXPECT_GT(events[1]["jump_mm"].get<double>(), 1000.0);
+  EXPECT_EQ(events[1]["segment"], 0);
+  std::printf("[ figures  ] blackout replayed: station B %.3f mm apart before and after its cover; station C %.1f mm "
+              "from the truth; jumps %.2f mm and %.0f mm\n",
+              1e3 * (T_after.translation() - T_before.translation()).norm(), c_mm, events[0]["jump_mm"].get<double>(),
+              events[1]["jump_mm"].get<double>());
+}
+
 }  // namespace
 }  // namespace vodom
