@@ -31,7 +31,14 @@ void KeyframeOdometer::reset_origin() {
   const Pose T_new_old = T_origin_cam_.inverse(Eigen::Isometry);
   keyframe_.T_origin_kf = T_new_old * keyframe_.T_origin_kf;
   for (WindowEntry& entry : window_) entry.T_origin_kf = T_new_old * entry.T_origin_kf;
-  for (MapKeyframe& m : map_) m.kf.T_origin_kf = T_new_old * m.kf.T_origin_kf;
+  for (MapKeyframe& m : map_) {
+    // Kept keyframes too: their pose in the new origin, and their path and
+    // uncertainty from it (the drift term grows with the path from the origin).
+    m.kf.T_origin_kf = T_new_old * m.kf.T_origin_kf;
+    m.travelled_m = std::abs(travelled_m_ - m.travelled_m);
+    m.turned_rad = std::abs(turned_rad_ - m.turned_rad);
+    m.covariance = covariance_step_;
+  }
   T_held_ = T_new_old * T_held_;
   T_origin_cam_ = Pose::Identity();
   // The current pose is exact by definition; the keyframe is as uncertain
@@ -56,7 +63,8 @@ void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
   map_.clear();
   segment_ = 0;
   next_segment_ = 1;
-  seeking_ = false;
+  seeking_ = new_segment_pending_ = keep_pending_ = false;
+  joined_from_.reset();
   T_last_cur_ = Pose::Identity();
   T_origin_cam_ = T_origin_cam;
   covariance_kf_ = covariance_cam_ = covariance_step_ = Matrix6::Zero();
@@ -73,6 +81,7 @@ void KeyframeOdometer::ensure_maps(cv::Size size) {
   // A keyframe of another image size is no reference for these images.
   forget_reference();
   map_.clear();
+  if (started_) start_seeking();
   maps_ = make_rectification_maps(calibration_, size);
   // Pixels of the rectified images that see the scene, less a border where
   // tracking windows would reach outside.
@@ -263,6 +272,9 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
   if (!have_keyframe_) {
     forget_reference();
+    // The next frame has nothing to be measured against: lost, and looking
+    // for the places of before.
+    if (started_) start_seeking();
     return;
   }
   for (std::size_t i = carried_tracks; i < kf.tracks.size(); ++i) {
@@ -442,9 +454,10 @@ KeyframeOdometer::Measurement KeyframeOdometer::measure(const Keyframe& kf, cons
   return m;
 }
 
-bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brightness[2], bool others_only,
-                                  double blind_s, Pyramid pyramids[2], double matched_brightness[2],
-                                  Measurement& m) {
+bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brightness[2], bool rejoin,
+                                  const Pose& T_origin_now, double blind_s, Pyramid pyramids[2],
+                                  double matched_brightness[2], Measurement& m) {
+  const bool others_only = rejoin;
   const RelocalizationParams& rp = params_.relocalization;
   if (!rp.enabled) return false;
   std::vector<std::size_t> order;
@@ -459,7 +472,7 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
   }
   // The kept keyframes nearest to where the odometer thinks it is first;
   // the rest take turns for the other tries.
-  const Eigen::Vector3d here = T_origin_cam_.translation();
+  const Eigen::Vector3d here = T_origin_now.translation();
   std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
     return (map_[a].kf.T_origin_kf.translation() - here).squaredNorm() <
            (map_[b].kf.T_origin_kf.translation() - here).squaredNorm();
@@ -478,7 +491,7 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
   if (current.descriptors.rows < rp.min_inliers) return false;
   // The segment's own motion since the loss: the truth is T_held * B * S for
   // the motion B while blind, which must be one the rig can make.
-  const Pose S = T_held_.inverse(Eigen::Isometry) * T_origin_cam_;
+  const Pose S = T_held_.inverse(Eigen::Isometry) * T_origin_now;
   const Pose S_inv = S.inverse(Eigen::Isometry);
   auto plausible = [&](const Pose& T_origin_cur) {
     const Pose B = T_held_.inverse(Eigen::Isometry) * T_origin_cur * S_inv;
@@ -510,9 +523,13 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     for (int i = 0; i < 2; ++i) {
       candidate.brightness[i] = k.kf.brightness[i];
       build_pyramid(i == 0 ? k.left : k.right, pyramid_params(), i == 0 ? candidate.left : candidate.right);
+      // Into an image of its own: the frame's own stays as it is (it is its
+      // pyramid's base and the image a view shows).
       cv::Mat image = rectified[i];
       if (brightness[i] > 1.0 && std::abs(k.kf.brightness[i] / brightness[i] - 1.0) > 1e-3) {
-        rectified[i].convertTo(image, CV_8U, k.kf.brightness[i] / brightness[i]);
+        cv::Mat brought;
+        rectified[i].convertTo(brought, CV_8U, k.kf.brightness[i] / brightness[i]);
+        image = brought;
         matched[i] = k.kf.brightness[i];
       }
       build_pyramid(image, pyramid_params(), current_pyramids[i]);
@@ -542,12 +559,17 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     covariance_kf_ = k.covariance;
     travelled_kf_m_ = k.travelled_m;
     turned_kf_rad_ = k.turned_rad;
-    // The segment begun after the loss (if any) is joined: its kept
-    // keyframes move with it into the recognised one's frame.
-    const Pose T_joined = k.kf.T_origin_kf * confirm.motion.T_ref_cur * T_origin_cam_.inverse(Eigen::Isometry);
+    // Rejoining, the segment begun after the loss is joined: its kept
+    // keyframes move with it into the recognised one's frame. Lost, the
+    // frame has no pose of its own to move anything by: the segment it was
+    // in stays as it was.
+    const Pose T_joined = k.kf.T_origin_kf * confirm.motion.T_ref_cur * T_origin_now.inverse(Eigen::Isometry);
     const int joined_from = segment_;
     const int joined_to = k.segment;
-    if (joined_from != joined_to) {
+    joined_from_.reset();
+    if (rejoin && joined_from != joined_to) {
+      joined_from_ = joined_from;
+      T_joined_ = T_joined;
       for (MapKeyframe& other : map_) {
         if (other.segment != joined_from) continue;
         other.segment = joined_to;
@@ -556,7 +578,8 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     }
     segment_ = joined_to;
     new_segment_pending_ = false;
-    seeking_ = false;
+    // A segment other than the first can still be joined to an earlier one.
+    seeking_ = segment_ != 0;
     m = std::move(confirm);
     return true;
   }
@@ -633,7 +656,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   if (!have_keyframe_) {
     // Lost (or after a gap): a place kept from before, if this view is one.
     relocalized = started_ && seeking_ &&
-                  relocalize(rectified, brightness, false, since_lost_s, pyramids, brightness, m);
+                  relocalize(rectified, brightness, false, T_origin_cam_, since_lost_s, pyramids, brightness, m);
     if (!relocalized) {
       make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
       // Before the first keyframe the odometer is starting; after, it has lost the scene.
@@ -671,7 +694,8 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
       Pyramid rejoined[2];
       double rejoined_brightness[2];
       const double blind_s = 1e-9 * static_cast<double>(segment_start_ns_ - lost_at_ns_);
-      if (relocalize(rectified, brightness, true, blind_s, rejoined, rejoined_brightness, rejoin)) {
+      const Pose T_origin_now = keyframe_.T_origin_kf * m.motion.T_ref_cur;
+      if (relocalize(rectified, brightness, true, T_origin_now, blind_s, rejoined, rejoined_brightness, rejoin)) {
         relocalized = true;
         m = std::move(rejoin);
         for (int i = 0; i < 2; ++i) {
@@ -740,6 +764,10 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     result.relocalized = true;
     result.T_jump = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
     result.T_prev_cur = result.T_jump;
+    if (joined_from_) {
+      result.joined_segment = joined_from_;
+      result.T_join = T_joined_;
+    }
   }
   return finish(result);
 }

@@ -100,12 +100,14 @@ class KeyframeOdometer final : public Odometer {
   };
   Measurement measure(const Keyframe& kf, const Pyramid pyramids[2], const Pose& T_kf_predicted,
                       const Pose& T_kf_last) const;
-  // The current frame recognised against the kept keyframes (of another
-  // segment only, when `others_only`): on success the keyframe is that one,
-  // `pyramids` are the current frame's brought to its brightness and `m`
-  // the confirming measurement.
-  bool relocalize(const cv::Mat rectified[2], const double brightness[2], bool others_only, double blind_s,
-                  Pyramid pyramids[2], double matched_brightness[2], Measurement& m);
+  // The current frame recognised against the kept keyframes: when lost
+  // (`T_origin_now` is the held pose), any of them; in a segment begun
+  // after a loss (`T_origin_now` is this frame's pose in it), those of other
+  // segments, and that segment is joined on success. The keyframe is then
+  // the recognised one, `pyramids` are the current frame's brought to its
+  // brightness and `m` the confirming measurement.
+  bool relocalize(const cv::Mat rectified[2], const double brightness[2], bool rejoin, const Pose& T_origin_now,
+                  double blind_s, Pyramid pyramids[2], double matched_brightness[2], Measurement& m);
   // The newly made keyframe kept for relocalization.
   void keep_keyframe();
 
@@ -173,6 +175,9 @@ class KeyframeOdometer final : public Odometer {
   std::int64_t frame_t_ns_ = 0, last_tracked_ns_ = 0, lost_at_ns_ = 0, segment_start_ns_ = 0;
   Pose T_held_ = Pose::Identity();  // the pose when the odometer was last lost
   std::uint64_t attempts_ = 0;
+  // The join the last relocalization made, if it joined a segment.
+  std::optional<int> joined_from_;
+  Pose T_joined_ = Pose::Identity();
   // A loss or a gap: the held pose is kept, and relocalization sought.
   void start_seeking();
 };

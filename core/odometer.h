@@ -68,6 +68,11 @@ struct OdometryResult {
   // T_jump = T_before^-1 * T_origin_cam.
   bool relocalized = false;
   Pose T_jump = Pose::Identity();
+  // When the relocalization joined a segment begun after a loss to the one
+  // recognised: that segment's number, and the transform its poses take
+  // into `segment`'s frame (p_joined = T_join * p_as_reported).
+  std::optional<int> joined_segment;
+  Pose T_join = Pose::Identity();
   // 0 (no usable estimate) .. 1 (many well-agreeing points).
   double quality = 0.0;
   std::vector<FeatureView> feature_views;
@@ -82,6 +87,12 @@ inline OdometryResult result_for(const StereoFrame& frame, const Pose& T_origin_
   result.T_origin_cam = T_origin_cam;
   return result;
 }
+
+// The poses of a run as the odometer finally holds them: `poses` and
+// `segments` (one per frame so far, the newest included) after `result`,
+// the newest: a segment it joined moves into the frame of the one it was
+// joined to.
+void follow_joins(const OdometryResult& result, std::vector<Pose>& poses, std::vector<int>& segments);
 
 class Odometer {
  public:

@@ -150,7 +150,7 @@ struct WindowParams {
 // view after a loss is recognised against them.
 struct RelocalizationParams {
   bool enabled = true;
-  int keyframes = 16;           // kept, newest first; each holds its two rectified images
+  int keyframes = 16;           // the newest kept; each holds its two rectified images
   int features = 1000;          // corners of the current view described
   int levels = 4;               // of the current view's pyramid (a place seen nearer again)
   double level_scale = 1.25;

@@ -114,7 +114,7 @@ PlaceMatch match_place(const PlaceFeatures& keyframe, const std::vector<Eigen::V
   }
   m.T_kf_cur = T_cur_kf.inverse(Eigen::Isometry);
   m.found = m.inliers >= params.min_inliers &&
-            m.inliers >= params.min_inlier_ratio * static_cast<double>(m.matches) && m.rms_px <= params.pnp_px;
+            m.inliers >= params.min_inlier_ratio * static_cast<double>(m.matches);
   return m;
 }
 

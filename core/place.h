@@ -38,7 +38,7 @@ PlaceFeatures detect_and_describe(const cv::Mat& image, const RelocalizationPara
 struct PlaceMatch {
   bool found = false;
   Pose T_kf_cur = Pose::Identity();  // the current camera in the keyframe's frame
-  int matches = 0;                   // descriptor matches, mutual and distinct
+  int matches = 0;                   // descriptor matches, one per corner of the current view
   int inliers = 0;                   // of those, consistent with T_kf_cur
   double rms_px = 0;                 // their reprojection error
 };

@@ -31,6 +31,15 @@ std::unique_ptr<Odometer> make_odometer(StereoCalibration calibration, const Pro
   return std::visit(Make{calibration}, profile.params);
 }
 
+void follow_joins(const OdometryResult& result, std::vector<Pose>& poses, std::vector<int>& segments) {
+  if (!result.joined_segment) return;
+  for (std::size_t i = 0; i < poses.size() && i < segments.size(); ++i) {
+    if (segments[i] != *result.joined_segment) continue;
+    poses[i] = result.T_join * poses[i];
+    segments[i] = result.segment;
+  }
+}
+
 const char* to_string(TrackingState state) {
   switch (state) {
     case TrackingState::initializing:

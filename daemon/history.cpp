@@ -78,7 +78,7 @@ MeanPose mean_pose(const std::vector<PoseSample>& samples) {
   for (std::size_t i = 0; i < samples.size(); ++i) {
     const PoseSample& s = samples[i];
     if (s.tracking != TrackingState::tracking || s.epoch != samples.front().epoch) return m;
-    if (i > 0 && s.segment_start) return m;
+    if (i > 0 && (s.segment_start || s.segment != samples.front().segment)) return m;
     // A correction (`correct`) in the window moved the poses: not one still stretch.
     if (s.T_correction.matrix() != samples.front().T_correction.matrix()) return m;
     cam.push_back(s.T_origin_cam);

@@ -199,14 +199,18 @@ std::vector<double> parse_lengths(const std::string& text) {
 }
 
 int cmd_run(const std::vector<std::string>& args) {
-  std::string sequence, profile = "default", trajectory_out, format = "tum", size = "640x512", gt_out, log_out;
+  std::string sequence, profile = "default", trajectory_out, online_out, format = "tum", size = "640x512", gt_out,
+      log_out;
   int max_frames = 0;
   bool quiet = false, no_eval = false;
   po::options_description o("vodom run options");
   o.add_options()("help,h", "this help")("sequence", po::value(&sequence)->required(),
                                          "sequence folder (vodom, KITTI, EuRoC) or synthetic:SCENARIO")(
       "profile", po::value(&profile), "odometer profile: default (the keyframe method) or seed (the thesis)")(
-      "trajectory", po::value(&trajectory_out), "write the trajectory here")(
+      "trajectory", po::value(&trajectory_out),
+      "write the trajectory here: every frame's pose as the odometer holds it at the end (a segment joined "
+      "after a loss moves with it)")(
+      "online", po::value(&online_out), "also write every frame's pose as it was reported at the time")(
       "format", po::value(&format), "trajectory format: tum (default) or kitti")(
       "log", po::value(&log_out), "write one CSV line per frame: state, features, inliers, residual, sigma, ...")(
       "groundtruth-out", po::value(&gt_out),
@@ -235,7 +239,9 @@ int cmd_run(const std::vector<std::string>& args) {
     log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,jump_m,jump_deg\n";
   }
-  Trajectory trajectory;
+  Trajectory trajectory, online;
+  std::vector<Pose> held;     // each frame's pose as the odometer holds it now
+  std::vector<int> segments;  // and its segment
   std::map<TrackingState, int> states;
   const bool tty = !quiet && isatty(STDERR_FILENO);
   const std::size_t total = source->size();
@@ -246,6 +252,10 @@ int cmd_run(const std::vector<std::string>& args) {
     const OdometryResult result = odometer->process(*frame);
     odometry_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
+    online.push_back({result.t_ns, result.T_origin_cam});
+    held.push_back(result.T_origin_cam);
+    segments.push_back(result.segment);
+    follow_joins(result, held, segments);
     ++states[result.state];
     if (log.is_open()) {
       log << result.index << ',' << format_seconds(result.t_ns) << ',' << to_string(result.state) << ','
@@ -262,6 +272,7 @@ int cmd_run(const std::vector<std::string>& args) {
     }
     if (max_frames > 0 && static_cast<int>(trajectory.size()) >= max_frames) break;
   }
+  for (std::size_t i = 0; i < trajectory.size(); ++i) trajectory[i].T = held[i];
   print_warnings(*source);
   if (tty) std::fprintf(stderr, "\n");
   if (trajectory.empty()) throw SourceError(sequence + ": no frame could be read");
@@ -277,6 +288,10 @@ int cmd_run(const std::vector<std::string>& args) {
   if (!trajectory_out.empty()) {
     save_trajectory(trajectory_out, trajectory, fmt);
     std::printf("trajectory written to %s (%s)\n", trajectory_out.c_str(), format.c_str());
+  }
+  if (!online_out.empty()) {
+    save_trajectory(online_out, online, fmt);
+    std::printf("poses as reported written to %s (%s)\n", online_out.c_str(), format.c_str());
   }
   const std::optional<Trajectory> gt = source->groundtruth();
   if (!gt_out.empty()) {

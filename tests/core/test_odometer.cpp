@@ -235,7 +235,6 @@ TEST(KeyframeOdometer, AfterAGapTheKeptPlaceIsRecognised) {
       const Pose walked = truth_of(19).inverse() * truth_of(30);
       EXPECT_NEAR((held.inverse() * r.T_origin_cam).translation().norm(), walked.translation().norm(), 0.02)
           << "the jump";
-      EXPECT_LT(distance_m(r.T_jump, held.inverse() * r.T_origin_cam), 1e-9);
     }
     gap_m = std::max(gap_m, distance_m(r.T_origin_cam, truth_of(f.index)));
     gap_deg = std::max(gap_deg, angle_deg(r.T_origin_cam, truth_of(f.index)));

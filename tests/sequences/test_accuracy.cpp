@@ -32,6 +32,8 @@ struct ProfileRun {
   std::vector<Pose> estimate, truth;
   std::vector<TrackingState> states;
   std::vector<bool> relocalized;
+  std::vector<Pose> held;  // as the odometer holds the poses at the end (follow_joins)
+  int joins = 0;
   std::vector<double> quality;
   int lost = 0;
   bool all_finite = true;
@@ -96,6 +98,7 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
   ProfileRun r;
   const auto odometer = make_odometer(calibration, profile_named(profile));
   Trajectory trajectory;
+  std::vector<int> segments;
   std::vector<std::optional<Matrix6>> covariances;
   for (const StereoFrame& frame : frames) {
     const OdometryResult result = odometer->process(frame);
@@ -103,6 +106,10 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
     r.lost += result.state == TrackingState::lost;
     r.states.push_back(result.state);
     r.relocalized.push_back(result.relocalized);
+    r.held.push_back(result.T_origin_cam);
+    segments.push_back(result.segment);
+    follow_joins(result, r.held, segments);
+    r.joins += result.joined_segment.has_value();
     r.quality.push_back(result.quality);
     r.all_finite &= result.T_origin_cam.matrix().allFinite();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
@@ -490,11 +497,13 @@ TEST(Accuracy, Stations) { run_case(case_named("stations")); }
 
 // The largest position and rotation error of the frames [from, to) against
 // the truth, both from their first pose.
-std::pair<double, double> error_over(const ProfileRun& r, std::size_t from, std::size_t to) {
+std::pair<double, double> error_over(const ProfileRun& r, std::size_t from, std::size_t to,
+                                     const std::vector<Pose>* poses = nullptr) {
+  const std::vector<Pose>& estimate = poses ? *poses : r.estimate;
   double position = 0, rotation = 0;
-  const Pose truth0 = r.truth.front().inverse(Eigen::Isometry), estimate0 = r.estimate.front().inverse(Eigen::Isometry);
-  for (std::size_t i = from; i < to && i < r.estimate.size(); ++i) {
-    const Pose e = (truth0 * r.truth[i]).inverse(Eigen::Isometry) * (estimate0 * r.estimate[i]);
+  const Pose truth0 = r.truth.front().inverse(Eigen::Isometry), estimate0 = estimate.front().inverse(Eigen::Isometry);
+  for (std::size_t i = from; i < to && i < estimate.size() && i < r.truth.size(); ++i) {
+    const Pose e = (truth0 * r.truth[i]).inverse(Eigen::Isometry) * (estimate0 * estimate[i]);
     position = std::max(position, e.translation().norm());
     rotation = std::max(rotation, rotation_angle_deg(e.linear()));
   }
@@ -556,6 +565,28 @@ TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
     }
     if (r == &b.standard) {
       EXPECT_LT(worst, 0.01);
+      // Back from the wall it starts a new segment from the held pose and
+      // joins it to the first when it recognises a place kept from before:
+      // the poses as the odometer finally holds them follow (follow_joins).
+      std::size_t back = r->states.size();
+      for (std::size_t i = r->states.size(); i-- > 1;) {
+        if (r->states[i] == TrackingState::tracking && r->states[i - 1] == TrackingState::lost) {
+          back = i;
+          break;
+        }
+      }
+      const auto [online_mm, online_deg] = error_over(*r, back, r->states.size());
+      const auto [held_mm, held_deg] = error_over(*r, back, r->states.size(), &r->held);
+      std::printf("[ figures  ] textureless default: back at frame %zu, %d join; after it %.2f mm / %.3f deg as "
+                  "reported, %.2f mm / %.3f deg as finally held\n",
+                  back, r->joins, 1e3 * online_mm, online_deg, 1e3 * held_mm, held_deg);
+      EXPECT_EQ(r->joins, 1);
+      // default measured: 21.3 mm, 0.372 deg as finally held, 30.4 mm, 0.597
+      // deg as reported (the new segment started from the held pose, the
+      // rig having turned back meanwhile)
+      EXPECT_LT(held_mm, 0.032);
+      EXPECT_LT(held_deg, 0.56);
+      EXPECT_LT(held_mm, online_mm);
       double lost_quality = 0, tracking_quality = 0;
       int tracking_n = 0;
       for (std::size_t i = 0; i < r->states.size(); ++i) {
