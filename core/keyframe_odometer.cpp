@@ -281,11 +281,14 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
     window_.back().sightings.push_back({kf.tracks[i].landmark, kf.tracks[i].ref, kf.tracks[i].weight});
   }
   if (adjustment.report.improved) apply_adjustment(adjustment);
-  // Kept for relocalization once a frame has been tracked against it (a
-  // keyframe of sensor noise in the dark never is).
+  // Kept for relocalization: made from a tracked frame, at once (the last
+  // one before a loss is the nearest place to recognise after it); made
+  // after a loss, once a frame has been tracked against it (one made of
+  // sensor noise in the dark never is).
   ++keyframes_made_;
-  keep_pending_ = true;
   made_tracks_ = kf.tracks;
+  keep_pending_ = true;
+  if (connected) keep_keyframe();
 }
 
 void KeyframeOdometer::keep_keyframe() {

@@ -242,8 +242,8 @@ TEST(KeyframeOdometer, AfterAGapTheKeptPlaceIsRecognised) {
   std::printf("[ figures  ] 4 m of line at 320x256: largest error %.2f mm, %.3f deg seen throughout; %.2f mm, %.3f deg "
               "with 1.1 m unseen\n",
               1e3 * seen_m, seen_deg, 1e3 * gap_m, gap_deg);
-  // Measured: 11.2 mm, 0.072 deg without the gap; 17.9 mm, 0.043 deg with
-  // it (the relocalized frame is measured against a keyframe 1.7 m behind;
+  // Measured: 11.2 mm, 0.072 deg without the gap; 16.4 mm, 0.062 deg with
+  // it (the relocalized frame is measured against a keyframe 1.1 m behind;
   // held instead, the pose would be 1.1 m off).
   EXPECT_LT(gap_m, 0.025);
   EXPECT_LT(gap_deg, seen_deg + 0.05);
