@@ -239,7 +239,7 @@ int cmd_run(const std::vector<std::string>& args) {
     log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,jump_m,jump_deg\n";
   }
-  Trajectory trajectory, online;
+  Trajectory trajectory;
   std::vector<Pose> held;     // each frame's pose as the odometer holds it now
   std::vector<int> segments;  // and its segment
   std::map<TrackingState, int> states;
@@ -252,7 +252,6 @@ int cmd_run(const std::vector<std::string>& args) {
     const OdometryResult result = odometer->process(*frame);
     odometry_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
-    online.push_back({result.t_ns, result.T_origin_cam});
     held.push_back(result.T_origin_cam);
     segments.push_back(result.segment);
     follow_joins(result, held, segments);
@@ -272,6 +271,8 @@ int cmd_run(const std::vector<std::string>& args) {
     }
     if (max_frames > 0 && static_cast<int>(trajectory.size()) >= max_frames) break;
   }
+  // As reported, and as the odometer finally holds them.
+  const Trajectory online = trajectory;
   for (std::size_t i = 0; i < trajectory.size(); ++i) trajectory[i].T = held[i];
   print_warnings(*source);
   if (tty) std::fprintf(stderr, "\n");
