@@ -5,6 +5,10 @@
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 
+#include "core/pose_graph.h"
+#include <cstdio>
+#include <opencv2/video/tracking.hpp>
+
 namespace vodom {
 
 // The share of the detection grid's cells that hold a feature of `tracks`.
@@ -65,6 +69,8 @@ void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
   next_segment_ = 1;
   seeking_ = new_segment_pending_ = keep_pending_ = false;
   joined_from_.reset();
+  closures_.clear();
+  last_closure_ = 0;
   T_last_cur_ = Pose::Identity();
   T_origin_cam_ = T_origin_cam;
   covariance_kf_ = covariance_cam_ = covariance_step_ = Matrix6::Zero();
@@ -81,6 +87,7 @@ void KeyframeOdometer::ensure_maps(cv::Size size) {
   // A keyframe of another image size is no reference for these images.
   forget_reference();
   map_.clear();
+  closures_.clear();
   if (started_) start_seeking();
   maps_ = make_rectification_maps(calibration_, size);
   // Pixels of the rectified images that see the scene, less a border where
@@ -162,6 +169,9 @@ double stereo_gain(const cv::Mat& left, const cv::Mat& right, const Sightings& c
 void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
                              const std::vector<Sighting>& carried, bool connected) {
   Keyframe& kf = keyframe_;
+  // The map's edge to this keyframe: from the one it was measured from.
+  made_parent_ = connected ? kf.id : 0;
+  made_step_covariance_ = covariance_step_;
   // The stereo matches compare like with like: the right image brought to the
   // left one's brightness, measured where both see the same surface (around
   // the landmarks this keyframe carries, in each image). Two cameras whose
@@ -286,6 +296,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   // after a loss, once a frame has been tracked against it (one made of
   // sensor noise in the dark never is).
   ++keyframes_made_;
+  kf.id = keyframes_made_;
   made_tracks_ = kf.tracks;
   keep_pending_ = true;
   if (connected) keep_keyframe();
@@ -301,31 +312,127 @@ void KeyframeOdometer::keep_keyframe() {
     segment_start_ns_ = frame_t_ns_;
   }
   const RelocalizationParams& rp = params_.relocalization;
-  if (!rp.enabled || rp.keyframes <= 0) return;
+  if (!rp.enabled || rp.map_keyframes <= 0) return;
   MapKeyframe m;
-  if (static_cast<int>(map_.size()) >= rp.keyframes) {
-    // The oldest makes room, and lends its image buffers.
-    m = std::move(map_.front());
-    map_.pop_front();
+  // The newest keep their images and tracks: the oldest of those gives them
+  // up (and lends its image buffers), keeping its place descriptors.
+  std::size_t with_images = 0;
+  while (with_images < map_.size() && !map_[map_.size() - 1 - with_images].left.empty()) ++with_images;
+  if (rp.keyframes > 0 && with_images >= static_cast<std::size_t>(rp.keyframes)) {
+    MapKeyframe& oldest = map_[map_.size() - with_images];
+    m.left = std::move(oldest.left);
+    m.right = std::move(oldest.right);
+    oldest.left.release();
+    oldest.right.release();
+    std::vector<Track>().swap(oldest.kf.tracks);
+    trim_place(oldest);
   }
+  if (static_cast<int>(map_.size()) >= rp.map_keyframes) map_.pop_front();
+  const MapKeyframe* parent = made_parent_ != 0 ? kept(made_parent_) : nullptr;
   m.id = keyframes_made_;
+  m.parent = parent ? made_parent_ : 0;
   m.segment = segment_;
-  m.kf.tracks = std::move(made_tracks_);
-  made_tracks_.clear();
+  m.kf.id = keyframes_made_;
   m.kf.T_origin_kf = keyframe_.T_origin_kf;
   m.kf.brightness[0] = keyframe_.brightness[0];
   m.kf.brightness[1] = keyframe_.brightness[1];
   m.kf.initial_tracks = keyframe_.initial_tracks;
-  keyframe_.left.image(0).copyTo(m.left);
-  keyframe_.right.image(0).copyTo(m.right);
   m.covariance = covariance_kf_;
+  m.step_covariance = made_step_covariance_;
   m.travelled_m = travelled_kf_m_;
   m.turned_rad = turned_kf_rad_;
+  // The whole path walked, which no closure resets (travelled_m is the
+  // drift model's, and a closure takes the recognised keyframe's).
+  if (parent) {
+    // The step as measured: the pose graph's edge, which no later closure
+    // changes.
+    m.T_parent_kf = parent->kf.T_origin_kf.inverse(Eigen::Isometry) * m.kf.T_origin_kf;
+    m.path_m = parent->path_m + m.T_parent_kf.translation().norm();
+  } else if (!map_.empty()) {
+    m.path_m = map_.back().path_m;
+  }
   m.t_ns = frame_t_ns_;
-  m.place = {};
-  m.place_points.clear();
-  m.described = false;
+  // The place descriptors, at the keyframe's own features.
+  std::vector<cv::Point2f> refs;
+  refs.reserve(made_tracks_.size());
+  for (const Track& t : made_tracks_) refs.emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));
+  const PlaceFeatures place = describe_points(keyframe_.left.image(0), refs);
+  m.descriptors = place.descriptors;
+  m.observations.reserve(place.index.size());
+  m.points.reserve(place.index.size());
+  const cv::Mat& image = keyframe_.left.image(0);
+  m.patches.create(static_cast<int>(place.index.size()), kClosurePatch * kClosurePatch, CV_8U);
+  const cv::Rect inside(0, 0, image.cols, image.rows);
+  for (std::size_t row = 0; row < place.index.size(); ++row) {
+    const Track& t = made_tracks_[static_cast<std::size_t>(place.index[row])];
+    m.observations.push_back(t.ref.cast<float>());
+    m.points.push_back(t.point.cast<float>());
+    const cv::Rect r(static_cast<int>(std::lround(t.ref.x())) - kClosurePatch / 2,
+                     static_cast<int>(std::lround(t.ref.y())) - kClosurePatch / 2, kClosurePatch, kClosurePatch);
+    cv::Mat out = m.patches.row(static_cast<int>(row)).reshape(1, kClosurePatch);
+    if ((r & inside) == r) {
+      image(r).copyTo(out);
+    } else {
+      out.setTo(0);
+    }
+  }
+  if (rp.keyframes > 0) {
+    m.kf.tracks = std::move(made_tracks_);
+    keyframe_.left.image(0).copyTo(m.left);
+    keyframe_.right.image(0).copyTo(m.right);
+  } else {
+    m.left.release();
+    m.right.release();
+    trim_place(m);
+  }
+  made_tracks_.clear();
   map_.push_back(std::move(m));
+}
+
+void KeyframeOdometer::trim_place(MapKeyframe& m) const {
+  // Of its place, the features spread evenly over its rows (carried
+  // landmarks first, then the grid's bands top to bottom).
+  const int limit = params_.relocalization.place_features;
+  const int rows = m.descriptors.rows;
+  if (limit <= 0 || rows <= limit) return;
+  cv::Mat descriptors(limit, m.descriptors.cols, m.descriptors.type());
+  cv::Mat patches(limit, m.patches.cols, m.patches.type());
+  std::vector<Eigen::Vector3f> observations, points;
+  for (int i = 0; i < limit; ++i) {
+    const int row = static_cast<int>(static_cast<std::int64_t>(i) * rows / limit);
+    m.descriptors.row(row).copyTo(descriptors.row(i));
+    m.patches.row(row).copyTo(patches.row(i));
+    observations.push_back(m.observations[static_cast<std::size_t>(row)]);
+    points.push_back(m.points[static_cast<std::size_t>(row)]);
+  }
+  m.descriptors = descriptors;
+  m.patches = patches;
+  m.observations = std::move(observations);
+  m.points = std::move(points);
+}
+
+KeyframeOdometer::MapKeyframe* KeyframeOdometer::kept(std::uint64_t id) {
+  const auto it = std::lower_bound(map_.begin(), map_.end(), id,
+                                   [](const MapKeyframe& m, std::uint64_t v) { return m.id < v; });
+  return it != map_.end() && it->id == id ? &*it : nullptr;
+}
+
+std::optional<Odometer::KeptKeyframe> KeyframeOdometer::kept_keyframe(std::uint64_t id) const {
+  const MapKeyframe* m = const_cast<KeyframeOdometer*>(this)->kept(id);
+  if (!m) return std::nullopt;
+  return KeptKeyframe{m->kf.T_origin_kf, m->segment};
+}
+
+std::size_t KeyframeOdometer::MapKeyframe::bytes() const {
+  return sizeof(MapKeyframe) + descriptors.total() * descriptors.elemSize() + patches.total() * patches.elemSize() +
+         (observations.capacity() + points.capacity()) * sizeof(Eigen::Vector3f) +
+         kf.tracks.capacity() * sizeof(Track) + left.total() * left.elemSize() + right.total() * right.elemSize();
+}
+
+std::size_t KeyframeOdometer::map_bytes() const {
+  std::size_t bytes = closures_.capacity() * sizeof(Closure);
+  for (const MapKeyframe& m : map_) bytes += m.bytes();
+  return bytes;
 }
 
 void KeyframeOdometer::start_seeking() {
@@ -367,12 +474,7 @@ void KeyframeOdometer::apply_adjustment(const WindowAdjustment& a) {
   for (std::size_t k = 0; k < window_.size(); ++k) {
     window_[k].T_origin_kf = a.problem.T_origin_kf[k];
     // The kept keyframe of the same id follows (the newest is kept after this).
-    for (auto m = map_.rbegin(); m != map_.rend(); ++m) {
-      if (m->id == window_[k].id) {
-        m->kf.T_origin_kf = window_[k].T_origin_kf;
-        break;
-      }
-    }
+    if (MapKeyframe* m = kept(window_[k].id)) m->kf.T_origin_kf = window_[k].T_origin_kf;
   }
   // The current frame is the newest keyframe: its pose and points follow.
   keyframe_.T_origin_kf = window_.back().T_origin_kf;
@@ -465,7 +567,8 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
   if (!rp.enabled) return false;
   std::vector<std::size_t> order;
   for (std::size_t i = 0; i < map_.size(); ++i) {
-    if (!others_only || map_[i].segment != segment_) order.push_back(i);
+    // Those with their images: tracking confirms a place from them.
+    if ((!others_only || map_[i].segment != segment_) && !map_[i].left.empty()) order.push_back(i);
   }
   if (order.empty()) {
     // Nothing left to rejoin (the kept places of before have been replaced):
@@ -504,16 +607,7 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
   };
   for (std::size_t c : tries) {
     MapKeyframe& k = map_[c];
-    if (!k.described) {
-      std::vector<cv::Point2f> refs;
-      refs.reserve(k.kf.tracks.size());
-      for (const Track& t : k.kf.tracks) refs.emplace_back(static_cast<float>(t.ref.x()), static_cast<float>(t.ref.y()));
-      k.place = describe_points(k.left, refs);
-      k.place_points.clear();
-      for (const Track& t : k.kf.tracks) k.place_points.push_back(t.point);
-      k.described = true;
-    }
-    const PlaceMatch place = match_place(k.place, k.place_points, current, rig_, rp);
+    const PlaceMatch place = match_place(k.descriptors, k.points, current, rig_, rp);
     if (!place.found || !plausible(k.kf.T_origin_kf * place.T_kf_cur)) continue;
     // Confirmed by the method itself: the keyframe's features tracked from
     // the guess, in its own images, at its brightness.
@@ -521,6 +615,7 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     candidate.tracks = k.kf.tracks;
     candidate.T_origin_kf = k.kf.T_origin_kf;
     candidate.initial_tracks = k.kf.initial_tracks;
+    candidate.id = k.id;
     Pyramid current_pyramids[2];
     double matched[2] = {brightness[0], brightness[1]};
     for (int i = 0; i < 2; ++i) {
@@ -545,6 +640,8 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
         !plausible(k.kf.T_origin_kf * confirm.motion.T_ref_cur)) {
       continue;
     }
+    const double share = share_held(candidate, confirm, rectified[0].size());
+    if (share < rp.tracked_share) continue;
     // The kept keyframe is the reference again; the old one's buffers serve the next frame.
     if (!keyframe_.left.empty()) spare_[0] = std::move(keyframe_.left);
     if (!keyframe_.right.empty()) spare_[1] = std::move(keyframe_.right);
@@ -587,6 +684,253 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     return true;
   }
   return false;
+}
+
+double KeyframeOdometer::share_held(const Keyframe& kf, const Measurement& m, cv::Size size) const {
+  const Pose T_cur_kf = m.motion.T_ref_cur.inverse(Eigen::Isometry);
+  const double margin = 8.0;
+  const RelocalizationParams& rp = params_.relocalization;
+  std::vector<char> expected(kf.tracks.size(), 0);
+  int n = 0;
+  for (std::size_t i = 0; i < kf.tracks.size(); ++i) {
+    const Eigen::Vector3d q = T_cur_kf * kf.tracks[i].point;
+    if (q.z() <= 0.1) continue;
+    // At the scale it was kept at, or near it: tracking can be expected to hold it.
+    const double scale = kf.tracks[i].point.norm() / q.norm();
+    if (scale < 1 / rp.share_scale || scale > rp.share_scale) continue;
+    const StereoObservation p = rig_.project(q);
+    const bool seen = p.x() >= margin && p.z() >= margin && p.y() >= margin && p.x() < size.width - margin &&
+                      p.z() < size.width - margin && p.y() < size.height - margin;
+    expected[i] = seen;
+    n += seen;
+  }
+  // Too few to tell: the other checks decide.
+  if (n < rp.share_min_features) return 1.0;
+  int held = 0;
+  for (std::size_t k = 0; k < m.correspondences.size(); ++k)
+    held += m.motion.inlier[k] && expected[m.track_of[k]];
+  return static_cast<double>(held) / n;
+}
+
+RobustMotionEstimate KeyframeOdometer::refine_closure(const MapKeyframe& e, const Pose& T_e_cur, int& tried) const {
+  const cv::Mat& left = keyframe_.left.image(0);
+  const cv::Size size = left.size();
+  // e's patches where they were, on an empty image of the same size (the
+  // tracking's template), at the newest keyframe's brightness.
+  cv::Mat sparse(size, CV_8U, cv::Scalar(0));
+  const double gain = e.kf.brightness[0] > 1.0 ? keyframe_.brightness[0] / e.kf.brightness[0] : 1.0;
+  const Pose T_cur_e = T_e_cur.inverse(Eigen::Isometry);
+  constexpr int kHalf = kClosurePatch / 2;
+  const int margin = kClosurePatch;
+  std::vector<cv::Point2f> from, to;
+  std::vector<int> rows;
+  for (int row = 0; row < e.patches.rows; ++row) {
+    const Eigen::Vector3d q = T_cur_e * e.points[static_cast<std::size_t>(row)].cast<double>();
+    if (q.z() <= 0.1) continue;
+    const StereoObservation p = rig_.project(q);
+    if (p.x() < margin || p.y() < margin || p.x() >= size.width - margin || p.y() >= size.height - margin) continue;
+    const Eigen::Vector3f& o = e.observations[static_cast<std::size_t>(row)];
+    const cv::Rect r(static_cast<int>(std::lround(o.x())) - kHalf, static_cast<int>(std::lround(o.y())) - kHalf,
+                     kClosurePatch, kClosurePatch);
+    if ((r & cv::Rect(0, 0, size.width, size.height)) != r) continue;
+    e.patches.row(row).reshape(1, kClosurePatch).convertTo(sparse(r), CV_8U, gain);
+    from.emplace_back(o.x(), o.y());
+    to.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()));
+    rows.push_back(row);
+  }
+  RobustMotionEstimate none;
+  tried = static_cast<int>(rows.size());
+  if (tried < params_.relocalization.confirm_inliers) return none;
+  // Level 0 only (the template is patches), from the guess, checked back.
+  const cv::Size window(kClosurePatch - 4, kClosurePatch - 4);
+  const cv::TermCriteria stop(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
+  std::vector<unsigned char> status, back_status;
+  std::vector<float> error;
+  cv::calcOpticalFlowPyrLK(sparse, left, from, to, status, error, window, 0, stop, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<cv::Point2f> back = from;
+  cv::calcOpticalFlowPyrLK(left, sparse, to, back, back_status, error, window, 0, stop, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<cv::Point2f> found;
+  std::vector<int> found_rows;
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    if (!status[i] || !back_status[i]) continue;
+    const cv::Point2f d = back[i] - from[i];
+    if (d.dot(d) > params_.checks.forward_backward_px * params_.checks.forward_backward_px) continue;
+    found.push_back(to[i]);
+    found_rows.push_back(rows[i]);
+  }
+  const double offset = rig_.cx - rig_.cx_right;
+  const double min_disparity = rig_.disparity_at_depth(params_.checks.max_depth_m) + offset;
+  const double max_disparity =
+      std::min(rig_.disparity_at_depth(params_.checks.min_depth_m) + offset, 0.5 * size.width);
+  const FlowResult stereo = match_stereo_rectified(keyframe_.left, keyframe_.right, found, min_disparity,
+                                                   max_disparity, params_.checks, params_.stereo, valid_right_);
+  std::vector<StereoCorrespondence> cs;
+  for (std::size_t i = 0; i < found.size(); ++i) {
+    if (!stereo.ok[i]) continue;
+    const cv::Point2f& l = found[i];
+    const cv::Point2f& r = stereo.points[i];
+    StereoCorrespondence c;
+    c.ref = e.observations[static_cast<std::size_t>(found_rows[i])].cast<double>();
+    c.point_ref = e.points[static_cast<std::size_t>(found_rows[i])].cast<double>();
+    c.cur = StereoObservation(l.x, 0.5 * (l.y + r.y), r.x);
+    if (!rig_.triangulate(c.cur, c.point_cur)) continue;
+    cs.push_back(c);
+  }
+  return estimate_motion_robust(rig_, cs, {T_e_cur}, params_.robust, frames_);
+}
+
+namespace {
+
+double angle_deg(const Pose& T) { return Eigen::AngleAxisd(T.rotation()).angle() * 180.0 / M_PI; }
+
+Matrix6 information_of(Matrix6 covariance, double floor_m, double floor_rad) {
+  covariance.topLeftCorner<3, 3>().diagonal().array() += floor_m * floor_m;
+  covariance.bottomRightCorner<3, 3>().diagonal().array() += floor_rad * floor_rad;
+  return covariance.ldlt().solve(Matrix6::Identity());
+}
+
+}  // namespace
+
+void KeyframeOdometer::close_loop(OdometryResult& result) {
+  const LoopParams& lp = params_.loop;
+  const RelocalizationParams& rp = params_.relocalization;
+  // The keyframe just made and kept (not one that could not be made).
+  if (!lp.enabled || !have_keyframe_ || map_.size() < 2 || map_.back().id != keyframe_.id) return;
+  if (last_closure_ != 0 && keyframe_.id < last_closure_ + static_cast<std::uint64_t>(std::max(1, lp.every))) return;
+  const MapKeyframe& cur = map_.back();
+  if (cur.descriptors.rows < rp.confirm_inliers) return;
+  const Pose& T_cur = cur.kf.T_origin_kf;
+  // Kept keyframes of this segment that the rig has walked or turned away
+  // from, where the drift since lets them be, looking the same way.
+  auto allowed_m = [&](const MapKeyframe& e) { return lp.radius_m + lp.drift_share * (cur.path_m - e.path_m); };
+  auto allowed_deg = [&](const MapKeyframe& e) { return lp.slack_deg + lp.drift_deg_per_m * (cur.path_m - e.path_m); };
+  std::vector<std::pair<double, std::size_t>> candidates;
+  for (std::size_t i = 0; i + 1 < map_.size(); ++i) {
+    const MapKeyframe& e = map_[i];
+    if (e.segment != cur.segment || e.descriptors.rows < rp.confirm_inliers) continue;
+    if (cur.path_m - e.path_m < lp.min_path_m) continue;
+    const double d = (e.kf.T_origin_kf.translation() - T_cur.translation()).norm();
+    if (d > allowed_m(e)) continue;
+    const double view =
+        std::acos(std::clamp(e.kf.T_origin_kf.linear().col(2).dot(T_cur.linear().col(2)), -1.0, 1.0)) * 180.0 / M_PI;
+    if (view > lp.view_deg) continue;
+    candidates.emplace_back(d, i);
+  }
+  if (candidates.empty()) return;
+  std::sort(candidates.begin(), candidates.end());
+  if (static_cast<int>(candidates.size()) > lp.candidates) candidates.resize(static_cast<std::size_t>(std::max(0, lp.candidates)));
+  PlaceFeatures here;
+  here.descriptors = cur.descriptors;
+  for (std::size_t r = 0; r < cur.observations.size(); ++r) {
+    here.pixels.emplace_back(cur.observations[r].x(), cur.observations[r].y());
+    here.index.push_back(static_cast<int>(r));
+  }
+  for (const auto& [distance, index] : candidates) {
+    const MapKeyframe& e = map_[index];
+    // The descriptors' guess (PnP on the kept keyframe's stereo points) ...
+    const PlaceMatch place = match_place(e.descriptors, e.points, here, rig_, rp);
+    if (!place.found) continue;
+    // ... bettered, where it can be, by the method's own robust motion
+    // between the two keyframes' stereo features, from every match (as
+    // many inliers as PnP needs, agreeing with it) ...
+    std::vector<StereoCorrespondence> cs;
+    cs.reserve(place.pairs.size());
+    for (const auto& [row_e, row_c] : place.pairs) {
+      StereoCorrespondence c;
+      c.ref = e.observations[static_cast<std::size_t>(row_e)].cast<double>();
+      c.point_ref = e.points[static_cast<std::size_t>(row_e)].cast<double>();
+      c.cur = cur.observations[static_cast<std::size_t>(row_c)].cast<double>();
+      c.point_cur = cur.points[static_cast<std::size_t>(row_c)].cast<double>();
+      cs.push_back(c);
+    }
+    const Pose T_e_cur_odometry = e.kf.T_origin_kf.inverse(Eigen::Isometry) * T_cur;
+    auto agrees = [&](const Pose& T) {
+      const Pose D = place.T_kf_cur.inverse(Eigen::Isometry) * T;
+      return D.translation().norm() <= rp.confirm_m && angle_deg(D) <= rp.confirm_deg;
+    };
+    RobustParams matching = params_.robust;
+    matching.min_inliers = rp.min_inliers;
+    const RobustMotionEstimate matched =
+        estimate_motion_robust(rig_, cs, {T_e_cur_odometry, place.T_kf_cur}, matching, frames_);
+    const Pose guess = matched.status == MotionStatus::ok && agrees(matched.T_ref_cur) ? matched.T_ref_cur
+                                                                                      : place.T_kf_cur;
+    // ... and measured by tracking the kept keyframe's features from there:
+    // as many inliers as a relocalization's confirmation, and most of the
+    // features in view (from a guess too far off, tracking settles on a
+    // consistent few: 52 of some 200 at 12 mm off the truth), agreeing
+    // with PnP.
+    int tried = 0;
+    const RobustMotionEstimate motion = refine_closure(e, guess, tried);
+    if (motion.status != MotionStatus::ok || motion.inliers < rp.confirm_inliers ||
+        motion.inliers < lp.tracked_share * tried || !agrees(motion.T_ref_cur)) {
+      continue;
+    }
+    // The correction it asks for is one the drift can explain.
+    const Pose C = T_e_cur_odometry.inverse(Eigen::Isometry) * motion.T_ref_cur;
+    if (C.translation().norm() > allowed_m(e) || angle_deg(C) > allowed_deg(e)) continue;
+
+    closures_.push_back({e.id, cur.id, motion.T_ref_cur, motion.covariance});
+    // The pose graph of the segment's kept keyframes: each from its parent
+    // as measured (its step's uncertainty, widened by the drift model), and
+    // every closure; a keyframe without a parent in it holds the gauge.
+    PoseGraph graph;
+    std::unordered_map<std::uint64_t, int> node;
+    std::vector<std::size_t> entry_of;
+    for (std::size_t i = 0; i < map_.size(); ++i) {
+      if (map_[i].segment != cur.segment) continue;
+      node.emplace(map_[i].id, static_cast<int>(graph.T_origin_node.size()));
+      graph.T_origin_node.push_back(map_[i].kf.T_origin_kf);
+      entry_of.push_back(i);
+    }
+    const UncertaintyParams& up = params_.uncertainty;
+    graph.fixed.assign(graph.T_origin_node.size(), true);
+    for (std::size_t n = 0; n < entry_of.size(); ++n) {
+      const MapKeyframe& k = map_[entry_of[n]];
+      const auto p = k.parent != 0 ? node.find(k.parent) : node.end();
+      if (p == node.end()) continue;
+      graph.fixed[n] = false;
+      const Pose& step = k.T_parent_kf;
+      const double drift_m = up.drift_per_metre * step.translation().norm();
+      const double drift_rad = up.drift_per_radian * Eigen::AngleAxisd(step.rotation()).angle();
+      graph.edges.push_back({p->second, static_cast<int>(n), step,
+                             information_of(k.step_covariance, std::hypot(drift_m, lp.floor_m),
+                                            std::hypot(drift_rad, lp.floor_deg * M_PI / 180.0))});
+    }
+    for (const Closure& c : closures_) {
+      const auto from = node.find(c.from), to = node.find(c.to);
+      if (from == node.end() || to == node.end()) continue;
+      graph.edges.push_back({from->second, to->second, c.T_from_to,
+                             information_of(c.covariance, lp.floor_m, lp.floor_deg * M_PI / 180.0)});
+    }
+    const PoseGraphReport report = optimize_pose_graph(graph, lp.iterations);
+    if (!report.solved) {
+      closures_.pop_back();
+      continue;
+    }
+    last_closure_ = cur.id;
+    const Pose T_before = T_origin_cam_;
+    for (std::size_t n = 0; n < entry_of.size(); ++n) map_[entry_of[n]].kf.T_origin_kf = graph.T_origin_node[n];
+    for (WindowEntry& w : window_) {
+      if (const auto it = node.find(w.id); it != node.end()) w.T_origin_kf = graph.T_origin_node[static_cast<std::size_t>(it->second)];
+    }
+    MapKeyframe& closed = map_.back();
+    keyframe_.T_origin_kf = closed.kf.T_origin_kf;
+    T_origin_cam_ = keyframe_.T_origin_kf * T_kf_last_;
+    // The uncertainty is the recognised keyframe's, carried by the closure.
+    const Matrix6 carry = adjoint(motion.T_ref_cur.inverse(Eigen::Isometry));
+    covariance_kf_ = carry * e.covariance * carry.transpose() + motion.covariance;
+    covariance_cam_ = covariance_kf_;
+    travelled_kf_m_ = travelled_m_ = e.travelled_m;
+    turned_kf_rad_ = turned_rad_ = e.turned_rad;
+    closed.covariance = covariance_kf_;
+    closed.travelled_m = travelled_kf_m_;
+    closed.turned_rad = turned_kf_rad_;
+    result.loop_closed = true;
+    result.loop_keyframe = e.id;
+    result.T_loop = motion.T_ref_cur;
+    result.T_jump = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
+    return;
+  }
 }
 
 OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
@@ -644,6 +988,12 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
     r.noise_sigma = noise_sigma_;
     r.cells_covered = cells_covered_;
     r.segment = segment_;
+    // Tracked, or the first frame (the first keyframe itself).
+    if (have_keyframe_ && (r.state == TrackingState::tracking ||
+                           (r.state == TrackingState::initializing && !r.segment_start))) {
+      r.keyframe_id = keyframe_.id;
+      r.T_kf_cam = T_kf_last_;
+    }
     r.features = static_cast<int>(keyframe_.tracks.size());
     r.feature_views.reserve(keyframe_.tracks.size());
     const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
@@ -757,6 +1107,11 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   if (view_changed) {
     make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, seen, true);
     result.keyframe = true;
+    // A frame just relocalized was placed against the map already: it closes
+    // no loop of its own (and reports one jump, not two).
+    if (!relocalized) close_loop(result);
+    // The step from the last frame includes the closure's jump.
+    if (result.loop_closed) result.T_prev_cur = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
   } else {
     spare_[0] = std::move(pyramids[0]);
     spare_[1] = std::move(pyramids[1]);

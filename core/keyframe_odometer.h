@@ -37,10 +37,13 @@ struct KeyframeParams {
   WindowParams window;
   UncertaintyParams uncertainty;
   RelocalizationParams relocalization;
+  LoopParams loop;
 };
 
 class KeyframeOdometer final : public Odometer {
  public:
+  static constexpr int kClosurePatch = 9;  // side of a kept feature's patch, pixels
+
   KeyframeOdometer(StereoCalibration calibration, KeyframeParams params);
 
   OdometryResult process(const StereoFrame& frame) override;
@@ -49,6 +52,10 @@ class KeyframeOdometer final : public Odometer {
   const Pose& pose() const override { return T_origin_cam_; }
   const StereoCalibration& calibration() const override { return calibration_; }
   const KeyframeParams& params() const { return params_; }
+  std::optional<KeptKeyframe> kept_keyframe(std::uint64_t id) const override;
+  // What the map of kept keyframes holds: how many, and their memory.
+  std::size_t map_keyframes() const override { return map_.size(); }
+  std::size_t map_bytes() const override;
 
  private:
   struct Track {
@@ -65,6 +72,7 @@ class KeyframeOdometer final : public Odometer {
     std::vector<Track> tracks;
     Pose T_origin_kf = Pose::Identity();
     std::size_t initial_tracks = 0;
+    std::uint64_t id = 0;  // counted from 1 as keyframes are made
   };
   struct Sighting {
     std::uint64_t landmark;
@@ -77,20 +85,36 @@ class KeyframeOdometer final : public Odometer {
     std::vector<Sighting> sightings;
     std::uint64_t id = 0;  // of its keyframe
   };
-  // A keyframe kept for relocalization: as it was made, with its rectified
-  // images (its pyramids are built again when it is tried) and, once it has
-  // been tried, its place descriptors.
+  // A keyframe kept in the map. Every one: its pose, the kept keyframe it
+  // was measured from and the uncertainty of that step, and its place
+  // descriptors (upright ORB at its features, rows) with their stereo
+  // observations and points. The newest (RelocalizationParams::keyframes)
+  // also: its tracks and rectified images, which tracking needs to confirm a
+  // relocalization (its pyramids are built again when it is tried).
   struct MapKeyframe {
     std::uint64_t id = 0;
+    std::uint64_t parent = 0;  // 0: none (the first, or made after a loss)
     int segment = 0;
-    Keyframe kf;  // without pyramids
+    Keyframe kf;  // without pyramids; tracks only while it has its images
     cv::Mat left, right;
-    Matrix6 covariance = Matrix6::Zero();
+    Matrix6 covariance = Matrix6::Zero();       // of its pose from the origin
+    Matrix6 step_covariance = Matrix6::Zero();  // of its pose relative to the parent
+    Pose T_parent_kf = Pose::Identity();        // that pose, as measured
     double travelled_m = 0, turned_rad = 0;
+    double path_m = 0;  // walked since the start, along the parents
     std::int64_t t_ns = 0;
-    PlaceFeatures place;
-    std::vector<Eigen::Vector3d> place_points;  // of its tracks, by PlaceFeatures::index
-    bool described = false;
+    cv::Mat descriptors;
+    std::vector<Eigen::Vector3f> observations, points;  // per row of the descriptors
+    // Per row too: the left image around the feature (kPatch x kPatch grey
+    // levels, row by row), for a closure's refinement by tracking.
+    cv::Mat patches;
+    std::size_t bytes() const;
+  };
+  // A verified loop: the keyframe `to` measured from `from`.
+  struct Closure {
+    std::uint64_t from = 0, to = 0;
+    Pose T_from_to = Pose::Identity();
+    Matrix6 covariance = Matrix6::Zero();
   };
   // The frame measured against a keyframe: its tracked correspondences and the motion.
   struct Measurement {
@@ -108,8 +132,27 @@ class KeyframeOdometer final : public Odometer {
   // brightness and `m` the confirming measurement.
   bool relocalize(const cv::Mat rectified[2], const double brightness[2], bool rejoin, const Pose& T_origin_now,
                   double blind_s, Pyramid pyramids[2], double matched_brightness[2], Measurement& m);
-  // The newly made keyframe kept for relocalization.
+  // The newly made keyframe kept in the map.
   void keep_keyframe();
+  // The newest kept keyframe recognised against the earlier ones of its
+  // segment that it has walked away from: on a verified match, the pose
+  // graph over the segment's keyframes is solved and the poses follow.
+  // Says the closure in `result`.
+  void close_loop(OdometryResult& result);
+  MapKeyframe* kept(std::uint64_t id);
+  // A keyframe leaving the newest (its images given up) keeps
+  // RelocalizationParams::place_features of its place's rows.
+  void trim_place(MapKeyframe& m) const;
+  // A closure's motion T_e_cur (the newest keyframe in the kept keyframe
+  // e's frame) refined by the method's own means: e's features tracked from
+  // their kept patches into the newest keyframe's left image, from where
+  // the motion puts them, and matched into its right image.
+  // `tried`: how many of e's features it tried (those in view).
+  RobustMotionEstimate refine_closure(const MapKeyframe& e, const Pose& T_e_cur, int& tried) const;
+  // Of the keyframe's tracks that the measured pose puts in view (in both
+  // images of this size) near the scale they were kept at, the share `m`
+  // holds as inliers (RelocalizationParams::tracked_share); 0 if none.
+  double share_held(const Keyframe& kf, const Measurement& m, cv::Size size) const;
 
   // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
   // (observed in this frame) and adding grid detections in the empty cells;
@@ -170,6 +213,10 @@ class KeyframeOdometer final : public Odometer {
   std::uint64_t keyframes_made_ = 0;
   bool keep_pending_ = false;       // the keyframe is kept once a frame is tracked against it
   std::vector<Track> made_tracks_;  // its tracks as made
+  std::uint64_t made_parent_ = 0;   // the keyframe it was measured from, if connected
+  Matrix6 made_step_covariance_ = Matrix6::Zero();
+  std::vector<Closure> closures_;
+  std::uint64_t last_closure_ = 0;  // the keyframe that closed the last loop
   int segment_ = 0, next_segment_ = 1;
   bool seeking_ = false, new_segment_pending_ = false;
   std::int64_t frame_t_ns_ = 0, last_tracked_ns_ = 0, lost_at_ns_ = 0, segment_start_ns_ = 0;

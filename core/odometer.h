@@ -68,6 +68,18 @@ struct OdometryResult {
   // T_jump = T_before^-1 * T_origin_cam.
   bool relocalized = false;
   Pose T_jump = Pose::Identity();
+  // This frame, a new keyframe, recognised a kept keyframe of its segment
+  // that it had walked away from (loop_keyframe, seen from here as
+  // T_loop: p_kept = T_loop * p_here): the segment's keyframes were
+  // adjusted to agree with it, and the pose jumped by T_jump.
+  bool loop_closed = false;
+  std::uint64_t loop_keyframe = 0;
+  Pose T_loop = Pose::Identity();
+  // Keyframe method, a frame tracked: the keyframe it was measured from (its
+  // number, from 1) and its pose there, T_origin_cam = T_origin_kf * T_kf_cam
+  // (the first frame: the first keyframe). 0 when lost.
+  std::uint64_t keyframe_id = 0;
+  Pose T_kf_cam = Pose::Identity();
   // When the relocalization joined a segment begun after a loss to the one
   // recognised: that segment's number, and the transform its poses take
   // into `segment`'s frame (p_joined = T_join * p_as_reported).
@@ -88,11 +100,24 @@ inline OdometryResult result_for(const StereoFrame& frame, const Pose& T_origin_
   return result;
 }
 
-// The poses of a run as the odometer finally holds them: `poses` and
-// `segments` (one per frame so far, the newest included) after `result`,
-// the newest: a segment it joined moves into the frame of the one it was
-// joined to.
-void follow_joins(const OdometryResult& result, std::vector<Pose>& poses, std::vector<int>& segments);
+// The poses of a run as the odometer finally holds them: each frame kept
+// relative to the keyframe it was measured from, so that whatever moved the
+// keyframe later (the window's adjustment, a loop closure, a joined segment)
+// moves the frame too. A frame without a keyframe (lost, held) follows the
+// frame before it by the motion reported between them.
+class Odometer;
+class MappedPoses {
+ public:
+  void add(const OdometryResult& result);
+  std::vector<Pose> poses(const Odometer& odometer) const;
+
+ private:
+  struct Frame {
+    std::uint64_t keyframe;
+    Pose T_kf_cam, reported;
+  };
+  std::vector<Frame> frames_;
+};
 
 class Odometer {
  public:
@@ -113,6 +138,19 @@ class Odometer {
 
   virtual const Pose& pose() const = 0;
   virtual const StereoCalibration& calibration() const = 0;
+  // A kept keyframe (OdometryResult::keyframe_id) as the odometer holds it
+  // now: its pose and the segment it belongs to (a segment joined to an
+  // earlier one takes that one's number); none for a method without
+  // keyframes, or one no longer kept.
+  struct KeptKeyframe {
+    Pose T_origin_kf = Pose::Identity();
+    int segment = 0;
+  };
+  virtual std::optional<KeptKeyframe> kept_keyframe(std::uint64_t /*id*/) const { return std::nullopt; }
+  // The map of kept keyframes: how many and their memory in bytes (0 for a
+  // method that keeps none).
+  virtual std::size_t map_keyframes() const { return 0; }
+  virtual std::size_t map_bytes() const { return 0; }
 };
 
 }  // namespace vodom

@@ -150,7 +150,15 @@ struct WindowParams {
 // view after a loss is recognised against them.
 struct RelocalizationParams {
   bool enabled = true;
-  int keyframes = 16;           // the newest kept; each holds its two rectified images
+  int keyframes = 16;           // the newest kept with their two rectified images (for relocalization)
+  // Every keyframe is kept in the map, compactly (its pose and, of up to
+  // `place_features` of its features, descriptors, stereo observations and
+  // patches: about 47 kB), up to this many, the oldest giving way. A day's
+  // 5 000 would fit in 230 MB, but a replay going round (vodomd's soak)
+  // still grows the map until it is full: 150 until a place walked again
+  // is merged with the keyframes already there.
+  int map_keyframes = 150;
+  int place_features = 300;
   int features = 1000;          // corners of the current view described
   int levels = 4;               // of the current view's pyramid (a place seen nearer again)
   double level_scale = 1.25;
@@ -169,6 +177,16 @@ struct RelocalizationParams {
   int confirm_inliers = 40;
   double confirm_m = 0.05;
   double confirm_deg = 1.0;
+  // Of the kept keyframe's features that the confirmed pose puts in view
+  // in both images at near the scale they were kept at (within 11 %), the
+  // share its tracking must hold as inliers, when there are at least 20 of
+  // them: where a print of the same painting, or a pillar like the others,
+  // matches but the wall around it does not, the place is another one
+  // (on `twins` 27 to 53 % held; the true places of `blackout` and of a
+  // gap in `line`, 93 to 100 %).
+  double tracked_share = 0.7;
+  double share_scale = 1.11;
+  int share_min_features = 20;
   // How far the rig can have gone while the odometer was blind: a place
   // farther from the held pose than this speed times the time without
   // tracking (plus the slack) is not where the rig is, however well it
@@ -177,6 +195,38 @@ struct RelocalizationParams {
   double max_turn_dps = 180.0;
   double slack_m = 0.3;
   double slack_deg = 20.0;
+};
+
+// Loop closure of the keyframe method (docs/architecture.md, "Loop
+// closure"): each new keyframe against the kept ones of its segment that it
+// has walked away from and come back to.
+struct LoopParams {
+  bool enabled = true;
+  // Walked since the kept keyframe (along the keyframes' parents): turning
+  // on the spot is no loop (panning back and forth over a view at 120 deg/s
+  // with motion blur, a closure only added its own error).
+  double min_path_m = 1.0;
+  // Where the kept keyframe can be, given the drift: within this share of
+  // the path walked since, plus a radius, and looking the same way.
+  double drift_share = 0.05;
+  double radius_m = 0.3;
+  double view_deg = 30.0;
+  double drift_deg_per_m = 0.5;  // the rotation the correction may have
+  double slack_deg = 3.0;
+  int candidates = 2;  // tried per keyframe, nearest first
+  int every = 5;       // keyframes from one closure to the next
+  // Of the kept features in view, the share the closure's tracking must
+  // hold as inliers.
+  double tracked_share = 0.5;
+  // The closure's own measurement, tracked from the kept patches, holds as
+  // many inliers as a relocalization's confirmation and agrees with PnP as
+  // it does (RelocalizationParams: confirm_inliers, confirm_m, confirm_deg).
+  // The pose graph's odometry edges: each keyframe's motion from the one it
+  // was measured from, its uncertainty widened by the drift model
+  // (UncertaintyParams) and at least this.
+  double floor_m = 0.0005;
+  double floor_deg = 0.02;
+  int iterations = 10;
 };
 
 }  // namespace vodom

@@ -55,13 +55,15 @@ PlaceFeatures detect_and_describe(const cv::Mat& image, const RelocalizationPara
   return to_features(keypoints, descriptors);
 }
 
-PlaceMatch match_place(const PlaceFeatures& keyframe, const std::vector<Eigen::Vector3d>& points,
+PlaceMatch match_place(const cv::Mat& keyframe, const std::vector<Eigen::Vector3f>& points,
                        const PlaceFeatures& current, const RectifiedRig& rig, const RelocalizationParams& params) {
   PlaceMatch m;
-  if (keyframe.descriptors.rows < 2 || current.descriptors.rows < 2) return m;
+  if (keyframe.rows < 2 || current.descriptors.rows < 2 || points.size() != static_cast<std::size_t>(keyframe.rows)) {
+    return m;
+  }
   const cv::BFMatcher matcher(cv::NORM_HAMMING);
   std::vector<std::vector<cv::DMatch>> knn;
-  matcher.knnMatch(keyframe.descriptors, current.descriptors, knn, 2);
+  matcher.knnMatch(keyframe, current.descriptors, knn, 2);
   // Distinct: a corner of the current view taken by two keyframe features
   // keeps the better one only.
   std::vector<int> best(current.pixels.size(), -1);
@@ -76,10 +78,12 @@ PlaceMatch match_place(const PlaceFeatures& keyframe, const std::vector<Eigen::V
   std::vector<cv::Point2f> image;
   for (std::size_t t = 0; t < best.size(); ++t) {
     if (best[t] < 0) continue;
-    const Eigen::Vector3d& p = points[static_cast<std::size_t>(keyframe.index[static_cast<std::size_t>(best[t])])];
-    object.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()));
+    const Eigen::Vector3f& p = points[static_cast<std::size_t>(best[t])];
+    object.emplace_back(p.x(), p.y(), p.z());
     image.push_back(current.pixels[t]);
+    m.pairs.emplace_back(best[t], static_cast<int>(t));
   }
+  m.inlier.assign(m.pairs.size(), 0);
   m.matches = static_cast<int>(object.size());
   if (m.matches < std::max(6, params.min_inliers)) return m;
   const cv::Matx33d K(rig.fx, 0, rig.cx, 0, rig.fy, rig.cy, 0, 0, 1);
@@ -95,6 +99,7 @@ PlaceMatch match_place(const PlaceFeatures& keyframe, const std::vector<Eigen::V
   for (int i : inliers) {
     in_object.push_back(object[static_cast<std::size_t>(i)]);
     in_image.push_back(image[static_cast<std::size_t>(i)]);
+    m.inlier[static_cast<std::size_t>(i)] = 1;
   }
   if (!in_object.empty()) {
     cv::projectPoints(in_object, rvec, tvec, K, cv::noArray(), projected);

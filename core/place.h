@@ -7,6 +7,7 @@
 
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
+#include <utility>
 #include <vector>
 
 #include "core/params.h"
@@ -41,13 +42,17 @@ struct PlaceMatch {
   int matches = 0;                   // descriptor matches, one per corner of the current view
   int inliers = 0;                   // of those, consistent with T_kf_cur
   double rms_px = 0;                 // their reprojection error
+  // Every match: (row of the keyframe's descriptors, of the current view's),
+  // and whether the PnP consensus holds it.
+  std::vector<std::pair<int, int>> pairs;
+  std::vector<unsigned char> inlier;
 };
 
-// The current view `current` against a keyframe's described points, whose
-// positions in the keyframe's camera frame are `points` (by
-// PlaceFeatures::index). Found when the PnP consensus holds at least
-// params.min_inliers matches and params.min_inlier_ratio of them.
-PlaceMatch match_place(const PlaceFeatures& keyframe, const std::vector<Eigen::Vector3d>& points,
+// The current view `current` against a keyframe's descriptors (rows), whose
+// points in the keyframe's camera frame are `points` (one per row). Found
+// when the PnP consensus holds at least params.min_inliers matches and
+// params.min_inlier_ratio of them.
+PlaceMatch match_place(const cv::Mat& keyframe, const std::vector<Eigen::Vector3f>& points,
                        const PlaceFeatures& current, const RectifiedRig& rig, const RelocalizationParams& params);
 
 }  // namespace vodom

@@ -31,13 +31,25 @@ std::unique_ptr<Odometer> make_odometer(StereoCalibration calibration, const Pro
   return std::visit(Make{calibration}, profile.params);
 }
 
-void follow_joins(const OdometryResult& result, std::vector<Pose>& poses, std::vector<int>& segments) {
-  if (!result.joined_segment) return;
-  for (std::size_t i = 0; i < poses.size() && i < segments.size(); ++i) {
-    if (segments[i] != *result.joined_segment) continue;
-    poses[i] = result.T_join * poses[i];
-    segments[i] = result.segment;
+void MappedPoses::add(const OdometryResult& result) {
+  frames_.push_back({result.keyframe_id, result.T_kf_cam, result.T_origin_cam});
+}
+
+std::vector<Pose> MappedPoses::poses(const Odometer& odometer) const {
+  std::vector<Pose> out;
+  out.reserve(frames_.size());
+  for (std::size_t i = 0; i < frames_.size(); ++i) {
+    const Frame& f = frames_[i];
+    const auto kf = f.keyframe != 0 ? odometer.kept_keyframe(f.keyframe) : std::nullopt;
+    if (kf) {
+      out.push_back(kf->T_origin_kf * f.T_kf_cam);
+    } else if (i > 0) {
+      out.push_back(out.back() * frames_[i - 1].reported.inverse(Eigen::Isometry) * f.reported);
+    } else {
+      out.push_back(f.reported);
+    }
   }
+  return out;
 }
 
 const char* to_string(TrackingState state) {

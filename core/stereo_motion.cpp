@@ -220,7 +220,6 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
     }
   };
   for (const Pose& T_ref_cur : hypotheses) consider(T_ref_cur.inverse(Eigen::Isometry));
-
   std::mt19937_64 random(seed);
   std::uniform_int_distribution<int> pick(0, n - 1);
   int needed = params.ransac_iterations;
@@ -241,6 +240,34 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
       if (p_fail <= 1e-12) break;
       needed = std::min(params.ransac_iterations,
                         static_cast<int>(std::ceil(std::log(1e-3) / std::log(p_fail))) + 1);
+    }
+  }
+
+  // A hypothesis near the truth but off by more than the threshold (the
+  // prediction at the end of a fast turn, the rig slowing down, a few
+  // pixels off everywhere) explains nothing to refine from, and in a wide
+  // view of distant points three-point samples may not do better either:
+  // refined on what it explains within a threshold four times wider (the
+  // Huber weights hold the outliers down), then twice, it is brought in.
+  // Only when the sampling found no consensus either: a frame that would
+  // otherwise be lost; every other is estimated as before.
+  if (best_inliers < params.min_inliers) {
+    for (const Pose& T_ref_cur : hypotheses) {
+      Pose T = T_ref_cur.inverse(Eigen::Isometry);
+      bool refined_ok = true;
+      for (const double widen : {4.0, 2.0}) {
+        if (mark_inliers(rig, cs, T, widen * params.inlier_px, consensus) < std::max(6, params.min_inliers)) {
+          refined_ok = false;
+          break;
+        }
+        const Refinement refined = refine(rig, cs, consensus, T, params);
+        if (!refined.ok) {
+          refined_ok = false;
+          break;
+        }
+        T = refined.T_cur_ref;
+      }
+      if (refined_ok && consider(T)) improve();
     }
   }
 

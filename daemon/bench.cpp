@@ -40,6 +40,8 @@ nlohmann::json figures_json(const ProfileFigures& f) {
           {"first", f.first_frame_ms},
           {"rss", f.peak_rss_mb},
           {"features", f.features},
+          {"map_keyframes", f.map_keyframes},
+          {"map_mb", f.map_mb},
           {"lost", f.lost}};
 }
 
@@ -54,6 +56,8 @@ ProfileFigures figures_from(const nlohmann::json& j) {
   f.first_frame_ms = j.at("first");
   f.peak_rss_mb = j.at("rss");
   f.features = j.at("features");
+  f.map_keyframes = j.at("map_keyframes");
+  f.map_mb = j.at("map_mb");
   f.lost = j.at("lost");
   return f;
 }
@@ -98,6 +102,8 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   f.max_ms = latency.empty() ? 0.0 : *std::max_element(latency.begin(), latency.end());
   f.features = f.frames > 1 ? tracked / (f.frames - 1) : 0.0;
   f.peak_rss_mb = status_mb("VmHWM:") - rss_start;
+  f.map_keyframes = static_cast<int>(odometer->map_keyframes());
+  f.map_mb = static_cast<double>(odometer->map_bytes()) / (1024.0 * 1024.0);
   return f;
 }
 
@@ -219,6 +225,7 @@ nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv
                            {"first_frame_ms", f.first_frame_ms},
                            {"peak_rss_mb", f.peak_rss_mb},
                            {"features", f.features},
+                           {"map", {{"keyframes", f.map_keyframes}, {"mb", f.map_mb}}},
                            {"lost", f.lost},
                            {"fps_rounds", f.fps_rounds}};
     if (f.profile == "seed") seed = &f;

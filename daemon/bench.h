@@ -20,6 +20,8 @@ struct ProfileFigures {
   double first_frame_ms = 0;  // builds the rectification maps and buffers; not in the figures above
   double peak_rss_mb = 0;     // the odometer's peak resident memory, beyond the frames held
   double features = 0;        // mean features tracked into each frame
+  int map_keyframes = 0;      // kept at the end (Odometer::map_keyframes)
+  double map_mb = 0;          // their memory
   int lost = 0;
   std::vector<double> fps_rounds;  // fps of every round, in order; the figures above are the median round's
 };

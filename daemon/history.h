@@ -19,7 +19,8 @@ struct PoseSample {
   std::int64_t t_source_ns = 0, t_monotonic_ns = 0, t_wall_ns = 0;
   TrackingState tracking = TrackingState::initializing;
   // The first frame after a gap or a restart, or one the odometer
-  // relocalized (its pose jumped to a place it recognised).
+  // relocalized or that closed a loop (its pose jumped to a place it
+  // recognised).
   bool segment_start = false;
   int segment = 0;  // the odometer's (Latest::segment)
   std::int64_t epoch = 0;
@@ -27,6 +28,8 @@ struct PoseSample {
   Pose T_scanner = Pose::Identity();
   std::optional<Matrix6> covariance;  // of T_scanner, as Latest's
   Pose T_correction = Pose::Identity();  // as Latest's
+  std::uint64_t keyframe = 0;            // as Latest's
+  Pose T_kf_cam = Pose::Identity();
 };
 
 // Which of a sample's stamps a time refers to (docs/api.md, `pose`).

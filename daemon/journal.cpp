@@ -91,8 +91,36 @@ nlohmann::json to_json(const Snapshot& s) {
   j["segment"] = s.segment;
   if (s.T_scanner_corrected)
     j["corrected"] = {{"T_scanner", pose_json(*s.T_scanner_corrected)}, {"wall_time", s.corrected_wall_time_s}};
+  // Of protocol 1.5.
+  j["joined"] = s.segment == 0;
+  if (s.keyframe != 0 && s.T_kf_cam) j["keyframe"] = {{"id", s.keyframe}, {"T_kf_cam", pose_json(*s.T_kf_cam)}};
+  j["revision"] = s.revision;
+  if (s.original) {
+    j["original"] = {{"T", pose_json(s.original->T_origin_cam)},
+                     {"T_scanner", pose_json(s.original->T_scanner)},
+                     {"segment", s.original->segment}};
+    if (s.original->T_site) j["original"]["T_site"] = pose_json(*s.original->T_site);
+    j["revised"] = {{"reason", s.revised_reason}, {"frame", s.revised_frame}, {"wall_time", s.revised_wall_time_s}};
+  }
   return j;
 }
+
+namespace {
+
+// A revision record applied to its snapshot (as written, and as read back).
+void apply_revision(Snapshot& s, const nlohmann::json& j) {
+  if (!s.original) s.original = Snapshot::Original{s.T_origin_cam, s.T_scanner, s.T_site, s.segment};
+  s.revision = j.at("revision").get<int>();
+  s.T_origin_cam = pose_from_json(j.at("T"));
+  s.T_scanner = pose_from_json(j.at("T_scanner"));
+  if (j.contains("T_site")) s.T_site = pose_from_json(j.at("T_site"));
+  s.segment = j.at("segment").get<int>();
+  s.revised_reason = j.at("reason").get<std::string>();
+  s.revised_frame = j.at("frame").get<std::int64_t>();
+  s.revised_wall_time_s = j.at("wall_time").get<double>();
+}
+
+}  // namespace
 
 Snapshot snapshot_from_json(const nlohmann::json& j) {
   Snapshot s;
@@ -123,6 +151,21 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
     if (j.contains("corrected")) {
       s.T_scanner_corrected = pose_from_json(j.at("corrected").at("T_scanner"));
       s.corrected_wall_time_s = j.at("corrected").at("wall_time").get<double>();
+    }
+    // Of protocol 1.5.
+    if (j.contains("keyframe")) {
+      s.keyframe = j.at("keyframe").at("id").get<std::uint64_t>();
+      s.T_kf_cam = pose_from_json(j.at("keyframe").at("T_kf_cam"));
+    }
+    if (j.contains("original")) {
+      const nlohmann::json& o = j.at("original");
+      s.original = Snapshot::Original{pose_from_json(o.at("T")), pose_from_json(o.at("T_scanner")), std::nullopt,
+                                      o.at("segment").get<int>()};
+      if (o.contains("T_site")) s.original->T_site = pose_from_json(o.at("T_site"));
+      s.revision = j.at("revision").get<int>();
+      s.revised_reason = j.at("revised").at("reason").get<std::string>();
+      s.revised_frame = j.at("revised").at("frame").get<std::int64_t>();
+      s.revised_wall_time_s = j.at("revised").at("wall_time").get<double>();
     }
   } catch (const nlohmann::json::exception& e) {
     throw JournalError(std::string("malformed record: ") + e.what());
@@ -227,19 +270,23 @@ void Journal::open_locked() {
         sound = true;
         try {
           const nlohmann::json j = nlohmann::json::parse(body);
-          if (j.contains("correct")) {
-            // A correction of an earlier snapshot.
-            const std::int64_t seq = j.at("correct").get<std::int64_t>();
-            const Pose T = pose_from_json(j.at("T_scanner"));
-            const double t = j.at("wall_time").get<double>();
-            ok = true;
+          if (j.contains("correct") || j.contains("revise")) {
+            // A correction or a revision of an earlier snapshot.
+            const bool correction = j.contains("correct");
+            const std::int64_t seq = j.at(correction ? "correct" : "revise").get<std::int64_t>();
             auto it = std::find_if(records.begin(), records.end(), [&](const Snapshot& r) { return r.seq == seq; });
             if (it == records.end()) {
-              report_.push_back(where + " corrects snapshot " + std::to_string(seq) + ", which is not in the journal: skipped");
+              report_.push_back(where + (correction ? " corrects" : " revises") + " snapshot " + std::to_string(seq) +
+                                ", which is not in the journal: skipped");
+            } else if (correction) {
+              it->T_scanner_corrected = pose_from_json(j.at("T_scanner"));
+              it->corrected_wall_time_s = j.at("wall_time").get<double>();
             } else {
-              it->T_scanner_corrected = T;
-              it->corrected_wall_time_s = t;
+              Snapshot revised = *it;  // applied whole or not at all
+              apply_revision(revised, j);
+              *it = std::move(revised);
             }
+            ok = true;
             pos = nl + 1;
             good_end = pos;
             continue;
@@ -304,19 +351,38 @@ Snapshot Journal::append(Snapshot snapshot) {
   return snapshot;
 }
 
-Snapshot Journal::correct(std::int64_t seq, const Pose& T_scanner, double wall_time_s) {
-  std::lock_guard lock(mutex_);
+Snapshot& Journal::earlier_locked(std::int64_t seq) {
   if (fd_ < 0) open_locked();
   // Which snapshots there are is known only once the journal could be read.
   if (!readable_) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);
   auto it = std::find_if(records_.begin(), records_.end(), [&](const Snapshot& r) { return r.seq == seq; });
   if (it == records_.end()) throw std::out_of_range("there is no snapshot " + std::to_string(seq) + " in the journal");
   if (fd_ < 0) throw JournalError(open_problem_.empty() ? append_problem_ : open_problem_);
+  return *it;
+}
+
+Snapshot Journal::correct(std::int64_t seq, const Pose& T_scanner, double wall_time_s) {
+  std::lock_guard lock(mutex_);
+  Snapshot& s = earlier_locked(seq);
   const nlohmann::json j = {{"correct", seq}, {"T_scanner", pose_json(T_scanner)}, {"wall_time", wall_time_s}};
   write_record_locked(j.dump());
-  it->T_scanner_corrected = T_scanner;
-  it->corrected_wall_time_s = wall_time_s;
-  return *it;
+  s.T_scanner_corrected = T_scanner;
+  s.corrected_wall_time_s = wall_time_s;
+  return s;
+}
+
+Snapshot Journal::revise(const Revision& r, double wall_time_s) {
+  std::lock_guard lock(mutex_);
+  Snapshot& s = earlier_locked(r.seq);
+  nlohmann::json j = {{"revise", r.seq},        {"revision", s.revision + 1},
+                      {"T", pose_json(r.T_origin_cam)}, {"T_scanner", pose_json(r.T_scanner)},
+                      {"segment", r.segment},   {"reason", r.reason},
+                      {"frame", r.frame},       {"wall_time", wall_time_s}};
+  // The site origin stays where it was set: the snapshot's site pose moves as its scanner pose does.
+  if (s.T_site) j["T_site"] = pose_json(*s.T_site * s.T_scanner.inverse(Eigen::Isometry) * r.T_scanner);
+  write_record_locked(j.dump());
+  apply_revision(s, j);
+  return s;
 }
 
 void Journal::write_record_locked(const std::string& body) {

@@ -3,8 +3,10 @@
 // is new) before append() returns, so an acknowledged snapshot survives a
 // crash or a power cut. Each record is one line "<crc32> <json>" so that a
 // torn last record is detected on recovery, reported and cut off. Besides
-// the snapshots it holds their corrections (`correct`), one record each,
-// applied to their snapshot as the journal is read.
+// the snapshots it holds their corrections (`correct`) and revisions (the
+// map moved the keyframe a snapshot was measured from), one record each,
+// applied to their snapshot as the journal is read; a record is never
+// rewritten.
 #pragma once
 
 #include <cstdint>
@@ -53,6 +55,33 @@ struct Snapshot {
   // started; another: begun after a loss that relocalization did not
   // repair, its relation to the first unknown).
   int segment = 0;
+  // The keyframe the pose was measured from (OdometryResult::keyframe_id,
+  // of this vodomd run only; 0: none) and the pose relative to it in the
+  // odometer's frame, before any correction: what a revision starts from.
+  std::uint64_t keyframe = 0;
+  std::optional<Pose> T_kf_cam;
+  // Revised poses: T_origin_cam, T_scanner, T_site and segment above are the
+  // newest revision's (0: as taken); `original` holds them as taken.
+  int revision = 0;
+  struct Original {
+    Pose T_origin_cam = Pose::Identity(), T_scanner = Pose::Identity();
+    std::optional<Pose> T_site;
+    int segment = 0;
+  };
+  std::optional<Original> original;
+  std::string revised_reason;  // what moved the keyframe: loop_closed or relocalized
+  std::int64_t revised_frame = 0;
+  double revised_wall_time_s = 0;
+};
+
+// A new pose for snapshot `seq`: its keyframe moved (a loop closure, or a
+// relocalization joining its segment to an earlier one).
+struct Revision {
+  std::int64_t seq = 0;
+  Pose T_origin_cam = Pose::Identity(), T_scanner = Pose::Identity();
+  int segment = 0;
+  std::string reason;
+  std::int64_t frame = 0;  // the frame whose closure moved it
 };
 
 // A 4x4 pose as JSON rows, and back (throws JournalError if it is not 4x4 numbers).
@@ -108,6 +137,10 @@ class Journal {
   // there is no such snapshot (nothing is written), JournalError when the
   // disk refuses.
   Snapshot correct(std::int64_t seq, const Pose& T_scanner, double wall_time_s);
+  // Appends a revision record for snapshot `r.seq` (durably; its T_site, if
+  // it has one, moves with T_scanner) and returns the snapshot revised.
+  // Throws as correct() does.
+  Snapshot revise(const Revision& r, double wall_time_s);
   // Opens the journal again if it is not open for appending (the disk may be
   // back); appends do this by themselves.
   void retry();
@@ -125,6 +158,9 @@ class Journal {
   // Writes one record line for `body` at the end and syncs it.
   void write_record_locked(const std::string& body);
   [[noreturn]] void fail_append_locked(const std::string& why);
+  // The snapshot `seq` for a correction or a revision: throws JournalError
+  // while the journal cannot be written, std::out_of_range if there is none.
+  Snapshot& earlier_locked(std::int64_t seq);
 
   std::string dir_, path_;
   JournalCalls calls_;

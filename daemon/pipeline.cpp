@@ -7,11 +7,17 @@
 #include <ctime>
 #include <iomanip>
 #include <sstream>
+#include <utility>
 
 #include "core/metrics.h"
 #include "daemon/log.h"
 
 namespace vodom {
+
+Latest::Jumps Latest::Jumps::after(bool jumped, std::int64_t at, const Pose& T_jump) const {
+  if (!jumped) return *this;
+  return {count + 1, at, 1e3 * T_jump.translation().norm(), rotation_angle_deg(T_jump.linear())};
+}
 
 std::int64_t monotonic_ns() {
   timespec ts{};
@@ -227,6 +233,7 @@ void Pipeline::worker_loop() {
         continue;
       }
       epoch = epoch_;
+      revise_followed(result, epoch);
     }
     const std::int64_t done = monotonic_ns();
     // The correction is read and the result published under one lock, so
@@ -250,10 +257,10 @@ void Pipeline::worker_loop() {
       l.covariance = covariance_on_fixed_axes(l.T_scanner, carry * *result.covariance * carry.transpose());
     }
     l.segment = result.segment;
-    l.relocalizations = latest_.relocalizations + (result.relocalized ? 1 : 0);
-    l.relocalized_frame = result.relocalized ? result.index : latest_.relocalized_frame;
-    l.relocalized_mm = result.relocalized ? 1e3 * result.T_jump.translation().norm() : latest_.relocalized_mm;
-    l.relocalized_deg = result.relocalized ? rotation_angle_deg(result.T_jump.linear()) : latest_.relocalized_deg;
+    l.relocalized = latest_.relocalized.after(result.relocalized, result.index, result.T_jump);
+    l.loop_closed = latest_.loop_closed.after(result.loop_closed, result.index, result.T_jump);
+    l.keyframe = result.keyframe_id;
+    l.T_kf_cam = result.T_kf_cam;
     l.features = result.features;
     l.tracked = result.tracked;
     l.inliers = result.inliers;
@@ -266,13 +273,15 @@ void Pipeline::worker_loop() {
                             l.t_monotonic_ns,
                             l.t_wall_ns,
                             l.tracking,
-                            result.segment_start || result.relocalized,
+                            result.segment_start || result.relocalized || result.loop_closed,
                             l.segment,
                             l.epoch,
                             l.T_origin_cam,
                             l.T_scanner,
                             l.covariance,
-                            l.T_correction};
+                            l.T_correction,
+                            l.keyframe,
+                            l.T_kf_cam};
     // A result computed before a reset must not overwrite the reset pose.
     if (l.epoch >= latest_.epoch) latest_ = std::move(l);
     slot.unlock();
@@ -328,9 +337,72 @@ PoseReport Pipeline::report() const {
   return r;
 }
 
+void Pipeline::follow(const Snapshot& s) {
+  if (s.keyframe == 0 || !s.T_kf_cam) return;
+  const Pose A = alignment_.T_scanner_odometer, B = alignment_.T_odometer_scanner;
+  const Pose C = s.T_correction ? B * *s.T_correction * A : Pose::Identity();
+  std::lock_guard lock(followed_mutex_);
+  // A closure since the snapshot's frame (while it was being stored): the
+  // worker revises it on its next frame.
+  const bool check = moved_at_ > s.frame && s.epoch == moved_epoch_;
+  followed_.push_back({s.seq, s.epoch, s.keyframe, *s.T_kf_cam, C, s.T_origin_cam, s.segment, check});
+  to_check_ = to_check_ || check;
+}
+
+bool Pipeline::revise(Followed& f, int segment, const char* reason, std::int64_t frame) {
+  const auto kf = odometer_->kept_keyframe(f.keyframe);
+  // Its keyframe no longer kept: it stays as last revised.
+  if (!kf) return false;
+  if (kf->segment != segment) return true;  // not moved by this
+  const Pose T = f.T_correction_cam * kf->T_origin_kf * f.T_kf_cam;
+  const Pose step = f.T_origin_cam.inverse(Eigen::Isometry) * T;
+  if (1e3 * step.translation().norm() > kRevisionMm || rotation_angle_deg(step.linear()) > kRevisionDeg ||
+      kf->segment != f.segment) {
+    f.T_origin_cam = T;
+    f.segment = kf->segment;
+    revisions_.push_back({f.seq, T, alignment_.T_scanner_odometer * T * alignment_.T_odometer_scanner, f.segment,
+                          reason, frame});
+  }
+  return true;
+}
+
+std::vector<Revision> Pipeline::take_revisions() {
+  std::lock_guard lock(followed_mutex_);
+  return std::exchange(revisions_, {});
+}
+
+void Pipeline::revise_followed(const OdometryResult& result, std::int64_t epoch) {
+  const bool moved = result.loop_closed || result.joined_segment;
+  std::lock_guard lock(followed_mutex_);
+  if (!moved && !to_check_) return;
+  if (moved) {
+    // A closure moves the keyframes of its segment; a join those of the
+    // segment joined, now of this one.
+    moved_reason_ = result.loop_closed ? "loop_closed" : "relocalized";
+    moved_at_ = result.index;
+    moved_segment_ = result.segment;
+    moved_epoch_ = epoch;
+  }
+  std::vector<Followed> still;
+  for (Followed& f : followed_) {
+    const bool now = moved || f.check;
+    f.check = false;
+    // Of an earlier origin: it stays as it is.
+    if (f.epoch != epoch) continue;
+    if (!now || revise(f, moved_segment_, moved_reason_, moved_at_)) still.push_back(f);
+  }
+  followed_ = std::move(still);
+  to_check_ = false;
+}
+
 std::int64_t Pipeline::reset() {
   std::lock_guard lock(odometer_mutex_);
   odometer_->reset_origin();
+  {
+    // The snapshots of the old origin stay as they are.
+    std::lock_guard followed(followed_mutex_);
+    followed_.clear();
+  }
   std::lock_guard slot(slot_mutex_);
   correction_cam_ = Pose::Identity();
   correction_seq_ = 0;

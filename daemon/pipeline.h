@@ -19,6 +19,7 @@
 #include "core/odometer.h"
 #include "core/profile.h"
 #include "daemon/history.h"
+#include "daemon/journal.h"
 #include "drivers/frame_source.h"
 
 namespace vodom {
@@ -48,11 +49,20 @@ struct Latest {
   int features = 0, tracked = 0, inliers = 0;
   double quality = 0;
   // The odometer's segment (OdometryResult::segment: 0 is the first since
-  // vodomd started), and its relocalizations so far with the newest one's
-  // frame and jump.
+  // vodomd started), and its relocalizations and loop closures so far, each
+  // with the newest one's frame and jump.
   int segment = 0;
-  std::int64_t relocalizations = 0, relocalized_frame = -1;
-  double relocalized_mm = 0, relocalized_deg = 0;
+  struct Jumps {
+    std::int64_t count = 0, frame = -1;
+    double mm = 0, deg = 0;
+    // These after frame `at`, whose pose jumped by T_jump if `jumped`.
+    Jumps after(bool jumped, std::int64_t at, const Pose& T_jump) const;
+  };
+  Jumps relocalized, loop_closed;
+  // The keyframe the pose was measured from and the pose relative to it,
+  // before the correction (OdometryResult::keyframe_id, T_kf_cam; 0: none).
+  std::uint64_t keyframe = 0;
+  Pose T_kf_cam = Pose::Identity();
   double latency_ms = 0;  // capture to result
   std::vector<FeatureView> feature_views;
   cv::Mat image;  // rectified left
@@ -117,6 +127,14 @@ class Pipeline {
   // follows at once.
   enum class Correction { applied, epoch_moved, newer_holds };
   Correction set_correction(std::int64_t epoch, std::int64_t seq, const Pose& T_correction);
+  // Stored snapshot `s` follows its keyframe from now on (never waiting for
+  // the odometer): when a loop
+  // closure or a joined segment moves that keyframe by more than
+  // kRevisionMm or kRevisionDeg, the snapshot's new pose waits in
+  // take_revisions(). Until a reset, and while the map keeps the keyframe.
+  void follow(const Snapshot& s);
+  std::vector<Revision> take_revisions();
+  static constexpr double kRevisionMm = 0.05, kRevisionDeg = 0.001;
   std::string source_description() const { return description_; }
   // Seconds since each thread last showed it is alive and moving.
   double capture_idle_s() const;
@@ -138,6 +156,10 @@ class Pipeline {
   void capture_loop();
   void worker_loop();
   void note_error(const std::string& message);
+  // After each result: when it moved kept keyframes, the snapshots on them
+  // move too, and those stored since such a move are checked against it.
+  // Under odometer_mutex_.
+  void revise_followed(const OdometryResult& result, std::int64_t epoch);
 
   std::unique_ptr<FrameSource> source_;
   std::string description_;
@@ -160,6 +182,28 @@ class Pipeline {
     double x, z;
   };
   std::deque<TrackPoint> track_;  // under history_mutex_
+
+  // Snapshots following their keyframe, and revisions not yet taken.
+  struct Followed {
+    std::int64_t seq, epoch;
+    std::uint64_t keyframe;
+    Pose T_kf_cam, T_correction_cam;  // T_origin_cam = T_correction_cam * keyframe pose * T_kf_cam
+    Pose T_origin_cam;                // as last stored
+    int segment;
+    bool check;  // stored after a closure that may have moved it
+  };
+  // Queues f's revision if its keyframe, of `segment`, moved; false when
+  // the keyframe is no longer kept. Under odometer_mutex_ and followed_mutex_.
+  bool revise(Followed& f, int segment, const char* reason, std::int64_t frame);
+  std::mutex followed_mutex_;
+  std::vector<Followed> followed_;
+  std::vector<Revision> revisions_;
+  // The newest frame that moved kept keyframes, and whether a snapshot
+  // stored since waits to be checked against it.
+  std::int64_t moved_at_ = -1, moved_epoch_ = -1;
+  int moved_segment_ = 0;
+  const char* moved_reason_ = "";
+  bool to_check_ = false;
 
   std::mutex queue_mutex_;
   std::condition_variable queue_cv_;

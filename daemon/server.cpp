@@ -7,6 +7,7 @@
 #include <sys/timex.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 
@@ -66,7 +67,11 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
 
   void set_watch(bool enable, double rate_hz) {
     // Events from now on: a relocalization before the watch began is not news.
-    if (enable && !watching_) relocalizations_seen_ = server_.report().latest.relocalizations;
+    if (enable && !watching_) {
+      const Latest& l = server_.report().latest;
+      relocalizations_seen_ = l.relocalized.count;
+      loop_closures_seen_ = l.loop_closed.count;
+    }
     watching_ = enable;
     watch_period_ = std::chrono::microseconds(static_cast<std::int64_t>(1e6 / rate_hz));
     watch_timer_.cancel();
@@ -92,16 +97,21 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
       if (ec || self->closed_ || !self->watching_) return;
       const PoseReport report = self->server_.report();
       const Latest& l = report.latest;
-      if (l.relocalizations > self->relocalizations_seen_) {
-        // The odometer recognised a place from before a loss: the pose jumped there.
-        self->relocalizations_seen_ = l.relocalizations;
+      // The odometer recognised a place from before a loss, or one of its
+      // own walk: the pose jumped there (and, closing a loop, the map's
+      // keyframes moved to agree).
+      auto tell = [&](const char* event, const Latest::Jumps& jumps, std::int64_t& seen) {
+        if (jumps.count <= seen) return;
+        seen = jumps.count;
         self->send(proto::ok_reply("event", nullptr,
-                                   {{"event", "relocalized"},
-                                    {"frame", l.relocalized_frame},
+                                   {{"event", event},
+                                    {"frame", jumps.frame},
                                     {"segment", l.segment},
-                                    {"jump_mm", l.relocalized_mm},
-                                    {"jump_deg", l.relocalized_deg}}));
-      }
+                                    {"jump_mm", jumps.mm},
+                                    {"jump_deg", jumps.deg}}));
+      };
+      tell("relocalized", l.relocalized, self->relocalizations_seen_);
+      tell("loop_closed", l.loop_closed, self->loop_closures_seen_);
       self->send(proto::ok_reply("pose", nullptr, self->server_.pose_fields(report)));
       self->arm_watch();
     });
@@ -125,7 +135,7 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   asio::steady_timer idle_, watch_timer_;
   std::chrono::microseconds watch_period_{100000};
   bool watching_ = false;
-  std::int64_t relocalizations_seen_ = 0;
+  std::int64_t relocalizations_seen_ = 0, loop_closures_seen_ = 0;
   std::deque<std::string> out_;
   std::size_t queued_bytes_ = 0;
   bool closed_ = false;
@@ -344,7 +354,59 @@ void Server::save_held_pose_soon() {
         asio::post(io_, [this] { journal_retrying_ = false; });
       });
     }
+    store_revisions();
     save_held_pose_soon();
+  });
+}
+
+void Server::store_revisions() {
+  for (Revision& r : pipeline_.take_revisions()) revisions_waiting_.push_back(std::move(r));
+  if (revising_ || revisions_waiting_.empty()) return;
+  revising_ = true;
+  asio::post(pool_, [this, todo = revisions_waiting_] {
+    std::vector<json> events;
+    std::size_t done = 0;
+    std::string problem;
+    for (std::size_t i = 0; i < todo.size(); ++i) {
+      const Revision& r = todo[i];
+      // A newer revision of the same snapshot waits behind it: that one is stored.
+      if (std::any_of(todo.begin() + static_cast<std::ptrdiff_t>(i) + 1, todo.end(),
+                      [&](const Revision& later) { return later.seq == r.seq; })) {
+        ++done;
+        continue;
+      }
+      try {
+        const Snapshot s = journal_.revise(r, seconds(wall_ns()));
+        const Pose moved = s.original->T_scanner.inverse(Eigen::Isometry) * s.T_scanner;
+        const double mm = 1e3 * moved.translation().norm(), deg = rotation_angle_deg(moved.linear());
+        events.push_back(proto::ok_reply("event", nullptr,
+                                         {{"event", "revised"}, {"seq", s.seq}, {"revision", s.revision},
+                                          {"reason", r.reason}, {"frame", r.frame}, {"segment", s.segment},
+                                          {"moved_mm", mm}, {"moved_deg", deg}}));
+        log::info("snapshot " + std::to_string(s.seq) + " revised (" + r.reason + " at frame " +
+                  std::to_string(r.frame) + "): " + std::to_string(mm) + " mm, " + std::to_string(deg) +
+                  " deg from its pose as taken");
+      } catch (const std::out_of_range& e) {
+        log::warning(std::string("revision not stored: ") + e.what());  // nothing to revise
+      } catch (const std::exception& e) {
+        problem = std::string("revision of snapshot ") + std::to_string(r.seq) + " not stored yet: " + e.what();
+        break;
+      }
+      ++done;
+    }
+    asio::post(io_, [this, done, events = std::move(events), problem] {
+      revisions_waiting_.erase(revisions_waiting_.begin(),
+                               revisions_waiting_.begin() + static_cast<std::ptrdiff_t>(done));
+      revising_ = false;
+      if (problem != revise_problem_) {
+        if (!problem.empty()) log::warning(problem + "; tried again each second");
+        else log::info("revisions stored again");
+        revise_problem_ = problem;
+      }
+      for (const json& event : events)
+        for (const auto& session : sessions_)
+          if (session->watching()) session->send(event);
+    });
   });
 }
 
@@ -380,6 +442,19 @@ void Server::stop() {
   if (stopped_) return;
   stopped_ = true;
   held_timer_.cancel();
+  // Revisions not yet stored: now, or never (snapshots follow their
+  // keyframes within one run only).
+  for (Revision& r : pipeline_.take_revisions()) revisions_waiting_.push_back(std::move(r));
+  if (!revising_) {
+    for (const Revision& r : revisions_waiting_) {
+      try {
+        journal_.revise(r, seconds(wall_ns()));
+      } catch (const std::exception& e) {
+        log::warning("revision of snapshot " + std::to_string(r.seq) + " not stored: " + e.what());
+      }
+    }
+    revisions_waiting_.clear();
+  }
   if (const std::optional<HeldPose> held = held_pose_now()) {
     try {
       save_held_pose(config_.state_dir, *held);
@@ -519,7 +594,8 @@ json Server::journal_fields() const {
           {"readable", js.readable},
           {"writable", js.writable},
           {"records", js.readable ? json(js.records) : json(nullptr)},
-          {"problem", js.problem.empty() ? json(nullptr) : json(js.problem)}};
+          {"problem", js.problem.empty() ? json(nullptr) : json(js.problem)},
+          {"revisions_waiting", revisions_waiting_.size()}};
 }
 
 json Server::health_fields() const {
@@ -760,6 +836,7 @@ void Server::store_snapshot(Snapshot s, const json& id, Reply done) {
     json reply;
     try {
       const Snapshot stored = journal_.append(s);
+      pipeline_.follow(stored);
       reply = proto::ok_reply("snapshot", id, json(to_json(stored)));
     } catch (const std::exception& e) {
       log::error(e.what());
@@ -784,6 +861,10 @@ void Server::snapshot_now(const proto::Request& r, Reply done) {
   s.covariance = l.covariance;
   if (l.T_correction.matrix() != Pose::Identity().matrix()) s.T_correction = l.T_correction;
   s.segment = l.segment;
+  if (l.keyframe != 0) {
+    s.keyframe = l.keyframe;
+    s.T_kf_cam = l.T_kf_cam;
+  }
   store_snapshot(s, r.id, std::move(done));
 }
 
@@ -823,6 +904,11 @@ void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Re
     s.waited_s = waited_s;
     if (mean.T_correction.matrix() != Pose::Identity().matrix()) s.T_correction = mean.T_correction;
     s.segment = mean.segment;
+    if (last.keyframe != 0) {
+      // The mean where the newest frame's keyframe sees it: T_kf_cam * T_origin_cam^-1 * mean.
+      s.keyframe = last.keyframe;
+      s.T_kf_cam = last.T_kf_cam * last.T_origin_cam.inverse(Eigen::Isometry) * mean.T_origin_cam;
+    }
     store_snapshot(s, r.id, std::move(done));
     return;
   }

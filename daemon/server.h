@@ -95,6 +95,9 @@ class Server {
   void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
   void correct(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
   void save_held_pose_soon();
+  // Stores the pipeline's revisions of snapshots (their keyframes moved) and
+  // tells watchers; what the disk refuses waits for the next look.
+  void store_revisions();
   std::optional<HeldPose> held_pose_now() const;  // of the latest frame; none before the first
 
   boost::asio::io_context& io_;
@@ -125,6 +128,9 @@ class Server {
   bool held_saving_ = false;
   std::string held_problem_;     // the last held-pose failure logged, empty when saved
   bool journal_retrying_ = false;
+  std::vector<Revision> revisions_waiting_;  // taken from the pipeline, not yet stored
+  bool revising_ = false;
+  std::string revise_problem_;  // the last failure logged, empty when stored
 };
 
 }  // namespace vodom

@@ -237,11 +237,10 @@ int cmd_run(const std::vector<std::string>& args) {
     log.open(log_out);
     if (!log) throw SourceError(log_out + ": cannot write the frame log");
     log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-           "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,jump_m,jump_deg\n";
+           "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,loop_closed,jump_m,jump_deg\n";
   }
   Trajectory trajectory;
-  std::vector<Pose> held;     // each frame's pose as the odometer holds it now
-  std::vector<int> segments;  // and its segment
+  MappedPoses mapped;  // each frame relative to its keyframe, for the poses as finally held
   std::map<TrackingState, int> states;
   const bool tty = !quiet && isatty(STDERR_FILENO);
   const std::size_t total = source->size();
@@ -252,9 +251,7 @@ int cmd_run(const std::vector<std::string>& args) {
     const OdometryResult result = odometer->process(*frame);
     odometry_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
-    held.push_back(result.T_origin_cam);
-    segments.push_back(result.segment);
-    follow_joins(result, held, segments);
+    mapped.add(result);
     ++states[result.state];
     if (log.is_open()) {
       log << result.index << ',' << format_seconds(result.t_ns) << ',' << to_string(result.state) << ','
@@ -262,7 +259,8 @@ int cmd_run(const std::vector<std::string>& args) {
           << ',' << result.residual_px << ',' << result.residual_rms_m << ',' << result.sigma_m << ','
           << (result.keyframe ? 1 : 0) << ',' << (result.segment_start ? 1 : 0) << ',' << result.quality << ','
           << result.noise_sigma << ',' << result.cells_covered << ',' << result.segment << ','
-          << (result.relocalized ? 1 : 0) << ',' << result.T_jump.translation().norm() << ','
+          << (result.relocalized ? 1 : 0) << ',' << (result.loop_closed ? 1 : 0) << ','
+          << result.T_jump.translation().norm() << ','
           << Eigen::AngleAxisd(result.T_jump.rotation()).angle() * 180.0 / M_PI << '\n';
     }
     if (tty) {
@@ -273,6 +271,7 @@ int cmd_run(const std::vector<std::string>& args) {
   }
   // As reported, and as the odometer finally holds them.
   const Trajectory online = trajectory;
+  const std::vector<Pose> held = mapped.poses(*odometer);
   for (std::size_t i = 0; i < trajectory.size(); ++i) trajectory[i].T = held[i];
   print_warnings(*source);
   if (tty) std::fprintf(stderr, "\n");
@@ -955,11 +954,12 @@ int cmd_bench(const std::vector<std::string>& args) {
       "maps and working buffers) is left out of the figures\n\n",
       source->describe().c_str(), loaded.size(), image_size.width, image_size.height, rounds,
       cv::getNumThreads());
-  std::printf("%-10s %9s %9s %9s %9s %10s %9s %9s %6s\n", "profile", "fps", "p50_ms", "p99_ms", "max_ms",
-              "first_ms", "rss_mb", "features", "lost");
+  std::printf("%-10s %9s %9s %9s %9s %10s %9s %9s %6s %14s\n", "profile", "fps", "p50_ms", "p99_ms", "max_ms",
+              "first_ms", "rss_mb", "features", "lost", "map");
   for (const ProfileFigures& f : figures) {
-    std::printf("%-10s %9.1f %9.2f %9.2f %9.2f %10.1f %9.1f %9.1f %6d\n", f.profile.c_str(), f.fps, f.p50_ms,
-                f.p99_ms, f.max_ms, f.first_frame_ms, f.peak_rss_mb, f.features, f.lost);
+    std::printf("%-10s %9.1f %9.2f %9.2f %9.2f %10.1f %9.1f %9.1f %6d %5d kf %4.1f MB\n", f.profile.c_str(), f.fps,
+                f.p50_ms, f.p99_ms, f.max_ms, f.first_frame_ms, f.peak_rss_mb, f.features, f.lost, f.map_keyframes,
+                f.map_mb);
   }
   std::printf("\nfps by round:");
   for (const ProfileFigures& f : figures) {

@@ -156,6 +156,7 @@ struct Hit {
   bool positive_face = false;  // hit the +axis face
   int material = 0;
   Eigen::Vector3d normal_towards_viewer;
+  Eigen::Vector3d texture_origin = Eigen::Vector3d::Zero();  // the box's
 };
 
 // Nearest hit of the ray o + t d (|d| = 1) with the scene.
@@ -180,6 +181,7 @@ bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector
     hit.axis = axis_best;
     hit.positive_face = positive;
     hit.material = scene.room.material[2 * axis_best + (positive ? 1 : 0)];
+    hit.texture_origin = scene.room.texture_origin;
     hit.normal_towards_viewer = Eigen::Vector3d::Zero();
     hit.normal_towards_viewer[axis_best] = positive ? -1.0 : 1.0;
   }
@@ -208,6 +210,7 @@ bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector
     hit.axis = axis_near;
     hit.positive_face = positive;
     hit.material = box.material[2 * axis_near + (positive ? 1 : 0)];
+    hit.texture_origin = box.texture_origin;
     hit.normal_towards_viewer = Eigen::Vector3d::Zero();
     hit.normal_towards_viewer[axis_near] = positive ? 1.0 : -1.0;
   }
@@ -344,6 +347,36 @@ Pose walking(const Eigen::Vector3d& position, double yaw, double distance, doubl
                    amplitude * 0.008 * std::sin(2 * kPi * distance / 1.4));
 }
 
+// Around a furnished room from (0, 0, -1.8), heading +x, `laps` times: a
+// rectangle of `along_x` by `along_z` metres of straight walls with corners
+// rounded at 1 m, starting and ending in the middle of its first side.
+std::shared_ptr<Path> rounded_rectangle(double along_x, double along_z, int laps) {
+  auto path = std::make_shared<Path>(Eigen::Vector3d(0.0, 0.0, -1.8), kPi / 2);
+  for (int lap = 0; lap < laps; ++lap) {
+    path->straight(along_x / 2)
+        .arc(1.0, -kPi / 2)
+        .straight(along_z)
+        .arc(1.0, -kPi / 2)
+        .straight(along_x)
+        .arc(1.0, -kPi / 2)
+        .straight(along_z)
+        .arc(1.0, -kPi / 2)
+        .straight(along_x / 2);
+  }
+  return path;
+}
+
+// The path walked at an even pace over the scenario, wobbling as a person does.
+std::function<Pose(double)> walked_along(std::shared_ptr<Path> path) {
+  return [path](double s) {
+    const double d = s * path->length();
+    Eigen::Vector3d p;
+    double yaw = 0;
+    path->at(d, p, yaw);
+    return walking(p, yaw, d);
+  };
+}
+
 // 0 at both ends of a move, 1 in its middle, with zero slope at the ends: the
 // wobble of walking grows out of a standing pose and fades into the next.
 double bump(double a) {
@@ -380,6 +413,28 @@ Scene make_hall() {
   for (double z = 1.0; z <= 24.0; z += 6.0) {
     s.solids.push_back(box({1.3, 0.4, z - 0.4}, {1.9, 1.4, z + 0.4}, 6));
     s.solids.push_back(box({-1.9, 0.5, z + 2.6}, {-1.3, 1.4, z + 3.4}, 7));
+  }
+  return s;
+}
+
+// A colonnade of copies: pillars every 2 m along both walls, all alike, and
+// between them on the +x wall prints of one painting, all alike; only the
+// walls and the floor behind and below them differ from place to place.
+Scene make_colonnade() {
+  Scene s;
+  s.materials = {textured(41, 0.55f, 0.8f, 0.09f), textured(42, 0.5f, 0.8f, 0.1f), bare(0.75f),
+                 textured(43, 0.45f, 0.7f, 0.15f), textured(44, 0.5f, 0.85f, 0.09f), textured(45, 0.6f, 0.7f, 0.06f),
+                 textured(46, 0.45f, 0.9f, 0.05f)};
+  s.room = Box{{-2.5, -2.2, -4.0}, {2.5, 1.4, 14.0}, {0, 1, 2, 3, 4, 4}};
+  auto copy = [&](Eigen::Vector3d lo, Eigen::Vector3d hi, int material) {
+    Box b = box(lo, hi, material);
+    b.texture_origin = lo;
+    s.solids.push_back(b);
+  };
+  for (double z = -4.0; z <= 14.0; z += 2.0) {
+    copy({-2.5, -2.2, z - 0.2}, {-2.1, 1.4, z + 0.2}, 5);
+    copy({2.1, -2.2, z - 0.2}, {2.5, 1.4, z + 0.2}, 5);
+    copy({2.44, -1.0, z + 0.5}, {2.5, -0.2, z + 1.5}, 6);
   }
   return s;
 }
@@ -435,7 +490,8 @@ Scene make_plaster_hall() {
 
 const std::vector<std::string>& scenario_names() {
   static const std::vector<std::string> names = {"line",        "turntable", "promenade", "static", "stations",
-                                                 "textureless", "plaster",   "blackout",  "chessboard"};
+                                                 "textureless", "plaster",   "blackout",  "revisit",  "twins",  "loop3",
+                                                 "chessboard"};
   return names;
 }
 
@@ -464,23 +520,14 @@ Scenario make_scenario(const std::string& name) {
     sc.description = "closed walk around a furnished room, back to the start";
     sc.scene = make_room(false);
     sc.default_frames = 480;
-    auto path = std::make_shared<Path>(Eigen::Vector3d(0.0, 0.0, -1.8), kPi / 2);
-    path->straight(1.2)
-        .arc(1.0, -kPi / 2)
-        .straight(2.6)
-        .arc(1.0, -kPi / 2)
-        .straight(2.4)
-        .arc(1.0, -kPi / 2)
-        .straight(2.6)
-        .arc(1.0, -kPi / 2)
-        .straight(1.2);
-    sc.T_world_left = [path](double s) {
-      const double d = s * path->length();
-      Eigen::Vector3d p;
-      double yaw = 0;
-      path->at(d, p, yaw);
-      return walking(p, yaw, d);
-    };
+    sc.T_world_left = walked_along(rounded_rectangle(2.4, 2.6, 1));
+  } else if (name == "loop3") {
+    sc.description = "three laps of a furnished room, 60 m, each back where the first began";
+    sc.scene = make_room(false);
+    // 20 fps, 600 frames a lap of 19.9 m (1.0 m/s): a rectangle of 3.2 m by
+    // 3.6 m with rounded corners, 1.4 m from the walls.
+    sc.default_frames = 1801;
+    sc.T_world_left = walked_along(rounded_rectangle(3.2, 3.6, 3));
   } else if (name == "static") {
     sc.description = "the rig standing still for 30 s";
     sc.scene = make_room(false);
@@ -568,6 +615,59 @@ Scenario make_scenario(const std::string& name) {
       if (f <= 240) return at(1);
       if (f < 340) return move(1, (f - 240) / 100.0);
       return at(2);
+    };
+  } else if (name == "twins") {
+    sc.description =
+        "three stations before prints of one painting between alike pillars; the lenses covered for 1 s walking "
+        "to the third";
+    sc.scene = make_colonnade();
+    sc.default_frames = 260;
+    // 20 fps, facing the +x wall from 1.9 m: A before the print at z = 1
+    // (40 frames), 60 frames to B before its twin at z = 3, B (40), 60
+    // frames to C at z = 5 (covered 160-179, the middle of the move, about
+    // 0.9 m walked blind), C (60).
+    sc.covered = {{160.0 / 259, 180.0 / 259}};
+    sc.T_world_left = [](double s) {
+      const double f = s * 259.0;
+      auto at = [](double z) { return make_pose({0.6, 0.0, z}, kPi / 2, -0.03); };
+      auto move = [&](double z0, double a) {
+        const double e = smoothstep(a);
+        const double z = z0 + 2.0 * e;
+        return walking(Eigen::Vector3d(0.6, 0.0, z), kPi / 2, z, bump(e));
+      };
+      if (f <= 40) return at(1.0);
+      if (f < 100) return move(1.0, (f - 40) / 60.0);
+      if (f <= 140) return at(3.0);
+      if (f < 200) return move(3.0, (f - 140) / 60.0);
+      return at(5.0);
+    };
+  } else if (name == "revisit") {
+    sc.description =
+        "three stations down a hall of paintings, then back to the first, scanned again from a step beside it";
+    sc.scene = make_hall();
+    sc.default_frames = 460;
+    // 20 fps: A (30 frames), 3 m to B, B (30), 3 m to C, C (30), a half
+    // turn, 6.6 m back facing the way, a half turn, a step, A' (45).
+    struct Waypoint {
+      double frame, x, z, yaw;
+    };
+    static const Waypoint w[] = {{0, 0.0, 0.0, 0.0},         {30, 0.0, 0.0, 0.0},       {90, 0.4, 3.0, 0.3},
+                                 {120, 0.4, 3.0, 0.3},       {180, -0.3, 6.0, -0.25},   {210, -0.3, 6.0, -0.25},
+                                 {250, -0.3, 6.0, kPi - 0.25}, {350, 0.2, -0.6, kPi + 0.1}, {390, 0.2, -0.6, 0.1},
+                                 {415, 0.15, -0.25, 0.06},   {459, 0.15, -0.25, 0.06}};
+    sc.T_world_left = [](double s) {
+      const double f = s * 459.0;
+      std::size_t k = 0;
+      while (k + 2 < std::size(w) && f > w[k + 1].frame) ++k;
+      const Waypoint& a = w[k];
+      const Waypoint& b = w[k + 1];
+      const double e = smoothstep((f - a.frame) / (b.frame - a.frame));
+      const Eigen::Vector3d p(a.x + e * (b.x - a.x), 0.0, a.z + e * (b.z - a.z));
+      const double yaw = a.yaw + e * (b.yaw - a.yaw);
+      const double length = std::hypot(b.x - a.x, b.z - a.z);
+      // Walking wobbles; turning on the spot and standing do not.
+      if (length < 0.5) return make_pose(p, yaw, -0.03);
+      return walking(p, yaw, e * length, bump(e));
     };
   } else if (name == "chessboard") {
     sc.description = "a 9x6 chessboard of 40 mm squares held still in twelve poses in front of the rig";
@@ -668,7 +768,7 @@ cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, doubl
     if (!intersect(seen, o, d, hit)) return 0.0;
     const Eigen::Vector3d p = o + hit.t * d;
     double u = 0, v = 0;
-    face_uv(p, hit.axis, u, v);
+    face_uv(p - hit.texture_origin, hit.axis, u, v);
     const double cos_incidence = std::max(0.25, std::abs(d.dot(hit.normal_towards_viewer)));
     const double footprint = hit.t * pixel_angle / cos_incidence;
     const Material& m = seen.materials[static_cast<std::size_t>(hit.material)];
@@ -763,7 +863,7 @@ std::vector<ScanPoint> Renderer::scan(const Pose& T_world_scanner, const ScanOpt
         if (!intersect(seen, o, d, hit) || hit.t > options.max_range_m) continue;
         const Eigen::Vector3d p = o + hit.t * d;
         double u = 0, v = 0;
-        face_uv(p, hit.axis, u, v);
+        face_uv(p - hit.texture_origin, hit.axis, u, v);
         const double cos_incidence = std::max(0.05, std::abs(d.dot(hit.normal_towards_viewer)));
         const Material& m = seen.materials[static_cast<std::size_t>(hit.material)];
         const double intensity = albedo(m, u, v, hit.t * step / cos_incidence);

@@ -43,6 +43,10 @@ struct Material {
 struct Box {
   Eigen::Vector3d min, max;
   std::array<int, 6> material{};
+  // Where its texture is laid from: the world's origin, so that no two
+  // places look alike; a copy of a box laid from its own corner looks
+  // exactly like the original (repeated pillars, the same print twice).
+  Eigen::Vector3d texture_origin = Eigen::Vector3d::Zero();
 };
 
 // World frame: y points down (the floor has the largest y), like the camera frame.

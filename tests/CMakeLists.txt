@@ -28,7 +28,8 @@ vodom_test(test_core unit
   core/test_keyframe_parts.cpp
   core/test_metrics.cpp
   core/test_motion.cpp
-  core/test_odometer.cpp)
+  core/test_odometer.cpp
+  core/test_pose_graph.cpp)
 vodom_test(test_drivers unit
   drivers/test_recorded.cpp
   drivers/test_stereo_pairing.cpp

@@ -95,13 +95,13 @@ TEST(RunCli, SynthRunEvalChain) {
   ASSERT_TRUE(std::getline(log, header));
   EXPECT_EQ(header,
             "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,jump_m,jump_deg");
+            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,loop_closed,jump_m,jump_deg");
   int lines = 0, tracking = 0, keyframes = 0;
   while (std::getline(log, line)) {
     std::vector<std::string> cells;
     std::istringstream in(line);
     for (std::string cell; std::getline(in, cell, ',');) cells.push_back(cell);
-    ASSERT_EQ(cells.size(), 19u) << line;
+    ASSERT_EQ(cells.size(), 20u) << line;
     EXPECT_EQ(cells[15], "0") << line;  // one segment: nothing was lost
     EXPECT_EQ(cells[16], "0") << line;
     EXPECT_EQ(std::stoi(cells[0]), lines) << line;
@@ -177,6 +177,14 @@ TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
     EXPECT_GT(p["peak_rss_mb"].get<double>(), 1.0) << profile;
     EXPECT_LT(p["peak_rss_mb"].get<double>(), 24.0) << profile;
     EXPECT_GT(p["features"].get<double>(), 10.0) << profile;
+    // The map: the keyframe method keeps its keyframes, the seed keeps none.
+    if (std::string(profile) == "default") {
+      EXPECT_GT(p["map"]["keyframes"].get<int>(), 0);
+      EXPECT_GT(p["map"]["mb"].get<double>(), 0.0);
+      EXPECT_LT(p["map"]["mb"].get<double>(), p["peak_rss_mb"].get<double>());
+    } else {
+      EXPECT_EQ(p["map"]["keyframes"].get<int>(), 0);
+    }
   }
   // The ratio compares the profiles round by round (they ran next to each other), then takes the median.
   const auto seed = j["profiles"]["seed"]["fps_rounds"].get<std::vector<double>>();

@@ -4,6 +4,8 @@
 // motion is the true motion.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <opencv2/imgproc.hpp>
 
 #include "core/metrics.h"
@@ -273,6 +275,29 @@ TEST(KeyframeOdometer, APlaceFartherThanTheRigCanHaveGoneIsNotTaken) {
     EXPECT_EQ(relocalized, any_speed) << (any_speed ? "at any speed" : "at 2 m/s");
     EXPECT_EQ(segment, any_speed ? 0 : 1) << (any_speed ? "at any speed" : "at 2 m/s");
   }
+}
+
+// The map of a day: 5 000 keyframes in under 300 MB. Each keyframe keeps,
+// once it has given up its images, its pose and the place data of at most
+// 300 features (descriptors, stereo observations and points, patches),
+// measured here at 640x512 (keyframes of up to 512 features; measured 46.5
+// kB a keyframe, 227 MB for 5 000).
+TEST(KeyframeOdometer, TheMapOfADayFitsItsMemory) {
+  synth::SyntheticSource source(test::small_options("line", 40, {640, 512}));
+  KeyframeParams params;
+  params.relocalization.keyframes = 0;  // none keeps its images: every one as a day's map holds it
+  KeyframeOdometer odometer(source.calibration(), params);
+  int features = 0;
+  while (auto f = source.next()) {
+    const OdometryResult r = odometer.process(*f);
+    if (r.keyframe) features = std::max(features, r.features);
+  }
+  ASSERT_GE(odometer.map_keyframes(), 3u);
+  const double per_keyframe = static_cast<double>(odometer.map_bytes()) / static_cast<double>(odometer.map_keyframes());
+  std::printf("[ figures  ] map: %zu keyframes (up to %d features), %.1f kB each: %.0f MB for 5 000\n",
+              odometer.map_keyframes(), features, per_keyframe / 1024.0, 5000.0 * per_keyframe / (1024.0 * 1024.0));
+  EXPECT_GT(features, params.relocalization.place_features) << "too few features to tell";
+  EXPECT_LT(5000.0 * per_keyframe, 300.0 * 1024 * 1024);
 }
 
 }  // namespace

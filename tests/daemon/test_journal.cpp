@@ -233,5 +233,78 @@ TEST(Journal, AnIoErrorAcknowledgesNothingAndLosesNothing) {
   }
 }
 
+// A revision is a record of its own too: read back onto its snapshot (the
+// newest winning), the pose as taken kept as `original`, the site pose
+// moving with the scanner pose; a revision the disk refuses changes nothing.
+TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
+  test::TempDir dir;
+  Snapshot with_site = sample("b");
+  with_site.T_site = test::make_pose({0.0, 0.0, 0.5}, {10.0, 20.0, 0.0}) * with_site.T_scanner;
+  with_site.segment = 1;
+  with_site.keyframe = 17;
+  with_site.T_kf_cam = test::make_pose({0.0, 0.01, 0.0}, {0.0, 0.0, 0.2});
+  Revision first{2, test::make_pose({0.1, 0.2, -0.3}, {1.51, -0.25, 3.12}), Pose::Identity(), 0, "relocalized", 300};
+  first.T_scanner = first.T_origin_cam;
+  Revision second = first;
+  second.T_origin_cam = second.T_scanner = test::make_pose({0.1, 0.21, -0.3}, {1.52, -0.25, 3.11});
+  second.reason = "loop_closed";
+  second.frame = 410;
+  failures_left = 0;
+  JournalCalls calls;
+  calls.pwrite = failing_pwrite;
+  {
+    Journal j(dir.str(), calls);
+    j.append(sample("a"));
+    j.append(with_site);
+    EXPECT_THROW(j.revise({7, Pose::Identity(), Pose::Identity(), 0, "loop_closed", 1}, 1.0), std::out_of_range);
+    const Snapshot once = j.revise(first, 20.0);
+    EXPECT_EQ(once.revision, 1);
+    EXPECT_EQ(once.segment, 0);
+    failures_left = 1;
+    EXPECT_THROW(j.revise(second, 21.0), JournalError);
+    EXPECT_EQ(j.since(0)[1].revision, 1);
+    j.revise(second, 22.0);
+    EXPECT_EQ(j.append(sample("c")).seq, 3);
+  }
+  Journal j(dir.str());
+  EXPECT_TRUE(j.recovery_report().empty()) << j.recovery_report().front();
+  const std::vector<Snapshot> all = j.since(0);
+  ASSERT_EQ(all.size(), 3u);
+  EXPECT_EQ(all[0].revision, 0);
+  EXPECT_FALSE(all[0].original);
+  const Snapshot& b = all[1];
+  EXPECT_EQ(b.revision, 2);
+  EXPECT_EQ(b.revised_reason, "loop_closed");
+  EXPECT_EQ(b.revised_frame, 410);
+  EXPECT_EQ(b.revised_wall_time_s, 22.0);
+  EXPECT_EQ(b.segment, 0);
+  EXPECT_EQ(b.keyframe, 17u);
+  ASSERT_TRUE(b.T_kf_cam);
+  EXPECT_LT((b.T_kf_cam->matrix() - with_site.T_kf_cam->matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  EXPECT_LT((b.T_scanner.matrix() - second.T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  ASSERT_TRUE(b.original);
+  EXPECT_EQ(b.original->segment, 1);
+  EXPECT_LT((b.original->T_scanner.matrix() - with_site.T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  ASSERT_TRUE(b.original->T_site && b.T_site);
+  EXPECT_LT((b.original->T_site->matrix() - with_site.T_site->matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  // The site origin stays: T_site T_scanner^-1 is the same before and after.
+  EXPECT_LT(((*b.T_site * b.T_scanner.inverse(Eigen::Isometry)).matrix() -
+             (*with_site.T_site * with_site.T_scanner.inverse(Eigen::Isometry)).matrix())
+                .cwiseAbs()
+                .maxCoeff(),
+            1e-12);
+  // As served: the revised pose with the one as taken beside it.
+  const nlohmann::json served = to_json(b);
+  EXPECT_EQ(served["revision"], 2);
+  EXPECT_TRUE(served["joined"].get<bool>());
+  EXPECT_EQ(served["original"]["segment"], 1);
+  EXPECT_EQ(served["revised"]["reason"], "loop_closed");
+  EXPECT_EQ(served["keyframe"]["id"], 17);
+  const Snapshot round = snapshot_from_json(served);
+  EXPECT_EQ(round.revision, 2);
+  ASSERT_TRUE(round.original);
+  EXPECT_LT((round.original->T_origin_cam.matrix() - with_site.T_origin_cam.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+}
+
 }  // namespace
 }  // namespace vodom

@@ -609,32 +609,52 @@ TEST(Vodomd, ConfigErrorsNameTheKey) {
 // watchers hear of each relocalization, the station's snapshot after its
 // cover agrees with the one before, and the next station's is where the rig
 // is, not where the odometer went blind.
-TEST(Vodomd, AfterABlackoutThePoseIsRelocalizedAndWatchersAreTold) {
+// A rendered scenario at 320x256 replayed by vodomd at its own rate, with
+// a client and a watcher at 20 Hz whose stream is read as it comes: the
+// poses say where the replay is, and the events are kept.
+struct Replay {
   test::TempDir dir;
-  const std::string seq = (dir.path() / "blackout").string();
-  synth::SyntheticSource source(test::small_options("blackout", 0, {320, 256}));
-  synth::write_sequence(source, seq);
-  test::Daemon daemon((dir.path() / "state").string(), {"--source", seq, "--realtime"});
-  ASSERT_TRUE(daemon.ready()) << daemon.log_text();
-  test::LineClient c(daemon.unix_socket()), watcher(daemon.unix_socket());
-  c.read_json();
-  watcher.read_json();
-  ASSERT_TRUE(watcher.request(R"({"cmd":"watch","enable":true,"rate":20})")["ok"].get<bool>());
-  // The watch stream, read as it comes: the poses say where the replay is,
-  // and the events are kept.
+  synth::SyntheticSource source;
+  std::unique_ptr<test::Daemon> daemon;
+  std::unique_ptr<test::LineClient> client, watcher;
   std::vector<json> events;
-  auto reach = [&](int frame) {
-    for (int n = 0; n < 2000; ++n) {
-      const json j = watcher.read_json(10);
+
+  explicit Replay(const std::string& scenario) : source(test::small_options(scenario, 0, {320, 256})) {
+    const std::string seq = (dir.path() / scenario).string();
+    synth::write_sequence(source, seq);
+    daemon = std::make_unique<test::Daemon>((dir.path() / "state").string(),
+                                            std::vector<std::string>{"--source", seq, "--realtime"});
+  }
+  // Call once, under ASSERT_NO_FATAL_FAILURE.
+  void connect() {
+    ASSERT_TRUE(daemon->ready()) << daemon->log_text();
+    client = std::make_unique<test::LineClient>(daemon->unix_socket());
+    watcher = std::make_unique<test::LineClient>(daemon->unix_socket());
+    client->read_json();
+    watcher->read_json();
+    ASSERT_TRUE(watcher->request(R"({"cmd":"watch","enable":true,"rate":20})")["ok"].get<bool>());
+  }
+  void reach(int frame) {
+    for (int n = 0; n < 3000; ++n) {
+      const json j = watcher->read_json(10);
       ASSERT_FALSE(j.is_null()) << "the watch stream stopped";
-      if (j.value("class", "") == "event" && j.value("event", "") == "relocalized") events.push_back(j);
+      if (j.value("class", "") == "event") events.push_back(j);
       if (j.value("class", "") == "pose" && j["frame"].get<int>() >= frame) return;
     }
     FAIL() << "frame " << frame << " never came";
-  };
-  auto snapshot = [&](const std::string& scan) {
-    return c.request(R"({"cmd":"snapshot","scan":")" + scan + R"("})", 10);
-  };
+  }
+  json snapshot(const std::string& scan) {
+    return client->request(R"({"cmd":"snapshot","scan":")" + scan + R"("})", 10);
+  }
+};
+
+TEST(Vodomd, AfterABlackoutThePoseIsRelocalizedAndWatchersAreTold) {
+  Replay replay("blackout");
+  ASSERT_NO_FATAL_FAILURE(replay.connect());
+  const synth::SyntheticSource& source = replay.source;
+  std::vector<json>& events = replay.events;
+  auto reach = [&](int frame) { replay.reach(frame); };
+  auto snapshot = [&](const std::string& scan) { return replay.snapshot(scan); };
   // Station B stands from frame 120 to 240, covered from 160 to 200.
   reach(125);
   const json before = snapshot("B before");
@@ -661,7 +681,9 @@ TEST(Vodomd, AfterABlackoutThePoseIsRelocalizedAndWatchersAreTold) {
   // held, it would be 1.2 m.
   EXPECT_LT(c_mm, 42.0) << at_c.dump();
   reach(360);
-  ASSERT_EQ(events.size(), 2u);
+  std::string told;
+  for (const json& e : events) told += e.dump() + "\n";
+  ASSERT_EQ(events.size(), 2u) << told;
   EXPECT_NEAR(events[0]["frame"].get<double>(), 200, 3);
   EXPECT_LT(events[0]["jump_mm"].get<double>(), 2.0);
   EXPECT_NEAR(events[1]["frame"].get<double>(), 300, 3);
@@ -671,6 +693,111 @@ TEST(Vodomd, AfterABlackoutThePoseIsRelocalizedAndWatchersAreTold) {
               "from the truth; jumps %.2f mm and %.0f mm\n",
               1e3 * (T_after.translation() - T_before.translation()).norm(), c_mm, events[0]["jump_mm"].get<double>(),
               events[1]["jump_mm"].get<double>());
+}
+
+// `revisit` replayed at 320x256: back at the first station the odometer
+// closes the loop, watchers are told, the snapshot taken there is where the
+// rig is, and the snapshots of the stations before follow their keyframes:
+// revised in the journal, with the pose as taken beside, and read back so
+// after a restart.
+TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
+  Replay replay("revisit");
+  ASSERT_NO_FATAL_FAILURE(replay.connect());
+  const synth::SyntheticSource& source = replay.source;
+  auto error_mm = [&](const json& snapshot) {
+    const Pose truth = source.T_world_rect(0).inverse() * source.T_world_rect(snapshot["frame"].get<double>());
+    return 1e3 * (pose_of(snapshot["T"]).translation() - truth.translation()).norm();
+  };
+  // Stations A (frames 0-30), B (90-120), C (180-210), each snapshotted at rest.
+  std::vector<json> taken;
+  for (const auto& [frame, scan] : std::vector<std::pair<int, std::string>>{{8, "A"}, {95, "B"}, {185, "C"}}) {
+    ASSERT_NO_FATAL_FAILURE(replay.reach(frame));
+    taken.push_back(replay.snapshot(scan));
+    ASSERT_TRUE(taken.back()["ok"].get<bool>()) << taken.back().dump();
+    ASSERT_TRUE(taken.back().contains("keyframe")) << taken.back().dump();
+    EXPECT_EQ(taken.back()["revision"], 0);
+  }
+  // The first station again, from a step beside it: frames 415 to 459.
+  ASSERT_NO_FATAL_FAILURE(replay.reach(430));
+  const json again = replay.snapshot("A again");
+  ASSERT_TRUE(again["ok"].get<bool>()) << again.dump();
+  EXPECT_EQ(again["segment"], 0);
+  EXPECT_TRUE(again["joined"].get<bool>());
+  const double mm = error_mm(again);
+  auto of_kind = [&](const std::string& kind) {
+    std::vector<json> out;
+    for (const json& e : replay.events)
+      if (e["event"] == kind) out.push_back(e);
+    return out;
+  };
+  const std::vector<json> closed = of_kind("loop_closed");
+  ASSERT_EQ(closed.size(), 1u) << replay.events.size() << " events";
+  EXPECT_GE(closed[0]["frame"].get<int>(), 350);
+  EXPECT_EQ(closed[0]["segment"], 0);
+  EXPECT_TRUE(of_kind("relocalized").empty());
+  // Measured 3.4 mm here (closed at frame 410) and 10.2 mm by vodom run at
+  // this size (closed at frame 389; a replay in real time can skip frames);
+  // bound: the larger plus half.
+  EXPECT_LT(mm, 15.3) << again.dump();
+
+  // B and C were measured from keyframes the closure moved: revised within
+  // a second of it. A's keyframe is the one the loop closed on, which holds.
+  auto stored = [&] { return replay.client->request(R"({"cmd":"snapshots"})")["snapshots"]; };
+  ASSERT_TRUE(test::wait_until([&] { return stored()[2]["revision"].get<int>() >= 1; }, 5.0)) << stored().dump();
+  ASSERT_NO_FATAL_FAILURE(replay.reach(459));
+  ASSERT_NO_FATAL_FAILURE(replay.reach(459));
+  const json list = stored();
+  ASSERT_EQ(list.size(), 4u);
+  EXPECT_EQ(list[0]["revision"], 0);
+  const std::vector<json> revised = of_kind("revised");
+  for (int k = 1; k <= 2; ++k) {
+    const json& s = list[k];
+    ASSERT_GE(s["revision"].get<int>(), 1) << s.dump();
+    EXPECT_EQ(s["revised"]["reason"], "loop_closed");
+    EXPECT_EQ(s["revised"]["frame"], closed[0]["frame"]);
+    EXPECT_EQ(s["segment"], 0);
+    // The pose as taken is kept beside the revised one, which moved.
+    EXPECT_EQ(pose_of(s["original"]["T"]).matrix(), pose_of(taken[k]["T"]).matrix());
+    EXPECT_EQ(pose_of(s["original"]["T_scanner"]).matrix(), pose_of(taken[k]["T_scanner"]).matrix());
+    const Pose moved = pose_of(s["original"]["T_scanner"]).inverse(Eigen::Isometry) * pose_of(s["T_scanner"]);
+    EXPECT_GT(1e3 * moved.translation().norm(), 0.05);
+    // Watchers were told, with the same move.
+    const auto told = std::find_if(revised.begin(), revised.end(), [&](const json& e) {
+      return e["seq"] == s["seq"] && e["revision"] == s["revision"];
+    });
+    ASSERT_NE(told, revised.end()) << s.dump();
+    EXPECT_NEAR((*told)["moved_mm"].get<double>(), 1e3 * moved.translation().norm(), 1e-6);
+    std::printf("[ figures  ] revisit replayed: station %s %.2f mm from the truth as taken, %.2f mm as revised "
+                "(moved %.2f mm, %.4f deg)\n",
+                taken[k]["scan"].get<std::string>().c_str(), error_mm(taken[k]), error_mm(s),
+                (*told)["moved_mm"].get<double>(), (*told)["moved_deg"].get<double>());
+    // Measured 9.7 mm (B) and 8.2 mm (C) as revised (10.3 and 8.6 as
+    // taken): at this size the walk's own drift, which a closure spreads
+    // but does not remove; bound: the larger plus half.
+    EXPECT_LT(error_mm(s), 14.5) << s.dump();
+  }
+  std::printf("[ figures  ] revisit replayed: loop closed at frame %d, the pose moved %.1f mm; the first station again "
+              "%.1f mm from the truth\n",
+              closed[0]["frame"].get<int>(), closed[0]["jump_mm"].get<double>(), mm);
+
+  // Read back from the journal by the next start, revisions and all.
+  EXPECT_EQ(replay.daemon->stop(), 0);
+  replay.client.reset();
+  replay.watcher.reset();
+  test::Daemon next((replay.dir.path() / "state").string(),
+                    {"--source", (replay.dir.path() / "revisit").string(), "--realtime"});
+  ASSERT_TRUE(next.ready()) << next.log_text();
+  test::LineClient again_client(next.unix_socket());
+  again_client.read_json();
+  const json read_back = again_client.request(R"({"cmd":"snapshots"})")["snapshots"];
+  ASSERT_EQ(read_back.size(), list.size());
+  for (std::size_t k = 0; k < list.size(); ++k) {
+    EXPECT_EQ(read_back[k]["revision"], list[k]["revision"]);
+    EXPECT_EQ(pose_of(read_back[k]["T_scanner"]).matrix(), pose_of(list[k]["T_scanner"]).matrix());
+    if (list[k].contains("original")) {
+      EXPECT_EQ(pose_of(read_back[k]["original"]["T"]).matrix(), pose_of(list[k]["original"]["T"]).matrix());
+    }
+  }
 }
 
 }  // namespace

@@ -98,6 +98,11 @@ unix_socket =
 EOF
 cp /etc/vodom/vodomd.conf "$work/edited.conf"
 start_daemon
+# The first frames of the rendered scene take a moment on a busy machine.
+for _ in $(seq 600); do
+  client pose --json 2>/dev/null | grep -q '"state":"tracking"' && break
+  sleep 0.1
+done
 client snapshot "before the upgrade" --now --json >"$work/snapshot.json" || fail "snapshot: $(cat "$work/snapshot.json")"
 client snapshots --json >"$work/before.json"
 grep -q '"before the upgrade"' "$work/before.json" || fail "the snapshot is not listed: $(cat "$work/before.json")"

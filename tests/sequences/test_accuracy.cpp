@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstdio>
 #include <functional>
+#include <map>
 
 #include "core/metrics.h"
 #include "core/profile.h"
@@ -31,9 +32,16 @@ using test::PathErrors;
 struct ProfileRun {
   std::vector<Pose> estimate, truth;
   std::vector<TrackingState> states;
-  std::vector<bool> relocalized;
-  std::vector<Pose> held;  // as the odometer holds the poses at the end (follow_joins)
+  std::vector<bool> relocalized, loop_closed;
+  std::vector<Pose> held;  // as the odometer's map holds the poses at the end (MappedPoses)
   int joins = 0;
+  // Loop closures: the frame that closed, the frame whose keyframe it
+  // recognised, and the closure's measurement of the one from the other.
+  struct Loop {
+    std::size_t frame, recognised;
+    Pose T_loop;
+  };
+  std::vector<Loop> loops;
   std::vector<double> quality;
   int lost = 0;
   bool all_finite = true;
@@ -98,28 +106,49 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
   ProfileRun r;
   const auto odometer = make_odometer(calibration, profile_named(profile));
   Trajectory trajectory;
-  std::vector<int> segments;
+  MappedPoses mapped;
+  std::map<std::uint64_t, std::size_t> keyframe_frame;  // keyframe number -> the frame that became it
   std::vector<std::optional<Matrix6>> covariances;
   for (const StereoFrame& frame : frames) {
     const OdometryResult result = odometer->process(frame);
+    if (result.keyframe && result.keyframe_id != 0) keyframe_frame[result.keyframe_id] = trajectory.size();
+    if (result.loop_closed) {
+      const auto it = keyframe_frame.find(result.loop_keyframe);
+      EXPECT_NE(it, keyframe_frame.end()) << c.name << ": a closure with a keyframe never made";
+      if (it != keyframe_frame.end()) r.loops.push_back({trajectory.size(), it->second, result.T_loop});
+    }
     covariances.push_back(result.state == TrackingState::tracking ? result.covariance : std::nullopt);
     r.lost += result.state == TrackingState::lost;
     r.states.push_back(result.state);
     r.relocalized.push_back(result.relocalized);
-    r.held.push_back(result.T_origin_cam);
-    segments.push_back(result.segment);
-    follow_joins(result, r.held, segments);
+    r.loop_closed.push_back(result.loop_closed);
+    mapped.add(result);
     r.joins += result.joined_segment.has_value();
     r.quality.push_back(result.quality);
     r.all_finite &= result.T_origin_cam.matrix().allFinite();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
   }
+  r.held = mapped.poses(*odometer);
   // Interpolated between ground truth samples up to 60 ms apart: EuRoC's
   // re-processed ground truth comes at 20 Hz, beside the images' stamps.
   const Association a = associate_by_time(truth, trajectory, 60'000'000);
   EXPECT_EQ(a.dropped, 0) << c.name << " " << profile << ": poses without ground truth";
   r.estimate = a.estimate;
   r.truth = a.groundtruth;
+  // No false closure: each loop's measurement agrees with the truth
+  // between the two frames (a place that only looks alike is metres or
+  // degrees off).
+  for (const ProfileRun::Loop& loop : r.loops) {
+    if (a.dropped != 0 || loop.frame >= r.truth.size()) break;
+    const Pose truth_loop = r.truth[loop.recognised].inverse(Eigen::Isometry) * r.truth[loop.frame];
+    const Pose e = truth_loop.inverse(Eigen::Isometry) * loop.T_loop;
+    std::printf("[ figures  ] %-12s %-7s loop closed at frame %zu on frame %zu's keyframe: %.2f mm, %.4f deg off the "
+                "truth\n",
+                c.name.c_str(), profile.c_str(), loop.frame, loop.recognised, 1e3 * e.translation().norm(),
+                rotation_angle_deg(e.linear()));
+    EXPECT_LT(e.translation().norm(), 0.05) << c.name << ": a false loop closure at frame " << loop.frame;
+    EXPECT_LT(rotation_angle_deg(e.linear()), 1.0) << c.name << ": a false loop closure at frame " << loop.frame;
+  }
   r.errors = test::path_errors(judged(c, r.truth), judged(c, r.estimate), vertical_in_first(c, r.truth));
   if (a.dropped == 0 && a.estimate.size() == covariances.size()) {
     const std::size_t n = judged(c, r.estimate).size();
@@ -270,18 +299,20 @@ const std::vector<Case>& cases() {
     v.push_back(c);
 
     c = named("turntable");
-    // default measured: 4.87 mm, 0.144 deg, ATE 1.64 mm, end 3.78 mm, 0.142 deg, turned 0.103 deg off; scale
-    // 0.99635
-    c.standard = scaled(bounds(7.31, 0.216, 2.47, 5.67, 0.214, 0.154), 1.0, 0.00548);
+    // default measured: 4.57 mm, 0.129 deg, ATE 1.54 mm, end 0.93 mm, 0.0376 deg, turned 0.0153 deg off;
+    // scale 0.99667 (the loop closed at frame 330 on the first keyframe; before: end 3.78 mm, 0.142 deg,
+    // turned 0.103 deg off)
+    c.standard = scaled(bounds(7.31, 0.216, 2.47, 1.4, 0.0564, 0.023), 1.0, 0.00548);
     // seed measured: 73.6 mm, 2.87 deg, ATE 28.8 mm, end 24.3 mm, 2.78 deg, turned 2.75 deg off (362.75);
     // scale 1.08867
     c.seed = scaled(seed_band(bounds(98, 3.83, 38.4, 32.4, 3.71, 3.67)), 1.08867, 0.004);
     v.push_back(c);
 
     c = named("promenade");
-    // default measured: 17.8 mm, 0.164 deg, ATE 5.21 mm, end 17.2 mm, 0.0777 deg, turned 0.0045 deg off; scale
-    // 1.00036
-    c.standard = scaled(bounds(26.7, 0.246, 7.81, 25.9, 0.117, 0.00675), 1.0, 0.002);
+    // default measured: 17.8 mm, 0.164 deg, ATE 5.34 mm, end 3.42 mm, 0.0645 deg, turned 0.0007 deg off;
+    // scale 1.00027 (the loop closed at frame 455 on the first keyframe; before: end 17.2 mm, 0.0777 deg,
+    // turned 0.0045 deg off)
+    c.standard = scaled(bounds(26.7, 0.246, 8.0, 5.13, 0.0968, 0.00675), 1.0, 0.002);
     // seed measured: 671 mm, 7.14 deg, ATE 126 mm, end 670 mm, 7.14 deg, turned 7.19 deg off; scale 1.00373
     c.seed = scaled(seed_band(bounds(895, 9.52, 168.5, 893, 9.52, 9.59)), 1.00373, 0.004);
     v.push_back(c);
@@ -340,6 +371,45 @@ const std::vector<Case>& cases() {
     // deg; standing 0.153 mm, 0.0022 deg (the cover at station B included)
     c.standard = scaled(stations(bounds(1783, 9.55, 234, 12.2, 0.0414), 15.7, 0.0626, 0.23, 0.0033), 1.00665,
                         0.002);
+    v.push_back(c);
+
+    c = named("revisit");
+    // Three stations and back to the first: the loop is closed there. The
+    // default profile only (the thesis' method keeps no map); judged as
+    // reported here, and station by station as the map finally holds the
+    // poses in Accuracy.RevisitClosesTheLoop.
+    c.reference = false;
+    // default measured: 11.8 mm, 0.144 deg, ATE 3.99 mm, end 2.40 mm, 0.0371 deg; scale 0.99939; station
+    // to station 6.33 mm, 0.0621 deg; standing 0.192 mm, 0.0025 deg
+    c.standard = scaled(stations(bounds(17.7, 0.216, 5.99, 3.6, 0.0557), 9.5, 0.0932, 0.288, 0.0038), 1.0, 0.002);
+    v.push_back(c);
+
+    c = named("twins");
+    // Prints of one painting between alike pillars, the lenses covered
+    // walking from the second station to the third: the place where the
+    // view comes back was never mapped, so the odometer must not take it
+    // for a copy it has seen; it goes on in a new segment from the held
+    // pose. Judged over the whole path, the held blind walk included; the
+    // stations in Accuracy.LookAlikesAreNotMistaken.
+    c.expect_lost = true;
+    c.reference = false;
+    // The new segment's covariance is its own, from the held pose: it does
+    // not know the blind walk it is not tied to (`segment` says so).
+    c.nees_checked = false;
+    // default measured: 1001 mm, 1.08 deg (the blind walk, never rejoined), ATE 461 mm, end 998 mm, 0.474
+    // deg; scale 1.30831 (the held frames pull the similarity); station to station 999 mm, 0.46 deg;
+    // standing 0.308 mm, 0.0095 deg
+    c.standard = scaled(stations(bounds(1501, 1.62, 692, 1497, 0.711), 1499, 0.69, 0.462, 0.0143), 1.30831, 0.002);
+    v.push_back(c);
+
+    c = named("loop3");
+    // Three laps of 19.9 m: loops closed on the second and third. The
+    // default profile only; judged as reported here, and lap by lap as the
+    // map finally holds the poses in Accuracy.ThreeLapsEachCloseWhereTheyBegan.
+    c.reference = false;
+    // default measured: 23.7 mm, 0.246 deg, ATE 7.79 mm, end 10.2 mm, 0.0587 deg, turned 0.034 deg off; scale
+    // 1.00023; 23 closures, each within 3.5 mm and 0.03 deg of the truth
+    c.standard = scaled(bounds(35.6, 0.369, 11.7, 15.3, 0.088, 0.051), 1.0, 0.002);
     v.push_back(c);
 
     c = named("kitti-turn");
@@ -463,7 +533,9 @@ Both run_case(const Case& c) {
 // tracking: while lost the pose is held (that is not motion reported), and
 // the step out of a loss is judged like any other. A relocalized frame says
 // where the rig is now relative to before the loss: its step is judged from
-// the last frame tracked before the loss.
+// the last frame tracked before the loss. A frame that closed a loop moves
+// by the drift it corrects: it is judged by the closure's own check
+// against the truth (run_profile), the frames after it from it.
 double largest_tracked_step_error(const ProfileRun& r) {
   double worst = 0;
   std::size_t last_tracked = 0, before_loss = 0;
@@ -472,6 +544,7 @@ double largest_tracked_step_error(const ProfileRun& r) {
     if (r.states[i] != TrackingState::tracking) continue;
     const std::size_t from = r.relocalized[i] ? before_loss : i - 1;
     last_tracked = i;
+    if (r.loop_closed[i]) continue;
     const Eigen::Vector3d est = (r.estimate[from].inverse() * r.estimate[i]).translation();
     const Eigen::Vector3d gt = (r.truth[from].inverse() * r.truth[i]).translation();
     worst = std::max(worst, (est - gt).norm());
@@ -549,6 +622,109 @@ TEST(Accuracy, BlackoutsAreRelocalized) {
   EXPECT_LE(c_deg, 0.1);
 }
 
+// Three stations down the hall and back to the first, from a step beside
+// it: the loop is closed on the way back, once, against the first
+// station's keyframe, and the poses as the map finally holds them are
+// judged station by station.
+// Copies everywhere: the stations before the cover are tracked as any
+// other, the view after it is taken for none of the copies seen before
+// (no relocalization, no closure: each would be 2 m off), and the new
+// segment tracks from the held pose as well as the first did.
+TEST(Accuracy, LookAlikesAreNotMistaken) {
+  const Case& c = case_named("twins");
+  const ProfileRun& r = run_case(c).standard;
+  synth::SyntheticSource source(options_of(c));
+  for (std::size_t i = 0; i < r.states.size(); ++i) {
+    EXPECT_FALSE(r.relocalized[i]) << "frame " << i << " relocalized onto a copy";
+    EXPECT_FALSE(r.loop_closed[i]) << "frame " << i << " closed a loop onto a copy";
+    if (source.covered(static_cast<int>(i))) {
+      EXPECT_EQ(r.states[i], TrackingState::lost) << "frame " << i << " is covered";
+    } else if (i > 0 && i != 180) {
+      // (Frame 180, the first after the cover, has nothing to be measured
+      // from: a new keyframe, still lost.)
+      EXPECT_EQ(r.states[i], TrackingState::tracking) << "frame " << i << " sees";
+    }
+  }
+  const auto [a_mm, a_deg] = error_over(r, 0, 40);
+  const auto [b_mm, b_deg] = error_over(r, 100, 140);
+  // Station C from the new segment's first frame, against the truth's motion from there.
+  double c_mm = 0, c_deg = 0;
+  for (std::size_t i = 200; i < r.estimate.size(); ++i) {
+    const Pose e = (r.truth[180].inverse() * r.truth[i]).inverse(Eigen::Isometry) *
+                   (r.estimate[180].inverse() * r.estimate[i]);
+    c_mm = std::max(c_mm, 1e3 * e.translation().norm());
+    c_deg = std::max(c_deg, rotation_angle_deg(e.linear()));
+  }
+  std::printf("[ figures  ] twins: station A %.2f mm / %.4f deg, B %.2f mm / %.4f deg; C from the new segment's start "
+              "%.2f mm / %.4f deg\n",
+              1e3 * a_mm, a_deg, 1e3 * b_mm, b_deg, c_mm, c_deg);
+  // default measured: A 0.20 mm, 0.0057 deg; B 1.60 mm, 0.0527 deg; C 2.01 mm, 0.0571 deg (taken for the
+  // print 2 m back, C would be 2 m off); bounds: plus half.
+  EXPECT_LE(1e3 * a_mm, 0.3);
+  EXPECT_LE(1e3 * b_mm, 2.4);
+  EXPECT_LE(c_mm, 3.0);
+  EXPECT_LE(std::max({a_deg, b_deg, c_deg}), 0.086);
+}
+
+// Three laps of a furnished room, 60 m: each lap ends where the first
+// began (frames 600, 1200, 1800). Loops close on the laps after the first;
+// as the map finally holds them, the lap ends are within 0.05 % of the
+// path walked to them.
+TEST(Accuracy, ThreeLapsEachCloseWhereTheyBegan) {
+  const Case& c = case_named("loop3");
+  const ProfileRun& r = run_case(c).standard;
+  int on_later_laps = 0;
+  for (const ProfileRun::Loop& loop : r.loops) on_later_laps += loop.frame > 600;
+  EXPECT_GE(on_later_laps, 2) << r.loops.size() << " closures";
+  for (int lap = 1; lap <= 3; ++lap) {
+    const std::size_t end = static_cast<std::size_t>(600 * lap);
+    double walked = 0;
+    for (std::size_t i = 1; i <= end; ++i) walked += (r.truth[i - 1].inverse() * r.truth[i]).translation().norm();
+    const auto [reported_mm, reported_deg] = error_over(r, end, end + 1);
+    const auto [held_mm, held_deg] = error_over(r, end, end + 1, &r.held);
+    std::printf("[ figures  ] loop3: lap %d ends %.2f mm / %.4f deg off as reported, %.2f mm / %.4f deg as finally "
+                "held (%.4f %% of %.1f m)\n",
+                lap, 1e3 * reported_mm, reported_deg, 1e3 * held_mm, held_deg, 100 * held_mm / walked, walked);
+    EXPECT_LT(held_mm, 0.0005 * walked) << "lap " << lap;
+    // Measured as finally held: 5.89 mm / 0.0453 deg, 7.29 mm / 0.0558 deg, 10.2 mm / 0.0587 deg (0.030,
+    // 0.018 and 0.017 % of the path); bounds: plus half.
+    static const double bound_mm[] = {8.8, 10.9, 15.3}, bound_deg[] = {0.068, 0.084, 0.088};
+    EXPECT_LT(1e3 * held_mm, bound_mm[lap - 1]) << "lap " << lap;
+    EXPECT_LT(held_deg, bound_deg[lap - 1]) << "lap " << lap;
+  }
+}
+
+TEST(Accuracy, RevisitClosesTheLoop) {
+  const Case& c = case_named("revisit");
+  const Both b = run_case(c);
+  const ProfileRun& r = b.standard;
+  ASSERT_EQ(r.loops.size(), 1u);
+  EXPECT_GE(r.loops[0].frame, 350u) << "closed before the rig came back";
+  EXPECT_LE(r.loops[0].recognised, 30u) << "closed on another place than the first station";
+  const std::pair<std::size_t, std::size_t> stations[] = {{0, 31}, {90, 121}, {180, 211}, {415, 460}};
+  double worst_mm = 0, worst_deg = 0;
+  for (const auto& [from, to] : stations) {
+    const auto [online_mm, online_deg] = error_over(r, from, to);
+    const auto [held_mm, held_deg] = error_over(r, from, to, &r.held);
+    std::printf("[ figures  ] revisit: station at frames %zu-%zu %.2f mm / %.4f deg as reported, %.2f mm / %.4f deg "
+                "as finally held\n",
+                from, to - 1, 1e3 * online_mm, online_deg, 1e3 * held_mm, held_deg);
+    worst_mm = std::max(worst_mm, held_mm);
+    worst_deg = std::max(worst_deg, held_deg);
+  }
+  // default measured: stations 0.08, 3.56, 5.70, 2.44 mm as finally held,
+  // 0.051 deg at most; the closure 2.5 mm, 0.03 deg off the truth. The
+  // first station again, 2.44 mm and 0.038 deg off, is where the closure
+  // shows (as reported before it, the pose there carries the whole walk's
+  // drift); the two between are the walk's own drift, which the closure
+  // spreads but does not remove.
+  const auto [again_mm, again_deg] = error_over(r, 415, 460, &r.held);
+  EXPECT_LT(again_mm, 0.0037);
+  EXPECT_LT(again_deg, 0.057);
+  EXPECT_LT(worst_mm, 0.0086);
+  EXPECT_LT(worst_deg, 0.0764);
+}
+
 TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
   const Both b = run_case(case_named("textureless"));
   for (const ProfileRun* r : {&b.seed, &b.standard}) {
@@ -567,7 +743,7 @@ TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
       EXPECT_LT(worst, 0.01);
       // Back from the wall it starts a new segment from the held pose and
       // joins it to the first when it recognises a place kept from before:
-      // the poses as the odometer finally holds them follow (follow_joins).
+      // the poses as the odometer finally holds them follow (MappedPoses).
       std::size_t back = r->states.size();
       for (std::size_t i = r->states.size(); i-- > 1;) {
         if (r->states[i] == TrackingState::tracking && r->states[i - 1] == TrackingState::lost) {
@@ -693,7 +869,7 @@ TEST_P(NegativeControl, EveryBoundRejectsAFrozenAndADriftingOdometer) {
 
 INSTANTIATE_TEST_SUITE_P(Cases, NegativeControl,
                          ::testing::Values("line", "turntable", "promenade", "stations", "textureless",
-                                           "plaster", "blackout", "kitti-turn", "euroc-static", "stations-visitors",
+                                           "plaster", "blackout", "revisit", "loop3", "kitti-turn", "euroc-static", "stations-visitors",
                                            "stations-flicker", "stations-banding", "stations-exposure", "stations-dim",
                                            "stations-fast"),
                          [](const auto& info) {

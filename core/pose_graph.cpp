@@ -1,0 +1,111 @@
+// Pose graph optimisation (core/pose_graph.h). Eigen's sparse LDLT solves
+// the normal equations; the Jacobians are numeric (central differences of
+// right increments), which for six-by-six blocks costs less code than the
+// analytic ones and nothing that matters in time (a day's graph of 5 000
+// keyframes takes milliseconds). Ceres would do the same but would bring a
+// heavy library into the daemon for one small problem.
+#include "core/pose_graph.h"
+
+#include <Eigen/SparseCholesky>
+#include <Eigen/SparseCore>
+#include <Eigen/Geometry>
+#include <cmath>
+
+#include "core/stereo_motion.h"
+
+namespace vodom {
+
+namespace {
+
+using Vector6 = Eigen::Matrix<double, 6, 1>;
+using Matrix66 = Eigen::Matrix<double, 6, 6>;
+
+Pose right_step(const Pose& T, const Vector6& delta) {
+  Pose out = T * se3_step(delta);
+  out.linear() = Eigen::Quaterniond(out.rotation()).normalized().toRotationMatrix();
+  return out;
+}
+
+double cost_of(const PoseGraph& g) {
+  double cost = 0;
+  for (const PoseGraphEdge& e : g.edges) {
+    const Vector6 r = edge_error(e, g.T_origin_node[static_cast<std::size_t>(e.from)],
+                                 g.T_origin_node[static_cast<std::size_t>(e.to)]);
+    cost += 0.5 * r.dot(e.information * r);
+  }
+  return cost;
+}
+
+}  // namespace
+
+Vector6 edge_error(const PoseGraphEdge& edge, const Pose& T_from, const Pose& T_to) {
+  const Pose E = edge.T_from_to.inverse(Eigen::Isometry) * T_from.inverse(Eigen::Isometry) * T_to;
+  const Eigen::AngleAxisd aa(E.rotation());
+  Vector6 r;
+  r << E.translation(), aa.angle() * aa.axis();
+  return r;
+}
+
+PoseGraphReport optimize_pose_graph(PoseGraph& g, int max_iterations) {
+  PoseGraphReport report;
+  const std::size_t n = g.T_origin_node.size();
+  std::vector<int> column(n, -1);
+  int free = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (i >= g.fixed.size() || !g.fixed[i]) column[i] = 6 * free++;
+  }
+  report.initial_cost = report.final_cost = cost_of(g);
+  if (free == 0 || g.edges.empty()) {
+    report.solved = true;
+    return report;
+  }
+  constexpr double kH = 1e-6;
+  for (int it = 0; it < max_iterations; ++it) {
+    std::vector<Eigen::Triplet<double>> triplets;
+    triplets.reserve(g.edges.size() * 4 * 36);
+    Eigen::VectorXd b = Eigen::VectorXd::Zero(6 * free);
+    for (const PoseGraphEdge& e : g.edges) {
+      const Pose& Ti = g.T_origin_node[static_cast<std::size_t>(e.from)];
+      const Pose& Tj = g.T_origin_node[static_cast<std::size_t>(e.to)];
+      const Vector6 r = edge_error(e, Ti, Tj);
+      Matrix66 J[2];
+      for (int k = 0; k < 6; ++k) {
+        Vector6 d = Vector6::Zero();
+        d(k) = kH;
+        J[0].col(k) = (edge_error(e, right_step(Ti, d), Tj) - edge_error(e, right_step(Ti, -d), Tj)) / (2 * kH);
+        J[1].col(k) = (edge_error(e, Ti, right_step(Tj, d)) - edge_error(e, Ti, right_step(Tj, -d))) / (2 * kH);
+      }
+      const int c[2] = {column[static_cast<std::size_t>(e.from)], column[static_cast<std::size_t>(e.to)]};
+      for (int a = 0; a < 2; ++a) {
+        if (c[a] < 0) continue;
+        b.segment<6>(c[a]) -= J[a].transpose() * e.information * r;
+        for (int bb = 0; bb < 2; ++bb) {
+          if (c[bb] < 0) continue;
+          const Matrix66 H = J[a].transpose() * e.information * J[bb];
+          for (int row = 0; row < 6; ++row)
+            for (int col = 0; col < 6; ++col) triplets.emplace_back(c[a] + row, c[bb] + col, H(row, col));
+        }
+      }
+    }
+    Eigen::SparseMatrix<double> H(6 * free, 6 * free);
+    H.setFromTriplets(triplets.begin(), triplets.end());
+    const Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> solver(H);
+    if (solver.info() != Eigen::Success) return report;
+    const Eigen::VectorXd delta = solver.solve(b);
+    if (solver.info() != Eigen::Success || !delta.allFinite()) return report;
+    double largest = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (column[i] < 0) continue;
+      const Vector6 d = delta.segment<6>(column[i]);
+      g.T_origin_node[i] = right_step(g.T_origin_node[i], d);
+      largest = std::max(largest, d.cwiseAbs().maxCoeff());
+    }
+    report.iterations = it + 1;
+    if (largest < 1e-6) break;
+  }
+  report.final_cost = cost_of(g);
+  report.solved = true;
+  return report;
+}
+
+}  // namespace vodom

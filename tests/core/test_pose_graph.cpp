@@ -1,0 +1,100 @@
+// The pose graph on a walk with known truth: odometry that drifts (every
+// step 1 % long and turned 0.2 deg) and one loop constraint from the last
+// pose back to the first. Closed, the drift is spread along the loop: every
+// pose comes nearer the truth, the fixed one does not move, and a graph
+// whose edges already agree is left as it is.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+
+#include "core/metrics.h"
+#include "core/pose_graph.h"
+
+namespace vodom {
+namespace {
+
+Pose yawed(double x, double z, double yaw) {
+  Pose T = Pose::Identity();
+  T.linear() = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()).toRotationMatrix();
+  T.translation() = Eigen::Vector3d(x, 0, z);
+  return T;
+}
+
+// 24 poses around a circle of 3 m, each looking along the walk.
+std::vector<Pose> circle() {
+  std::vector<Pose> truth;
+  for (int i = 0; i < 24; ++i) {
+    const double a = 2 * M_PI * i / 24.0;
+    truth.push_back(yawed(3 * std::sin(a), 3 - 3 * std::cos(a), a));
+  }
+  return truth;
+}
+
+Matrix6 information(double sigma_m, double sigma_rad) {
+  Matrix6 info = Matrix6::Zero();
+  info.diagonal() << Eigen::Vector3d::Constant(1 / (sigma_m * sigma_m)),
+      Eigen::Vector3d::Constant(1 / (sigma_rad * sigma_rad));
+  return info;
+}
+
+// The odometry of `truth` with a bias, chained from the first pose.
+PoseGraph drifting_graph(const std::vector<Pose>& truth) {
+  PoseGraph g;
+  g.T_origin_node.push_back(truth[0]);
+  for (std::size_t i = 1; i < truth.size(); ++i) {
+    Pose step = truth[i - 1].inverse(Eigen::Isometry) * truth[i];
+    step.translation() *= 1.01;
+    step.linear() = Eigen::AngleAxisd(0.2 * M_PI / 180, Eigen::Vector3d::UnitY()).toRotationMatrix() * step.linear();
+    g.T_origin_node.push_back(g.T_origin_node.back() * step);
+    g.edges.push_back({static_cast<int>(i - 1), static_cast<int>(i), step, information(0.01, 0.002)});
+  }
+  g.fixed.assign(truth.size(), false);
+  g.fixed[0] = true;
+  return g;
+}
+
+double largest_error_m(const std::vector<Pose>& truth, const std::vector<Pose>& poses) {
+  double worst = 0;
+  for (std::size_t i = 0; i < truth.size(); ++i)
+    worst = std::max(worst, (truth[i].translation() - poses[i].translation()).norm());
+  return worst;
+}
+
+TEST(PoseGraph, ALoopConstraintSpreadsTheDriftAlongTheLoop) {
+  const std::vector<Pose> truth = circle();
+  PoseGraph g = drifting_graph(truth);
+  const double before = largest_error_m(truth, g.T_origin_node);
+  const Pose first = g.T_origin_node.front();
+  // The last pose seen again from the first, as a closure measures it.
+  g.edges.push_back({0, static_cast<int>(truth.size() - 1), truth.front().inverse(Eigen::Isometry) * truth.back(),
+                     information(0.001, 0.0002)});
+  const PoseGraphReport report = optimize_pose_graph(g);
+  ASSERT_TRUE(report.solved);
+  const double after = largest_error_m(truth, g.T_origin_node);
+  const double end_after = (truth.back().translation() - g.T_origin_node.back().translation()).norm();
+  std::printf("[ figures  ] pose graph: largest error %.1f mm before, %.1f mm after (end %.2f mm), cost %.1f -> %.3f "
+              "in %d iterations\n",
+              1e3 * before, 1e3 * after, 1e3 * end_after, report.initial_cost, report.final_cost, report.iterations);
+  // The drift (0.2 deg a step) bends the open chain by 27 cm; closed, what
+  // is left is mostly the scale error (1 % of a loop of 18.8 m) spread
+  // over it: measured 59.7 mm (bound: plus half).
+  EXPECT_GT(before, 0.2);
+  EXPECT_LT(after, 0.09);
+  EXPECT_LT(end_after, 0.003);
+  EXPECT_LT(report.final_cost, 0.05 * report.initial_cost);
+  EXPECT_TRUE(g.T_origin_node.front().isApprox(first, 1e-12));
+}
+
+TEST(PoseGraph, EdgesThatAgreeMoveNothing) {
+  const std::vector<Pose> truth = circle();
+  PoseGraph g = drifting_graph(truth);
+  const std::vector<Pose> chained = g.T_origin_node;
+  const PoseGraphReport report = optimize_pose_graph(g);
+  ASSERT_TRUE(report.solved);
+  EXPECT_LT(report.initial_cost, 1e-12);
+  EXPECT_LT(largest_error_m(chained, g.T_origin_node), 1e-9);
+}
+
+}  // namespace
+}  // namespace vodom
