@@ -52,8 +52,21 @@ void KeyframeOdometer::reset_origin() {
   travelled_kf_m_ = travelled_m_ = turned_kf_rad_ = turned_rad_ = 0;
 }
 
+Matrix6 KeyframeOdometer::blind_covariance(double blind_s) const {
+  const RelocalizationParams& rp = params_.relocalization;
+  const double t = std::max(0.0, blind_s);
+  const double reach_m = rp.max_speed_mps * t;
+  const double reach_rad = std::min(M_PI, rp.max_turn_dps * M_PI / 180.0 * t);
+  Matrix6 c = Matrix6::Zero();
+  c.topLeftCorner<3, 3>().diagonal().setConstant(reach_m * reach_m / 3.0);
+  c.bottomRightCorner<3, 3>().diagonal().setConstant(reach_rad * reach_rad / 3.0);
+  return c;
+}
+
 Matrix6 KeyframeOdometer::reported_covariance() const {
   Matrix6 c = covariance_cam_;
+  // Held since the loss: the rig may have gone on while blind.
+  if (seeking_ && new_segment_pending_) c += blind_covariance(1e-9 * static_cast<double>(frame_t_ns_ - lost_at_ns_));
   const double position = params_.uncertainty.drift_per_metre * travelled_m_;
   const double rotation = params_.uncertainty.drift_per_radian * turned_rad_;
   c.topLeftCorner<3, 3>().diagonal().array() += position * position;
@@ -310,6 +323,11 @@ void KeyframeOdometer::keep_keyframe() {
     new_segment_pending_ = false;
     segment_ = next_segment_++;
     segment_start_ns_ = frame_t_ns_;
+    // Its poses are the held one plus what it tracks: as uncertain as the
+    // blind walk that may lie between (until it is joined to a kept place).
+    const Matrix6 blind = blind_covariance(1e-9 * static_cast<double>(segment_start_ns_ - lost_at_ns_));
+    covariance_kf_ += blind;
+    covariance_cam_ += blind;
   }
   const RelocalizationParams& rp = params_.relocalization;
   if (!rp.enabled || rp.map_keyframes <= 0) return;

@@ -130,6 +130,30 @@ TEST_P(EveryOdometer, AGapStartsANewSegmentFromTheHeldPose) {
     if (index >= 20 && index < 30) continue;
     f->discontinuity = index == 30;
     const OdometryResult r = odometer->process(*f);
+    if (GetParam() == "default" && index >= 30) {
+      // The held pose is the start of the new segment, not where the rig is:
+      // the covariance says how far it can have gone while blind (half a
+      // second), and the true place lies within it (the normalised error of
+      // the position below the 99 % point of chi-square with 3 degrees of
+      // freedom, 11.3; with the covariance of the seen walk alone it is in
+      // the hundreds of thousands).
+      const Pose truth = source.T_world_rect(0).inverse() * source.T_world_rect(index);
+      const Eigen::Vector3d error = r.T_origin_cam.linear().transpose() * (truth.translation() - r.T_origin_cam.translation());
+      ASSERT_TRUE(r.covariance) << index;
+      const Eigen::Matrix3d position = r.covariance->topLeftCorner<3, 3>();
+      const double nees = error.dot(position.ldlt().solve(error));
+      EXPECT_LT(nees, 11.3) << index << ": " << 1e3 * error.norm() << " mm off, 1-sigma "
+                            << 1e3 * std::sqrt(position.trace() / 3.0) << " mm";
+      // Where the segment starts, no more than the reach of that time (0.55 s
+      // since the last frame seen, at 2 m/s, uniformly); later the uncertain
+      // heading also carries into the position, with the distance walked.
+      if (index == 30) {
+        EXPECT_LT(std::sqrt(position.trace() / 3.0), 2.0 * 0.55 / std::sqrt(3.0) + 0.01);
+      }
+    } else if (GetParam() == "default" && index > 5) {
+      ASSERT_TRUE(r.covariance) << index;
+      EXPECT_LT(std::sqrt(r.covariance->topLeftCorner<3, 3>().trace() / 3.0), 0.01) << index << ": seen all along";
+    }
     if (index < 30) {
       held = r.T_origin_cam;
     } else if (index == 30) {

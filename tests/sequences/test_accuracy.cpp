@@ -393,8 +393,10 @@ const std::vector<Case>& cases() {
     // stations in Accuracy.LookAlikesAreNotMistaken.
     c.expect_lost = true;
     c.reference = false;
-    // The new segment's covariance is its own, from the held pose: it does
-    // not know the blind walk it is not tied to (`segment` says so).
+    // The new segment's covariance holds the reach of the blind walk (2 m/s
+    // over the 1.1 s unseen, where the rig went 1.0 m), so over the whole
+    // path it is pessimistic by design (mean NEES 0.23): only that it is not
+    // too small is checked, in Accuracy.LookAlikesAreNotMistaken.
     c.nees_checked = false;
     // default measured: 1001 mm, 1.08 deg (the blind walk, never rejoined), ATE 461 mm, end 998 mm, 0.474
     // deg; scale 1.30831 (the held frames pull the similarity); station to station 999 mm, 0.46 deg;
@@ -664,6 +666,11 @@ TEST(Accuracy, LookAlikesAreNotMistaken) {
   EXPECT_LE(1e3 * b_mm, 2.4);
   EXPECT_LE(c_mm, 3.0);
   EXPECT_LE(std::max({a_deg, b_deg, c_deg}), 0.086);
+  // The metre walked blind is within what the new segment's covariance
+  // allows (with the covariance of the seen walk alone, the mean NEES was
+  // 24 600 times its expected value).
+  EXPECT_GT(r.nees_frames, 0);
+  EXPECT_LE(r.nees_ratio, 2.0) << "the new segment's covariance does not cover the blind walk";
 }
 
 // Three laps of a furnished room, 60 m: each lap ends where the first
