@@ -52,9 +52,9 @@ void KeyframeOdometer::reset_origin() {
   travelled_kf_m_ = travelled_m_ = turned_kf_rad_ = turned_rad_ = 0;
 }
 
-Matrix6 KeyframeOdometer::blind_covariance(double blind_s) const {
+Matrix6 KeyframeOdometer::blind_covariance(std::int64_t until_ns) const {
   const RelocalizationParams& rp = params_.relocalization;
-  const double t = std::max(0.0, blind_s);
+  const double t = std::max(0.0, 1e-9 * static_cast<double>(until_ns - lost_at_ns_));
   const double reach_m = rp.max_speed_mps * t;
   const double reach_rad = std::min(M_PI, rp.max_turn_dps * M_PI / 180.0 * t);
   Matrix6 c = Matrix6::Zero();
@@ -66,7 +66,7 @@ Matrix6 KeyframeOdometer::blind_covariance(double blind_s) const {
 Matrix6 KeyframeOdometer::reported_covariance() const {
   Matrix6 c = covariance_cam_;
   // Held since the loss: the rig may have gone on while blind.
-  if (seeking_ && new_segment_pending_) c += blind_covariance(1e-9 * static_cast<double>(frame_t_ns_ - lost_at_ns_));
+  if (seeking_ && new_segment_pending_) c += blind_covariance(frame_t_ns_);
   const double position = params_.uncertainty.drift_per_metre * travelled_m_;
   const double rotation = params_.uncertainty.drift_per_radian * turned_rad_;
   c.topLeftCorner<3, 3>().diagonal().array() += position * position;
@@ -325,9 +325,8 @@ void KeyframeOdometer::keep_keyframe() {
     segment_start_ns_ = frame_t_ns_;
     // Its poses are the held one plus what it tracks: as uncertain as the
     // blind walk that may lie between (until it is joined to a kept place).
-    const Matrix6 blind = blind_covariance(1e-9 * static_cast<double>(segment_start_ns_ - lost_at_ns_));
-    covariance_kf_ += blind;
-    covariance_cam_ += blind;
+    // (The frame's own covariance is carried from the keyframe's next.)
+    covariance_kf_ += blind_covariance(segment_start_ns_);
   }
   const RelocalizationParams& rp = params_.relocalization;
   if (!rp.enabled || rp.map_keyframes <= 0) return;

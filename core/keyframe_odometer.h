@@ -200,11 +200,11 @@ class KeyframeOdometer final : public Odometer {
   // The path since the origin, up to the keyframe and up to the current frame.
   double travelled_kf_m_ = 0, travelled_m_ = 0, turned_kf_rad_ = 0, turned_rad_ = 0;
   Matrix6 reported_covariance() const;
-  // What the rig can have done in `blind_s` without tracking: moved and
-  // turned anywhere within RelocalizationParams' reach (max_speed_mps,
-  // max_turn_dps times the time, a turn at most half a revolution), as a
-  // uniform spread over that reach along each axis.
-  Matrix6 blind_covariance(double blind_s) const;
+  // What the rig can have done between the last frame tracked and
+  // `until_ns`: moved and turned anywhere within RelocalizationParams' reach
+  // (max_speed_mps, max_turn_dps times the time, a turn at most half a
+  // revolution), as a uniform spread over that reach along each axis.
+  Matrix6 blind_covariance(std::int64_t until_ns) const;
   std::uint64_t frames_ = 0;            // seeds the RANSAC sampling
   std::uint64_t next_landmark_ = 0;
   double noise_sigma_ = 0.0;    // of the last keyframe's left image, grey levels

@@ -144,15 +144,23 @@ TEST_P(EveryOdometer, AGapStartsANewSegmentFromTheHeldPose) {
       const double nees = error.dot(position.ldlt().solve(error));
       EXPECT_LT(nees, 11.3) << index << ": " << 1e3 * error.norm() << " mm off, 1-sigma "
                             << 1e3 * std::sqrt(position.trace() / 3.0) << " mm";
-      // Where the segment starts, no more than the reach of that time (0.55 s
-      // since the last frame seen, at 2 m/s, uniformly); later the uncertain
-      // heading also carries into the position, with the distance walked.
-      if (index == 30) {
-        EXPECT_LT(std::sqrt(position.trace() / 3.0), 2.0 * 0.55 / std::sqrt(3.0) + 0.01);
-      }
+      // And no more than that: the reach of the time since the last frame
+      // seen (2 m/s and 180°/s, uniformly): 0.55 s at the first frame after
+      // the gap, 0.6 s at the next, where the segment begins (a 1-sigma of
+      // 0.69 m and 1.09 rad); as it walks on from its keyframe (the first
+      // frame after the gap), its uncertain heading carries into the position
+      // across the path, in two of the three axes (measured: within 3 mm of
+      // that). Plus 1 cm.
+      const double walked = (source.T_world_rect(30).inverse() * source.T_world_rect(index)).translation().norm();
+      const double blind_s = index == 30 ? 0.55 : 0.6;
+      const double reach_m = 2.0 * blind_s / std::sqrt(3.0), reach_rad = M_PI * blind_s / std::sqrt(3.0);
+      const double sigma = std::sqrt(position.trace() / 3.0);
+      EXPECT_LT(sigma, std::sqrt(reach_m * reach_m + 2.0 / 3.0 * walked * walked * reach_rad * reach_rad) + 0.01) << index;
     } else if (GetParam() == "default" && index > 5) {
       ASSERT_TRUE(r.covariance) << index;
-      EXPECT_LT(std::sqrt(r.covariance->topLeftCorner<3, 3>().trace() / 3.0), 0.01) << index << ": seen all along";
+      // Seen all along: measured up to 2.7 mm (the drift model's 0.05 % of
+      // the path and the tracking's own); bound plus a half.
+      EXPECT_LT(std::sqrt(r.covariance->topLeftCorner<3, 3>().trace() / 3.0), 0.004) << index << ": seen all along";
     }
     if (index < 30) {
       held = r.T_origin_cam;
