@@ -452,6 +452,11 @@ std::size_t KeyframeOdometer::map_bytes() const {
   return bytes;
 }
 
+std::size_t KeyframeOdometer::map_capacity() const {
+  const RelocalizationParams& rp = params_.relocalization;
+  return rp.enabled ? static_cast<std::size_t>(std::max(rp.map_keyframes, 0)) : 0;
+}
+
 void KeyframeOdometer::start_seeking() {
   if (!seeking_) {
     seeking_ = true;

@@ -56,6 +56,7 @@ class KeyframeOdometer final : public Odometer {
   // What the map of kept keyframes holds: how many, and their memory.
   std::size_t map_keyframes() const override { return map_.size(); }
   std::size_t map_bytes() const override;
+  std::size_t map_capacity() const override;
 
  private:
   struct Track {

@@ -147,10 +147,11 @@ class Odometer {
     int segment = 0;
   };
   virtual std::optional<KeptKeyframe> kept_keyframe(std::uint64_t /*id*/) const { return std::nullopt; }
-  // The map of kept keyframes: how many and their memory in bytes (0 for a
-  // method that keeps none).
+  // The map of kept keyframes: how many, its memory in bytes and how many
+  // it keeps at most (0 for a method that keeps none).
   virtual std::size_t map_keyframes() const { return 0; }
   virtual std::size_t map_bytes() const { return 0; }
+  virtual std::size_t map_capacity() const { return 0; }
 };
 
 }  // namespace vodom

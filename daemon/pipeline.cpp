@@ -224,6 +224,8 @@ void Pipeline::worker_loop() {
     if (!c) continue;
     OdometryResult result;
     std::int64_t epoch;
+    std::size_t map_keyframes = 0, map_capacity = 0;
+    double map_mb = 0;
     {
       std::lock_guard lock(odometer_mutex_);
       try {
@@ -234,6 +236,9 @@ void Pipeline::worker_loop() {
       }
       epoch = epoch_;
       revise_followed(result, epoch);
+      map_keyframes = odometer_->map_keyframes();
+      map_capacity = odometer_->map_capacity();
+      map_mb = static_cast<double>(odometer_->map_bytes()) / (1024.0 * 1024.0);
     }
     const std::int64_t done = monotonic_ns();
     // The correction is read and the result published under one lock, so
@@ -298,6 +303,9 @@ void Pipeline::worker_loop() {
     }
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_processed;
+    stats_.map_keyframes = map_keyframes;
+    stats_.map_capacity = map_capacity;
+    stats_.map_mb = map_mb;
     if (last_processed_ns_ > 0) {
       const double dt = 1e-9 * static_cast<double>(done - last_processed_ns_);
       if (dt > 0)

@@ -77,6 +77,9 @@ struct PipelineStats {
   bool source_ended = false;
   bool cameras_ok = true;             // a live source with every camera delivering (always true for replays)
   std::vector<CameraStatus> cameras;  // live sources only
+  // The odometer's map of kept keyframes (Odometer::map_keyframes, ...).
+  std::size_t map_keyframes = 0, map_capacity = 0;
+  double map_mb = 0;
 };
 
 // What every request is answered from (pose, snapshot, watch, health): the

@@ -635,6 +635,7 @@ json Server::health_fields() const {
             {"frames_captured", st.frames_captured},
             {"frames_processed", st.frames_processed},
             {"source_ended", st.source_ended}}},
+          {"map", {{"keyframes", st.map_keyframes}, {"capacity", st.map_capacity}, {"mb", st.map_mb}}},
           {"features", l.features},
           {"state", to_string(report.state)},
           {"reason", report.reason.empty() ? json(nullptr) : json(report.reason)},

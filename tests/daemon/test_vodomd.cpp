@@ -776,6 +776,15 @@ TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
     // but does not remove; bound: the larger plus half.
     EXPECT_LT(error_mm(s), 14.5) << s.dump();
   }
+  // health says what the map holds: every keyframe of the walk, within the
+  // default profile's capacity.
+  const json map = replay.client->request("health")["map"];
+  EXPECT_EQ(map["capacity"], 150) << map.dump();
+  EXPECT_GE(map["keyframes"].get<int>(), 5) << map.dump();
+  EXPECT_LE(map["keyframes"].get<int>(), 150) << map.dump();
+  EXPECT_GT(map["mb"].get<double>(), 0.0) << map.dump();
+  std::printf("[ figures  ] revisit replayed: the map holds %d keyframes, %.1f MB\n", map["keyframes"].get<int>(),
+              map["mb"].get<double>());
   std::printf("[ figures  ] revisit replayed: loop closed at frame %d, the pose moved %.1f mm; the first station again "
               "%.1f mm from the truth\n",
               closed[0]["frame"].get<int>(), closed[0]["jump_mm"].get<double>(), mm);

@@ -394,6 +394,8 @@ struct Row {
   double t_s;
   ProcessSample p;
   double journal_kb, fps, p50_ms, p99_ms;
+  double map_mb;  // the odometer's map of keyframes (health's map), bounded by its capacity
+  int map_keyframes, map_capacity;
   bool cameras_ok;
 };
 
@@ -407,8 +409,8 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
                "soak: %dx%d pairs at %.0f Hz (faster than the cameras' real rate), %d clients at random, the right "
                "camera out for 3 s every %.0f s; a row every %.0f s, judged after %.0f s of warm-up\n",
                o.size.width, o.size.height, o.soak_fps, o.clients, o.dropout_s, o.report_s, o.warmup_s);
-  std::fprintf(report, "%8s %8s %5s %7s %7s %10s %7s %8s %8s %8s %s\n", "t_s", "rss_mb", "fds", "sockets",
-               "threads", "journal_kb", "fps", "req_p50", "req_p99", "requests", "cameras");
+  std::fprintf(report, "%8s %8s %5s %7s %7s %10s %7s %8s %8s %8s %7s %6s %s\n", "t_s", "rss_mb", "fds", "sockets",
+               "threads", "journal_kb", "fps", "req_p50", "req_p99", "requests", "map_kf", "map_mb", "cameras");
   std::fflush(report);
   const ProcessSample before_clients = sample_process(d.pid());
   Traffic traffic;
@@ -442,6 +444,10 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     r.journal_kb = static_cast<double>(fs::file_size(journal, ec)) / 1024.0;
     if (ec) r.journal_kb = 0;
     r.fps = h.contains("pipeline") ? h["pipeline"].value("fps", 0.0) : 0.0;
+    const json map = h.value("map", json::object());
+    r.map_keyframes = map.value("keyframes", 0);
+    r.map_capacity = map.value("capacity", 0);
+    r.map_mb = map.value("mb", 0.0);
     std::vector<double> latency;
     long requests = 0;
     {
@@ -452,9 +458,9 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     r.p50_ms = latency.empty() ? 0 : percentile(latency, 0.5);
     r.p99_ms = latency.empty() ? 0 : percentile(latency, 0.99);
     rows.push_back(r);
-    std::fprintf(report, "%8.0f %8.1f %5d %7d %7d %10.1f %7.1f %8.2f %8.2f %8ld %s\n", r.t_s, r.p.rss_mb,
-                 r.p.descriptors, r.p.sockets, r.p.threads, r.journal_kb, r.fps, r.p50_ms, r.p99_ms, requests,
-                 r.cameras_ok ? "in" : "out");
+    std::fprintf(report, "%8.0f %8.1f %5d %7d %7d %10.1f %7.1f %8.2f %8.2f %8ld %7d %6.1f %s\n", r.t_s,
+                 r.p.rss_mb, r.p.descriptors, r.p.sockets, r.p.threads, r.journal_kb, r.fps, r.p50_ms, r.p99_ms,
+                 requests, r.map_keyframes, r.map_mb, r.cameras_ok ? "in" : "out");
     std::fflush(report);
   }
   stop = true;
@@ -501,17 +507,44 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
 
   // No growth after the warm-up: resident memory within 5 MB of where it
   // stood then, descriptors and threads as they were (both cameras in).
+  // The odometer's map of keyframes grows by design until it holds its
+  // capacity (a replay going round adds keyframes; how fast depends on the
+  // frame rate the machine reaches): its own memory is set aside, and held
+  // to its capacity instead.
   const Row* base = nullptr;
+  for (const Row& r : rows) {
+    if (r.map_keyframes > r.map_capacity) {
+      failed.push_back("the map holds " + std::to_string(r.map_keyframes) + " keyframes, beyond its capacity of " +
+                       std::to_string(r.map_capacity));
+      break;
+    }
+  }
   for (const Row& r : rows) {
     if (r.t_s < o.warmup_s || (!base && !r.cameras_ok)) continue;
     if (!base) {
       base = &r;
       continue;
     }
-    if (r.p.rss_mb - base->p.rss_mb > 5.0) {
+    const double grown = (r.p.rss_mb - r.map_mb) - (base->p.rss_mb - base->map_mb);
+    if (grown > 5.0) {
+      char text[240];
+      std::snprintf(text, sizeof text,
+                    "resident memory beside the map grew by %.1f MB: %.1f MB (map %.1f MB) at t=%.0f s, %.1f MB "
+                    "(map %.1f MB) at t=%.0f s",
+                    grown, base->p.rss_mb, base->map_mb, base->t_s, r.p.rss_mb, r.map_mb, r.t_s);
+      failed.push_back(text);
+      break;
+    }
+  }
+  // Full, the map holds its memory too (a keyframe giving way for each one kept).
+  const Row* full = nullptr;
+  for (const Row& r : rows) {
+    if (r.t_s < o.warmup_s || r.map_capacity == 0 || r.map_keyframes < r.map_capacity) continue;
+    if (!full) full = &r;
+    if (r.map_mb - full->map_mb > 2.0) {
       char text[160];
-      std::snprintf(text, sizeof text, "resident memory grew from %.1f MB (t=%.0f s) to %.1f MB (t=%.0f s)",
-                    base->p.rss_mb, base->t_s, r.p.rss_mb, r.t_s);
+      std::snprintf(text, sizeof text, "the full map grew from %.1f MB (t=%.0f s) to %.1f MB (t=%.0f s)",
+                    full->map_mb, full->t_s, r.map_mb, r.t_s);
       failed.push_back(text);
       break;
     }
