@@ -777,12 +777,15 @@ TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
     EXPECT_LT(error_mm(s), 14.5) << s.dump();
   }
   // health says what the map holds: every keyframe of the walk, within the
-  // default profile's capacity.
+  // default profile's capacity. Measured 47 keyframes, 5.5 MB (the newest
+  // 16 with their images); bounds: half and twice that (a replay in real
+  // time can skip frames, and with them keyframes).
   const json map = replay.client->request("health")["map"];
   EXPECT_EQ(map["capacity"], 150) << map.dump();
-  EXPECT_GE(map["keyframes"].get<int>(), 5) << map.dump();
-  EXPECT_LE(map["keyframes"].get<int>(), 150) << map.dump();
-  EXPECT_GT(map["mb"].get<double>(), 0.0) << map.dump();
+  EXPECT_GE(map["keyframes"].get<int>(), 24) << map.dump();
+  EXPECT_LE(map["keyframes"].get<int>(), 94) << map.dump();
+  EXPECT_GT(map["mb"].get<double>(), 2.7) << map.dump();
+  EXPECT_LT(map["mb"].get<double>(), 11.0) << map.dump();
   std::printf("[ figures  ] revisit replayed: the map holds %d keyframes, %.1f MB\n", map["keyframes"].get<int>(),
               map["mb"].get<double>());
   std::printf("[ figures  ] revisit replayed: loop closed at frame %d, the pose moved %.1f mm; the first station again "
