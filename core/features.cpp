@@ -1,6 +1,8 @@
 // Shi-Tomasi and Lucas-Kanade through OpenCV, with the thesis' rejection rules.
 #include "core/features.h"
 
+#include <Eigen/Dense>
+
 #include <algorithm>
 #include <cmath>
 #include <opencv2/features2d.hpp>
@@ -129,7 +131,7 @@ bool patch_inside(const cv::Mat& image, cv::Point2f centre, float half) {
 }  // namespace
 
 bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, float scale, int window_px,
-                   int iterations, double epsilon, cv::Point2f& start) {
+                   int iterations, double epsilon, cv::Point2f& start, bool photometric) {
   constexpr int kMaxSide = 31;
   const int half = std::min(window_px, kMaxSide) / 2;
   const int side = 2 * half + 1;
@@ -175,6 +177,52 @@ bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, fl
   const double trace = static_cast<double>(hxx) + hyy;
   if (!(trace > 0) || !(det > 1e-6 * trace * trace)) return false;
   cv::Point2f p = start;
+  if (photometric) {
+    // The patch's own gain and offset with its position: to(x + u) = gain
+    // (t - mean t) + offset, by Gauss-Newton on all four (the template's
+    // gradient, times the gain, for the image's).
+    const int n = side * side;
+    float mean = 0;
+    for (int k = 0; k < n; ++k) mean += t[k];
+    mean /= static_cast<float>(n);
+    for (int k = 0; k < n; ++k) t[k] -= mean;
+    double gain = 1.0, offset = mean;
+    for (int it = 0; it < iterations; ++it) {
+      if (!patch_inside(to, p, reach)) return false;
+      Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
+      Eigen::Vector4d g = Eigen::Vector4d::Zero();
+      for (int r = 0, k = 0; r < side; ++r) {
+        const float y = p.y + scale * static_cast<float>(r - half);
+        const int y0 = static_cast<int>(y);
+        const float ay = y - static_cast<float>(y0);
+        const unsigned char* row = to.ptr<unsigned char>(y0);
+        const unsigned char* next = row + to.step;
+        for (int c = 0; c < side; ++c, ++k) {
+          const float x = p.x + scale * static_cast<float>(c - half);
+          const int x0 = static_cast<int>(x);
+          const float ax = x - static_cast<float>(x0);
+          const float top = row[x0] + ax * static_cast<float>(row[x0 + 1] - row[x0]);
+          const float bottom = next[x0] + ax * static_cast<float>(next[x0 + 1] - next[x0]);
+          const double e = top + ay * (bottom - top) - gain * t[k] - offset;
+          const Eigen::Vector4d J(gain * gx[k], gain * gy[k], -t[k], -1.0);
+          H.selfadjointView<Eigen::Lower>().rankUpdate(J);
+          g += J * e;
+        }
+      }
+      const Eigen::Vector4d step = H.selfadjointView<Eigen::Lower>().ldlt().solve(-g);
+      if (!step.allFinite()) return false;
+      p.x += static_cast<float>(step[0]);
+      p.y += static_cast<float>(step[1]);
+      gain += step[2];
+      offset += step[3];
+      if (!(gain > 0.25 && gain < 4.0)) return false;
+      if (step[0] * step[0] + step[1] * step[1] < epsilon * epsilon) break;
+    }
+    const cv::Point2f moved = p - start;
+    if (!(moved.dot(moved) <= 1.0f)) return false;
+    start = p;
+    return true;
+  }
   for (int it = 0; it < iterations; ++it) {
     if (!patch_inside(to, p, reach)) return false;
     float bx = 0, by = 0;
@@ -206,21 +254,75 @@ bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, fl
   return true;
 }
 
+double light_variation(const cv::Mat& from, const cv::Mat& to, const std::vector<cv::Point2f>& points,
+                       const std::vector<cv::Point2f>& tracked, const std::vector<unsigned char>& ok,
+                       const std::vector<float>& scales, int window_px) {
+  const int half = std::min(window_px, 31) / 2;
+  auto mean_at = [half](const cv::Mat& image, cv::Point2f c, float scale, double& mean) {
+    if (!patch_inside(image, c, scale * static_cast<float>(half) + 1.0f)) return false;
+    int columns[31];
+    for (int q = -half; q <= half; ++q) columns[q + half] = cvRound(c.x + scale * static_cast<float>(q));
+    int sum = 0;
+    for (int r = -half; r <= half; ++r) {
+      const unsigned char* row = image.ptr<unsigned char>(cvRound(c.y + scale * static_cast<float>(r)));
+      for (int q = 0; q <= 2 * half; ++q) sum += row[columns[q]];
+    }
+    mean = static_cast<double>(sum) / ((2 * half + 1) * (2 * half + 1));
+    return true;
+  };
+  std::vector<double> ratios;
+  ratios.reserve(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    if (!ok[i]) continue;
+    double a = 0, b = 0;
+    const float scale = scales.size() == points.size() ? scales[i] : 1.0f;
+    if (!mean_at(from, points[i], 1.0f, a) || !mean_at(to, tracked[i], scale, b) || a < 8 || b < 8) continue;
+    ratios.push_back(std::log(b / a));
+  }
+  // Too few to tell the light's change from the odd track: none.
+  constexpr std::size_t kMinTracks = 20;
+  if (ratios.size() < kMinTracks) return 0.0;
+  auto median = [](std::vector<double>& v) {
+    std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+    return v[v.size() / 2];
+  };
+  const double centre = median(ratios);
+  for (double& r : ratios) r = std::abs(r - centre);
+  // The median absolute deviation, as the deviation of a normal distribution.
+  return 1.4826 * median(ratios);
+}
+
 FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
                          const std::vector<cv::Point2f>& guesses, const LkParams& params,
                          double round_trip_px, const cv::Mat& valid_to, const std::vector<float>& scales) {
   FlowResult forward = lucas_kanade_guided(from, to, points, guesses, params, params.max_level);
   if (forward.points.empty()) return forward;
-  if (scales.size() == points.size()) {
+  // The light's change on the tracked patches themselves: where it differs
+  // across the image (bands of a rolling shutter under mains light, a
+  // shadow), each patch's own gain and offset with its place.
+  // Not the patches' median gain where it differs from the image's (an
+  // image's mean moves with what comes into view): used to refine every
+  // track, it took the ATE of `stations` from 4.1 to 2.5 mm and of
+  // `plaster` from 13.1 to 7.2 mm, but doubled the rotation error at their
+  // ends (0.05 to 0.11 degrees on `stations`, 0.04 to 0.08 on `line`).
+  const bool photometric = params.light_variation &&
+                           light_variation(from.image(0), to.image(0), points, forward.points, forward.ok, scales,
+                                           params.window_px) > *params.light_variation;
+  // It starts where the pyramid left it, a few tenths of a pixel away (the
+  // light's two unknowns take a few more steps).
+  const int iterations = photometric ? 5 : 3;
+  if (scales.size() == points.size() || photometric) {
     // Below a 1 % change of scale the square window's error is far below the
     // noise: those keep the pyramidal result, which saves the work.
     constexpr float kMinScaleChange = 0.01f;
-    // It starts where the pyramid left it, a few tenths of a pixel away.
-    constexpr int kRefineIterations = 3;
     for (std::size_t i = 0; i < points.size(); ++i) {
-      if (!forward.ok[i] || std::abs(scales[i] - 1.0f) < kMinScaleChange) continue;
-      refine_scaled(from.image(0), to.image(0), points[i], scales[i], params.window_px, kRefineIterations,
-                    params.epsilon_px, forward.points[i]);
+      const float scale = scales.size() == points.size() ? scales[i] : 1.0f;
+      if (!forward.ok[i] || (!photometric && std::abs(scale - 1.0f) < kMinScaleChange)) continue;
+      if (!refine_scaled(from.image(0), to.image(0), points[i], scale, params.window_px, iterations,
+                         params.epsilon_px, forward.points[i], photometric) &&
+          photometric) {
+        forward.ok[i] = 0;
+      }
     }
   }
   // Back from where the forward pass ended, starting at the original point:
@@ -236,7 +338,12 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
     starts.push_back(points[i]);
     index.push_back(i);
   }
-  // Close to its origin already: the full-resolution level alone.
+  // Close to its origin already: the full-resolution level alone. By
+  // position alone also where the light varies across the image: that
+  // rejects the tracks the light pulled most, where it changes within the
+  // patch itself, beyond the patch's one gain and offset (measured on the
+  // rolling shutter's bands: ATE 5.9 mm this way, 9.7 mm with the patch's
+  // light on the way back too).
   const FlowResult backward = lucas_kanade_guided(to, from, sources, starts, params, 0);
   const double limit2 = round_trip_px * round_trip_px;
   for (std::size_t k = 0; k < index.size(); ++k) {

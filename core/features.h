@@ -52,6 +52,17 @@ struct Pyramid {
 // copied) when it is a view with a margin of at least the window around it.
 void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& pyramid);
 
+// How much the light's change from `from` to `to` differs across the
+// image, where each ok track's patch (`window_px` square, scaled by
+// `scales` in `to` where given) is seen at `points` and at `tracked`: the
+// robust deviation (1.4826 median absolute deviation) of the log ratios of
+// the patches' mean grey levels. A change of exposure or of the whole
+// room's light gives about 0; bands of a rolling shutter under mains light
+// give their depth. 0 with fewer than 20 tracks to judge by.
+double light_variation(const cv::Mat& from, const cv::Mat& to, const std::vector<cv::Point2f>& points,
+                       const std::vector<cv::Point2f>& tracked, const std::vector<unsigned char>& ok,
+                       const std::vector<float>& scales, int window_px);
+
 // Tracks `points` of `from` into `to`, starting at `guesses`, then back again;
 // a point is ok when both directions converge, stay inside `valid_to` (the
 // valid pixels of the target) and the round trip lands within `round_trip_px`.
@@ -69,8 +80,11 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
 // patch of `from` around `point`, scaled by `scale` into `to`, from `start`.
 // False when the patch leaves an image, is flat, or the solution wanders
 // more than a pixel from `start`.
+// With `photometric`, the patch's gain and offset are estimated with its
+// position (light that changes across the image: a rolling shutter's bands
+// under mains light, a shadow).
 bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, float scale, int window_px,
-                   int iterations, double epsilon, cv::Point2f& start);
+                   int iterations, double epsilon, cv::Point2f& start, bool photometric = false);
 
 // The deviation of an image's noise in grey levels, from the pixels of
 // every fourth row that `valid` (of the image's size; empty: all) marks:

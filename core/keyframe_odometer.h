@@ -23,9 +23,13 @@ namespace vodom {
 
 // The default profile's values are the defaults.
 struct KeyframeParams {
-  // Keyframe -> current frame, in each camera, from the predicted position.
+  // Keyframe -> current frame, in each camera, from the predicted position;
+  // each patch's own light where the light varies across the image by more
+  // than 2.5 % (measured on rendered walks: 1.3-1.9 % in clean light, at a
+  // flickering lamp and with visitors, from the patches' grain and the
+  // round-off of their places; 4-11 % under a rolling shutter's bands).
   LkParams tracking{.max_level = 3, .window_px = 11, .max_iterations = 10, .epsilon_px = 0.01,
-                    .max_error = std::nullopt};
+                    .max_error = std::nullopt, .light_variation = 0.025};
   // Refinement of a new keyframe's stereo matches after the disparity
   // search, so a level or two suffice.
   LkParams stereo{.max_level = 1, .window_px = 11, .max_iterations = 15, .epsilon_px = 0.02,

@@ -22,6 +22,11 @@ struct LkParams {
   // levels); none: no such test (the keyframe method checks its tracks by
   // a round trip instead).
   std::optional<double> max_error = 30.0;
+  // Where the light's change differs across the image by more than this
+  // (the deviation of the tracked patches' log gains, track_checked), every
+  // track is refined at full resolution with its patch's own gain and
+  // offset; none: position alone, under one gain for the whole image.
+  std::optional<double> light_variation = std::nullopt;
 };
 
 // Shi-Tomasi detection with the thesis' mask-and-small-batch replenishment.

@@ -195,5 +195,141 @@ TEST(ScaledTracking, ModelsTheGrowthOfAPatch) {
   EXPECT_EQ(edge, cv::Point2f(3.0f, 50.0f));
 }
 
+
+TEST(PhotometricTracking, BandsOfLightDoNotPullTheTracks) {
+  // The same view shifted by a fraction of a pixel, under a rolling
+  // shutter's bands of mains light (30 % deep, 256 rows apart: 100 Hz read
+  // out over 40 ms of a 1024-row sensor) that have moved on by 0.3 rad (two frames at 20 Hz)
+  // since the template was taken. Position alone is pulled by the change of
+  // light; with the patch's gain and offset it lands where it does under
+  // unchanged light (0.047 px RMS here: the bilinear sampling of this
+  // texture).
+  cv::Mat noise(256, 256, CV_32F);
+  cv::RNG rng(11);
+  rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
+  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 2.0);
+  cv::normalize(noise, noise, 40, 200, cv::NORM_MINMAX);
+  const cv::Point2f shift(0.35f, -0.25f);
+  cv::Mat moved;
+  cv::warpAffine(noise, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), noise.size(), cv::INTER_CUBIC);
+  auto banded = [](cv::Mat image, double phase) {
+    for (int r = 0; r < image.rows; ++r) image.row(r) *= 1.0 - 0.3 * std::cos(2 * M_PI * r / 256.0 + phase);
+    cv::Mat grey;
+    image.convertTo(grey, CV_8U);
+    return grey;
+  };
+  const cv::Mat from = banded(noise.clone(), 0.2), to = banded(moved.clone(), 0.5), unchanged = banded(moved, 0.2);
+
+  // Each way's RMS error over the points it refines (position alone gives
+  // up on some: it wanders more than a pixel).
+  struct Errors {
+    double sq = 0;
+    int n = 0;
+    double rms() const { return std::sqrt(sq / std::max(1, n)); }
+  } plain, photometric, still;
+  for (int i = 0; i < 80; ++i) {
+    const cv::Point2f p(static_cast<float>(rng.uniform(30.0, 226.0)), static_cast<float>(rng.uniform(30.0, 226.0)));
+    const cv::Point2f truth = p + shift, start = truth + cv::Point2f(-0.3f, 0.4f);
+    auto add = [&](Errors& e, const cv::Mat& image, bool with_light) {
+      cv::Point2f q = start;
+      if (!refine_scaled(from, image, p, 1.0f, 11, 30, 0.001, q, with_light)) return;
+      e.sq += (q - truth).dot(q - truth);
+      ++e.n;
+    };
+    add(plain, to, false);
+    add(photometric, to, true);
+    add(still, unchanged, false);
+  }
+  std::printf("[ figures  ] bands of light moved on: position alone %.3f px RMS (%d of 80 refined), with gain and "
+              "offset %.3f px RMS (%d); unchanged light %.3f px RMS\n",
+              plain.rms(), plain.n, photometric.rms(), photometric.n, still.rms());
+  // Measured 0.36 px (63 of 80) and 0.057 px (80); unchanged 0.047 px.
+  EXPECT_EQ(photometric.n, 80);
+  EXPECT_LT(photometric.rms(), 0.07);
+  EXPECT_LT(photometric.rms(), 0.3 * plain.rms());
+
+  // Unchanged light: the same answer as position alone.
+  const cv::Point2f p(100.0f, 120.0f);
+  cv::Point2f alone = p + cv::Point2f(0.5f, 0.3f), with_light = alone;
+  ASSERT_TRUE(refine_scaled(from, unchanged, p, 1.0f, 11, 30, 0.001, alone));
+  ASSERT_TRUE(refine_scaled(from, unchanged, p, 1.0f, 11, 30, 0.001, with_light, true));
+  EXPECT_LT(cv::norm(alone - with_light), 0.01);
+}
+
+TEST(PhotometricTracking, TheTrackerTellsBandsFromAChangeOfExposure) {
+  // Blurred noise (texture of 5 to 20 px), moved by a fraction of a pixel:
+  // once under a whole stop more exposure (one gain for the image, which
+  // the odometer's brightness model takes out before tracking), once under
+  // a rolling shutter's bands that moved on since the template (30 % deep).
+  cv::Mat texture(320, 320, CV_32F);
+  cv::RNG rng(5);
+  rng.fill(texture, cv::RNG::NORMAL, 0.0, 1.0);
+  cv::GaussianBlur(texture, texture, cv::Size(0, 0), 2.0);
+  cv::normalize(texture, texture, 40, 160, cv::NORM_MINMAX);
+  const cv::Point2f shift(0.4f, -0.3f);
+  cv::Mat moved;
+  cv::warpAffine(texture, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), texture.size(), cv::INTER_CUBIC);
+  auto lit = [](cv::Mat image, double gain, double depth, double phase) {
+    for (int r = 0; r < image.rows; ++r)
+      image.row(r) *= gain * (1.0 - depth * std::cos(2 * M_PI * r / 256.0 + phase));
+    cv::Mat grey;
+    image.convertTo(grey, CV_8U);
+    return grey;
+  };
+  const cv::Mat from = lit(texture.clone(), 1.0, 0.3, 0.2);
+  const cv::Mat brighter = lit(moved.clone(), 1.4, 0.0, 0.0), banded = lit(moved.clone(), 1.0, 0.3, 0.5);
+  const cv::Mat unbanded = lit(texture.clone(), 1.0, 0.0, 0.0);
+  std::vector<cv::Point2f> points, truth, guesses;
+  for (int y = 30; y < 290; y += 20)
+    for (int x = 30; x < 290; x += 20) {
+      points.emplace_back(static_cast<float>(x), static_cast<float>(y));
+      truth.push_back(points.back() + shift);
+      guesses.push_back(truth.back() + cv::Point2f(0.3f, -0.2f));
+    }
+  const std::vector<unsigned char> all(points.size(), 1);
+  const double exposure = light_variation(unbanded, brighter, points, truth, all, {}, 11);
+  const double bands = light_variation(from, banded, points, truth, all, {}, 11);
+  std::printf("[ figures  ] the light's variation across the image: %.4f under a stop more exposure, %.4f under "
+              "bands that moved on\n",
+              exposure, bands);
+  // Measured 0.0076 and 0.096; the default profile switches to each patch's
+  // own light above 0.025 (measured on rendered walks: 0.013-0.019 in clean
+  // light, at a steady or flickering lamp and with visitors; 0.04-0.11 under bands).
+  EXPECT_LT(exposure, 0.01);
+  EXPECT_GT(bands, 0.05);
+
+  // Tracked under the bands, from a guess a few tenths of a pixel off (the
+  // prediction's): by position alone, the tracks are pulled by the change
+  // of light; with each patch's own light they land where they are.
+  // Judged by the 90th percentile of the kept tracks' errors (the pyramid
+  // leaves the odd track far off, whichever way it is refined).
+  LkParams lk{.max_level = 2, .window_px = 11, .max_iterations = 10, .epsilon_px = 0.01, .max_error = std::nullopt};
+  auto error_p90 = [&](const LkParams& params, int& kept) {
+    Pyramid a, b;
+    build_pyramid(from, params, a);
+    build_pyramid(banded, params, b);
+    const FlowResult flow = track_checked(a, b, points, guesses, params, 0.6, cv::Mat(banded.size(), CV_8U, 255));
+    std::vector<double> errors;
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      if (flow.ok[i]) errors.push_back(cv::norm(flow.points[i] - truth[i]));
+    }
+    kept = static_cast<int>(errors.size());
+    return errors.empty() ? 1e9 : percentile(errors, 0.9);
+  };
+  int kept_alone = 0, kept_lit = 0;
+  const double alone = error_p90(lk, kept_alone);
+  lk.light_variation = 0.025;
+  const double with_light = error_p90(lk, kept_lit);
+  std::printf("[ figures  ] tracked under bands, 90th percentile of the error: by position alone %.3f px (%d of %zu "
+              "kept), with each patch's light %.3f px (%d kept)\n",
+              alone, kept_alone, points.size(), with_light, kept_lit);
+  EXPECT_LT(with_light, 0.15);
+  EXPECT_LT(with_light, 0.3 * alone);
+  // The round trip (by position alone) rejects the tracks the light pulled
+  // most, and the light model those the pyramid left more than a pixel
+  // off: measured 0.12 px of 104 kept, against 1.09 px of 164.
+  EXPECT_GE(kept_lit, kept_alone / 2);
+}
+
 }  // namespace
 }  // namespace vodom

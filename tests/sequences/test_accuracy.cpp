@@ -215,8 +215,8 @@ void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
   // wall's tracked frames). Not on the recordings: there the error is
   // dominated by what the model does not know (README, uncertainty).
   // Not where a condition is known to be beyond the model (target false:
-  // the rolling shutter's bands, NEES 19), nor under flicker (nees_checked
-  // false: 0.45, a pessimistic covariance).
+  // fast turns with blur), nor under flicker (nees_checked false: 0.45, a
+  // pessimistic covariance).
   if (profile == "default" && !c.recording && c.target && c.nees_checked) {
     EXPECT_GT(r.nees_frames, 0) << c.name << ": no covariance";
     EXPECT_GE(r.nees_ratio, 0.5) << c.name << ": the covariance is too large";
@@ -420,10 +420,12 @@ const std::vector<Case>& cases() {
     // about 12 % (../shared/data/README.md): position bounds catch a broken
     // odometer, rotation and the angle turned measure this one, and the scale
     // is held where it is measured, not at 1.
-    // default measured: 4360 mm, 1.32 deg, ATE 1500 mm, end 4360 mm, 1.31 deg, turned 0.723 deg off; scale
-    // 0.90594 (before the keyframes' right images were brought to the left one's brightness: 1.07 deg,
-    // turned 0.22 deg off; over these 51 frames the rotation moves by tenths of a degree with any change)
-    c.standard = scaled(bounds(6540, 1.97, 2250, 6540, 1.97, 1.08), 0.90594, 0.002);
+    // default measured: 4323 mm, 1.38 deg, ATE 1450 mm, end 4323 mm, 1.38 deg, turned 0.822 deg off; scale
+    // 0.90920 (before each patch's own light where the light varies across the image: 1.31 deg, turned
+    // 0.723 deg off, scale 0.90594; before the keyframes' right images were brought to the left one's
+    // brightness: 1.07 deg, turned 0.22 deg off; over these 51 frames the rotation moves by tenths of a
+    // degree with any change)
+    c.standard = scaled(bounds(6480, 2.07, 2170, 6480, 2.07, 1.23), 0.90920, 0.002);
     // seed measured: 22369 mm, 12.8 deg, ATE 6040 mm, end 22369 mm, 12.46 deg, turned 12.49 deg off;
     // scale 1.57491
     c.seed = scaled(seed_band(bounds(29825, 17.07, 8053, 29825, 16.61, 16.65)), 1.57491, 0.004);
@@ -460,11 +462,12 @@ const std::vector<Case>& cases() {
       k.flicker_hz = 100;
       k.rolling_shutter = true;
     });
-    // Not met: ATE 7 times the clean run's, 21 mm of drift while standing.
-    c.target = false;
-    // default measured: 224 mm, 1.71 deg, ATE 32.2 mm, end 213 mm, 1.71 deg; scale 1.00243; station to station
-    // 50.7 mm, 0.513 deg; standing 16.2 mm, 0.207 deg
-    c.standard = scaled(stations(bounds(336, 2.56, 48.2, 320, 2.56), 76.1, 0.77, 24.3, 0.311), 1.0, 0.00364);
+    // Met since each patch's own light is used where the light varies
+    // across the image (PhotometricTracking); before, ATE 32.2 mm (7 times
+    // the clean run's) and 16.2 mm of drift while standing.
+    // default measured: 36.0 mm, 0.280 deg, ATE 5.94 mm, end 32.5 mm, 0.261 deg; scale 0.99978; station to
+    // station 16.4 mm, 0.108 deg; standing 1.87 mm, 0.020 deg; mean NEES 1.40
+    c.standard = scaled(stations(bounds(54.1, 0.419, 8.91, 48.8, 0.392), 24.5, 0.162, 2.81, 0.030), 1.0, 0.002);
     v.push_back(c);
     c = day("stations-exposure", [](synth::Conditions& k) { k.exposure_steps = true; });
     // default measured: 18.3 mm, 0.0615 deg, ATE 4.59 mm, end 18.3 mm, 0.0381 deg; scale 0.99929; station to
@@ -808,10 +811,10 @@ TEST(Accuracy, EurocStatic) {
 // rolling shutter's bands), automatic exposure jumping by whole stops in
 // each camera, low light, and fast turns with motion blur. The product's
 // target: no lost frame and within 1.5 times the clean run's ATE (4.5 mm,
-// Accuracy.Stations) where the view is still good (visitors, flicker,
-// exposure); where it is not (dim, fast), lost if need be, but honestly: no
+// Accuracy.Stations) where the view is still good (visitors, flicker with
+// and without bands, exposure); where it is not (dim, fast), lost if need be, but honestly: no
 // step reported as tracking more than 1 cm off the true one. Cases marked
-// `target = false` are known not to meet it (flicker, banding, fast): their
+// `target = false` are known not to meet it (fast): their
 // bounds only hold them from getting worse.
 class ARealDay : public ::testing::TestWithParam<std::string> {};
 
