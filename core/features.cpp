@@ -176,56 +176,10 @@ bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, fl
   const double det = static_cast<double>(hxx) * hyy - static_cast<double>(hxy) * hxy;
   const double trace = static_cast<double>(hxx) + hyy;
   if (!(trace > 0) || !(det > 1e-6 * trace * trace)) return false;
-  cv::Point2f p = start;
-  if (photometric) {
-    // The patch's own gain and offset with its position: to(x + u) = gain
-    // (t - mean t) + offset, by Gauss-Newton on all four (the template's
-    // gradient, times the gain, for the image's).
-    const int n = side * side;
-    float mean = 0;
-    for (int k = 0; k < n; ++k) mean += t[k];
-    mean /= static_cast<float>(n);
-    for (int k = 0; k < n; ++k) t[k] -= mean;
-    double gain = 1.0, offset = mean;
-    for (int it = 0; it < iterations; ++it) {
-      if (!patch_inside(to, p, reach)) return false;
-      Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
-      Eigen::Vector4d g = Eigen::Vector4d::Zero();
-      for (int r = 0, k = 0; r < side; ++r) {
-        const float y = p.y + scale * static_cast<float>(r - half);
-        const int y0 = static_cast<int>(y);
-        const float ay = y - static_cast<float>(y0);
-        const unsigned char* row = to.ptr<unsigned char>(y0);
-        const unsigned char* next = row + to.step;
-        for (int c = 0; c < side; ++c, ++k) {
-          const float x = p.x + scale * static_cast<float>(c - half);
-          const int x0 = static_cast<int>(x);
-          const float ax = x - static_cast<float>(x0);
-          const float top = row[x0] + ax * static_cast<float>(row[x0 + 1] - row[x0]);
-          const float bottom = next[x0] + ax * static_cast<float>(next[x0 + 1] - next[x0]);
-          const double e = top + ay * (bottom - top) - gain * t[k] - offset;
-          const Eigen::Vector4d J(gain * gx[k], gain * gy[k], -t[k], -1.0);
-          H.selfadjointView<Eigen::Lower>().rankUpdate(J);
-          g += J * e;
-        }
-      }
-      const Eigen::Vector4d step = H.selfadjointView<Eigen::Lower>().ldlt().solve(-g);
-      if (!step.allFinite()) return false;
-      p.x += static_cast<float>(step[0]);
-      p.y += static_cast<float>(step[1]);
-      gain += step[2];
-      offset += step[3];
-      if (!(gain > 0.25 && gain < 4.0)) return false;
-      if (step[0] * step[0] + step[1] * step[1] < epsilon * epsilon) break;
-    }
-    const cv::Point2f moved = p - start;
-    if (!(moved.dot(moved) <= 1.0f)) return false;
-    start = p;
-    return true;
-  }
-  for (int it = 0; it < iterations; ++it) {
-    if (!patch_inside(to, p, reach)) return false;
-    float bx = 0, by = 0;
+  // Bilinear samples of `to` on the window's grid around p, `scale` pixels
+  // apart, in the template's order.
+  float sampled[kMaxSide * kMaxSide];
+  auto sample_scaled = [&](cv::Point2f p) {
     for (int r = 0, k = 0; r < side; ++r) {
       const float y = p.y + scale * static_cast<float>(r - half);
       const int y0 = static_cast<int>(y);
@@ -238,15 +192,56 @@ bool refine_scaled(const cv::Mat& from, const cv::Mat& to, cv::Point2f point, fl
         const float ax = x - static_cast<float>(x0);
         const float top = row[x0] + ax * static_cast<float>(row[x0 + 1] - row[x0]);
         const float bottom = next[x0] + ax * static_cast<float>(next[x0 + 1] - next[x0]);
-        const float e = top + ay * (bottom - top) - t[k];
+        sampled[k] = top + ay * (bottom - top);
+      }
+    }
+  };
+  const int n = side * side;
+  cv::Point2f p = start;
+  if (photometric) {
+    // The patch's own gain and offset with its position: to(x + u) = gain
+    // (t - mean t) + offset, by Gauss-Newton on all four (the template's
+    // gradient, times the gain, for the image's).
+    float mean = 0;
+    for (int k = 0; k < n; ++k) mean += t[k];
+    mean /= static_cast<float>(n);
+    for (int k = 0; k < n; ++k) t[k] -= mean;
+    double gain = 1.0, offset = mean;
+    for (int it = 0; it < iterations; ++it) {
+      if (!patch_inside(to, p, reach)) return false;
+      sample_scaled(p);
+      Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
+      Eigen::Vector4d g = Eigen::Vector4d::Zero();
+      for (int k = 0; k < n; ++k) {
+        const double e = sampled[k] - gain * t[k] - offset;
+        const Eigen::Vector4d J(gain * gx[k], gain * gy[k], -t[k], -1.0);
+        H.selfadjointView<Eigen::Lower>().rankUpdate(J);
+        g += J * e;
+      }
+      const Eigen::Vector4d step = H.selfadjointView<Eigen::Lower>().ldlt().solve(-g);
+      if (!step.allFinite()) return false;
+      p.x += static_cast<float>(step[0]);
+      p.y += static_cast<float>(step[1]);
+      gain += step[2];
+      offset += step[3];
+      if (!(gain > 0.25 && gain < 4.0)) return false;
+      if (step[0] * step[0] + step[1] * step[1] < epsilon * epsilon) break;
+    }
+  } else {
+    for (int it = 0; it < iterations; ++it) {
+      if (!patch_inside(to, p, reach)) return false;
+      sample_scaled(p);
+      float bx = 0, by = 0;
+      for (int k = 0; k < n; ++k) {
+        const float e = sampled[k] - t[k];
         bx += gx[k] * e;
         by += gy[k] * e;
       }
+      const double ux = -(hyy * bx - hxy * by) / det, uy = -(hxx * by - hxy * bx) / det;
+      p.x += static_cast<float>(ux);
+      p.y += static_cast<float>(uy);
+      if (ux * ux + uy * uy < epsilon * epsilon) break;
     }
-    const double ux = -(hyy * bx - hxy * by) / det, uy = -(hxx * by - hxy * bx) / det;
-    p.x += static_cast<float>(ux);
-    p.y += static_cast<float>(uy);
-    if (ux * ux + uy * uy < epsilon * epsilon) break;
   }
   const cv::Point2f moved = p - start;
   if (!(moved.dot(moved) <= 1.0f)) return false;

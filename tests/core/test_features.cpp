@@ -196,29 +196,47 @@ TEST(ScaledTracking, ModelsTheGrowthOfAPatch) {
 }
 
 
-TEST(PhotometricTracking, BandsOfLightDoNotPullTheTracks) {
-  // The same view shifted by a fraction of a pixel, under a rolling
-  // shutter's bands of mains light (30 % deep, 256 rows apart: 100 Hz read
-  // out over 40 ms of a 1024-row sensor) that have moved on by 0.3 rad (two frames at 20 Hz)
-  // since the template was taken. Position alone is pulled by the change of
-  // light; with the patch's gain and offset it lands where it does under
-  // unchanged light (0.047 px RMS here: the bilinear sampling of this
-  // texture).
-  cv::Mat noise(256, 256, CV_32F);
-  cv::RNG rng(11);
+// Gaussian noise blurred by sigma 2 (texture of 5 to 20 px), stretched to
+// [low, high] grey levels, as float.
+cv::Mat blurred_noise(int side, int seed, double low, double high) {
+  cv::Mat noise(side, side, CV_32F);
+  cv::RNG rng(seed);
   rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
   cv::GaussianBlur(noise, noise, cv::Size(0, 0), 2.0);
-  cv::normalize(noise, noise, 40, 200, cv::NORM_MINMAX);
-  const cv::Point2f shift(0.35f, -0.25f);
+  cv::normalize(noise, noise, low, high, cv::NORM_MINMAX);
+  return noise;
+}
+
+cv::Mat moved_by(const cv::Mat& image, cv::Point2f shift) {
   cv::Mat moved;
-  cv::warpAffine(noise, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), noise.size(), cv::INTER_CUBIC);
-  auto banded = [](cv::Mat image, double phase) {
-    for (int r = 0; r < image.rows; ++r) image.row(r) *= 1.0 - 0.3 * std::cos(2 * M_PI * r / 256.0 + phase);
-    cv::Mat grey;
-    image.convertTo(grey, CV_8U);
-    return grey;
-  };
-  const cv::Mat from = banded(noise.clone(), 0.2), to = banded(moved.clone(), 0.5), unchanged = banded(moved, 0.2);
+  cv::warpAffine(image, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), image.size(), cv::INTER_CUBIC);
+  return moved;
+}
+
+// The image under one gain and a rolling shutter's bands of mains light
+// (`depth` deep, 256 rows apart: 100 Hz read out over 40 ms of a 1024-row
+// sensor) at `phase`, as 8-bit grey.
+cv::Mat lit(cv::Mat image, double gain, double depth, double phase) {
+  for (int r = 0; r < image.rows; ++r) image.row(r) *= gain * (1.0 - depth * std::cos(2 * M_PI * r / 256.0 + phase));
+  cv::Mat grey;
+  image.convertTo(grey, CV_8U);
+  return grey;
+}
+
+TEST(PhotometricTracking, BandsOfLightDoNotPullTheTracks) {
+  // The same view shifted by a fraction of a pixel, under a rolling
+  // shutter's bands of mains light (30 % deep, never clipped) that have
+  // moved on by 0.3 rad (two frames at 20 Hz)
+  // since the template was taken. Position alone is pulled by the change of
+  // light; with the patch's gain and offset it lands where it does under
+  // unchanged light (0.048 px RMS here: the bilinear sampling of this
+  // texture).
+  const cv::Mat noise = blurred_noise(256, 11, 40, 190);
+  const cv::Point2f shift(0.35f, -0.25f);
+  const cv::Mat moved = moved_by(noise, shift);
+  const cv::Mat from = lit(noise.clone(), 1.0, 0.3, 0.2), to = lit(moved.clone(), 1.0, 0.3, 0.5);
+  const cv::Mat unchanged = lit(moved.clone(), 1.0, 0.3, 0.2);
+  cv::RNG rng(12);
 
   // Each way's RMS error over the points it refines (position alone gives
   // up on some: it wanders more than a pixel).
@@ -243,9 +261,10 @@ TEST(PhotometricTracking, BandsOfLightDoNotPullTheTracks) {
   std::printf("[ figures  ] bands of light moved on: position alone %.3f px RMS (%d of 80 refined), with gain and "
               "offset %.3f px RMS (%d); unchanged light %.3f px RMS\n",
               plain.rms(), plain.n, photometric.rms(), photometric.n, still.rms());
-  // Measured 0.36 px (63 of 80) and 0.057 px (80); unchanged 0.047 px.
+  // Measured 0.39 px (67 of 80) and 0.066 px (80); unchanged 0.048 px. The
+  // bound is the measured value and 30 %.
   EXPECT_EQ(photometric.n, 80);
-  EXPECT_LT(photometric.rms(), 0.07);
+  EXPECT_LT(photometric.rms(), 0.085);
   EXPECT_LT(photometric.rms(), 0.3 * plain.rms());
 
   // Unchanged light: the same answer as position alone.
@@ -261,21 +280,9 @@ TEST(PhotometricTracking, TheTrackerTellsBandsFromAChangeOfExposure) {
   // once under a whole stop more exposure (one gain for the image, which
   // the odometer's brightness model takes out before tracking), once under
   // a rolling shutter's bands that moved on since the template (30 % deep).
-  cv::Mat texture(320, 320, CV_32F);
-  cv::RNG rng(5);
-  rng.fill(texture, cv::RNG::NORMAL, 0.0, 1.0);
-  cv::GaussianBlur(texture, texture, cv::Size(0, 0), 2.0);
-  cv::normalize(texture, texture, 40, 160, cv::NORM_MINMAX);
+  const cv::Mat texture = blurred_noise(320, 5, 40, 160);
   const cv::Point2f shift(0.4f, -0.3f);
-  cv::Mat moved;
-  cv::warpAffine(texture, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), texture.size(), cv::INTER_CUBIC);
-  auto lit = [](cv::Mat image, double gain, double depth, double phase) {
-    for (int r = 0; r < image.rows; ++r)
-      image.row(r) *= gain * (1.0 - depth * std::cos(2 * M_PI * r / 256.0 + phase));
-    cv::Mat grey;
-    image.convertTo(grey, CV_8U);
-    return grey;
-  };
+  const cv::Mat moved = moved_by(texture, shift);
   const cv::Mat from = lit(texture.clone(), 1.0, 0.3, 0.2);
   const cv::Mat brighter = lit(moved.clone(), 1.4, 0.0, 0.0), banded = lit(moved.clone(), 1.0, 0.3, 0.5);
   const cv::Mat unbanded = lit(texture.clone(), 1.0, 0.0, 0.0);
@@ -327,8 +334,9 @@ TEST(PhotometricTracking, TheTrackerTellsBandsFromAChangeOfExposure) {
   EXPECT_LT(with_light, 0.3 * alone);
   // The round trip (by position alone) rejects the tracks the light pulled
   // most, and the light model those the pyramid left more than a pixel
-  // off: measured 0.12 px of 104 kept, against 1.09 px of 164.
-  EXPECT_GE(kept_lit, kept_alone / 2);
+  // off: measured 0.12 px of 104 kept, against 1.09 px of 164 (63 %; the
+  // bound 60 %).
+  EXPECT_GE(10 * kept_lit, 6 * kept_alone);
 }
 
 }  // namespace
