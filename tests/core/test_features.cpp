@@ -137,17 +137,40 @@ TEST(Detection, FindsNothingOnABlackFrame) {
 namespace vodom {
 namespace {
 
+// Gaussian noise blurred by sigma 2 (texture of 5 to 20 px), stretched to
+// [low, high] grey levels, as float.
+cv::Mat blurred_noise(int side, int seed, double low, double high) {
+  cv::Mat noise(side, side, CV_32F);
+  cv::RNG rng(seed);
+  rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
+  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 2.0);
+  cv::normalize(noise, noise, low, high, cv::NORM_MINMAX);
+  return noise;
+}
+
+cv::Mat moved_by(const cv::Mat& image, cv::Point2f shift) {
+  cv::Mat moved;
+  cv::warpAffine(image, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), image.size(), cv::INTER_CUBIC);
+  return moved;
+}
+
+// The image under one gain and a rolling shutter's bands of mains light
+// (`depth` deep, 256 rows apart: 100 Hz read out over 40 ms of a 1024-row
+// sensor) at `phase`, as 8-bit grey.
+cv::Mat lit(cv::Mat image, double gain, double depth, double phase) {
+  for (int r = 0; r < image.rows; ++r) image.row(r) *= gain * (1.0 - depth * std::cos(2 * M_PI * r / 256.0 + phase));
+  cv::Mat grey;
+  image.convertTo(grey, CV_8U);
+  return grey;
+}
+
 TEST(ScaledTracking, ModelsTheGrowthOfAPatch) {
   // A textured image and the same scene 12 % nearer: every patch is 12 %
   // larger. The square window of plain Lucas-Kanade is pulled off the true
   // position by the growth; the scaled patch lands on it.
-  cv::Mat noise(240, 240, CV_32F);
-  cv::RNG rng(5);
-  rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
-  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 2.0);
   cv::Mat from;
-  cv::normalize(noise, noise, 20, 235, cv::NORM_MINMAX);
-  noise.convertTo(from, CV_8U);
+  blurred_noise(240, 5, 20, 235).convertTo(from, CV_8U);
+  cv::RNG rng(6);
   const float scale = 1.12f;
   const cv::Point2f centre(118.0f, 121.0f);
   const cv::Matx23d zoom(scale, 0, (1 - scale) * centre.x, 0, scale, (1 - scale) * centre.y);
@@ -196,38 +219,10 @@ TEST(ScaledTracking, ModelsTheGrowthOfAPatch) {
 }
 
 
-// Gaussian noise blurred by sigma 2 (texture of 5 to 20 px), stretched to
-// [low, high] grey levels, as float.
-cv::Mat blurred_noise(int side, int seed, double low, double high) {
-  cv::Mat noise(side, side, CV_32F);
-  cv::RNG rng(seed);
-  rng.fill(noise, cv::RNG::NORMAL, 0.0, 1.0);
-  cv::GaussianBlur(noise, noise, cv::Size(0, 0), 2.0);
-  cv::normalize(noise, noise, low, high, cv::NORM_MINMAX);
-  return noise;
-}
-
-cv::Mat moved_by(const cv::Mat& image, cv::Point2f shift) {
-  cv::Mat moved;
-  cv::warpAffine(image, moved, cv::Matx23d(1, 0, shift.x, 0, 1, shift.y), image.size(), cv::INTER_CUBIC);
-  return moved;
-}
-
-// The image under one gain and a rolling shutter's bands of mains light
-// (`depth` deep, 256 rows apart: 100 Hz read out over 40 ms of a 1024-row
-// sensor) at `phase`, as 8-bit grey.
-cv::Mat lit(cv::Mat image, double gain, double depth, double phase) {
-  for (int r = 0; r < image.rows; ++r) image.row(r) *= gain * (1.0 - depth * std::cos(2 * M_PI * r / 256.0 + phase));
-  cv::Mat grey;
-  image.convertTo(grey, CV_8U);
-  return grey;
-}
-
 TEST(PhotometricTracking, BandsOfLightDoNotPullTheTracks) {
   // The same view shifted by a fraction of a pixel, under a rolling
   // shutter's bands of mains light (30 % deep, never clipped) that have
-  // moved on by 0.3 rad (two frames at 20 Hz)
-  // since the template was taken. Position alone is pulled by the change of
+  // moved on by 0.3 rad (two frames at 20 Hz) since the template was taken. Position alone is pulled by the change of
   // light; with the patch's gain and offset it lands where it does under
   // unchanged light (0.048 px RMS here: the bilinear sampling of this
   // texture).
@@ -262,9 +257,9 @@ TEST(PhotometricTracking, BandsOfLightDoNotPullTheTracks) {
               "offset %.3f px RMS (%d); unchanged light %.3f px RMS\n",
               plain.rms(), plain.n, photometric.rms(), photometric.n, still.rms());
   // Measured 0.39 px (67 of 80) and 0.066 px (80); unchanged 0.048 px. The
-  // bound is the measured value and 30 %.
+  // bound is the measured value and 20 %.
   EXPECT_EQ(photometric.n, 80);
-  EXPECT_LT(photometric.rms(), 0.085);
+  EXPECT_LT(photometric.rms(), 0.08);
   EXPECT_LT(photometric.rms(), 0.3 * plain.rms());
 
   // Unchanged light: the same answer as position alone.
