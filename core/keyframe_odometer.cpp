@@ -52,6 +52,20 @@ void KeyframeOdometer::reset_origin() {
   travelled_kf_m_ = travelled_m_ = turned_kf_rad_ = turned_rad_ = 0;
 }
 
+namespace {
+
+// A covariance with the drift model's for a path of this length and turn
+// added: as a pose measured that far is reported.
+Matrix6 with_drift(Matrix6 c, const UncertaintyParams& up, double travelled_m, double turned_rad) {
+  const double position = up.drift_per_metre * travelled_m;
+  const double rotation = up.drift_per_radian * turned_rad;
+  c.topLeftCorner<3, 3>().diagonal().array() += position * position;
+  c.bottomRightCorner<3, 3>().diagonal().array() += rotation * rotation;
+  return c;
+}
+
+}  // namespace
+
 Matrix6 KeyframeOdometer::blind_covariance(std::int64_t until_ns) const {
   const RelocalizationParams& rp = params_.relocalization;
   const double t = std::max(0.0, 1e-9 * static_cast<double>(until_ns - lost_at_ns_));
@@ -67,11 +81,7 @@ Matrix6 KeyframeOdometer::reported_covariance() const {
   Matrix6 c = covariance_cam_;
   // Held since the loss: the rig may have gone on while blind.
   if (seeking_ && new_segment_pending_) c += blind_covariance(frame_t_ns_);
-  const double position = params_.uncertainty.drift_per_metre * travelled_m_;
-  const double rotation = params_.uncertainty.drift_per_radian * turned_rad_;
-  c.topLeftCorner<3, 3>().diagonal().array() += position * position;
-  c.bottomRightCorner<3, 3>().diagonal().array() += rotation * rotation;
-  return c;
+  return with_drift(c, params_.uncertainty, travelled_m_, turned_rad_);
 }
 
 void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
@@ -437,7 +447,7 @@ KeyframeOdometer::MapKeyframe* KeyframeOdometer::kept(std::uint64_t id) {
 std::optional<Odometer::KeptKeyframe> KeyframeOdometer::kept_keyframe(std::uint64_t id) const {
   const MapKeyframe* m = const_cast<KeyframeOdometer*>(this)->kept(id);
   if (!m) return std::nullopt;
-  return KeptKeyframe{m->kf.T_origin_kf, m->segment};
+  return KeptKeyframe{m->kf.T_origin_kf, m->segment, m->graph_covariance};
 }
 
 std::size_t KeyframeOdometer::MapKeyframe::bytes() const {
@@ -696,6 +706,8 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
         if (other.segment != joined_from) continue;
         other.segment = joined_to;
         other.kf.T_origin_kf = T_joined * other.kf.T_origin_kf;
+        // Its graph's uncertainty was from the joined segment's start.
+        other.graph_covariance.reset();
       }
     }
     segment_ = joined_to;
@@ -931,6 +943,20 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     }
     last_closure_ = cur.id;
     const Pose T_before = T_origin_cam_;
+    // The keyframes' uncertainty as the graph now holds it (its edges'
+    // drift and floors included): relative to the keyframe holding the
+    // gauge of their part of the graph (reached along the parents), plus
+    // that one's own carried to them, and the drift model's for its path.
+    if (const auto covariances = pose_graph_covariances(graph)) {
+      for (std::size_t n = 0; n < entry_of.size(); ++n) {
+        std::size_t root = n;
+        while (!graph.fixed[root]) root = static_cast<std::size_t>(node.at(map_[entry_of[root]].parent));
+        const MapKeyframe& gauge = map_[entry_of[root]];
+        const Matrix6 carry = adjoint(graph.T_origin_node[n].inverse(Eigen::Isometry) * graph.T_origin_node[root]);
+        map_[entry_of[n]].graph_covariance = with_drift((*covariances)[n] + carry * gauge.covariance * carry.transpose(),
+                                                        params_.uncertainty, gauge.travelled_m, gauge.turned_rad);
+      }
+    }
     for (std::size_t n = 0; n < entry_of.size(); ++n) map_[entry_of[n]].kf.T_origin_kf = graph.T_origin_node[n];
     for (WindowEntry& w : window_) {
       if (const auto it = node.find(w.id); it != node.end()) w.T_origin_kf = graph.T_origin_node[static_cast<std::size_t>(it->second)];
@@ -1015,6 +1041,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
                            (r.state == TrackingState::initializing && !r.segment_start))) {
       r.keyframe_id = keyframe_.id;
       r.T_kf_cam = T_kf_last_;
+      r.covariance_kf_cam = covariance_step_;
     }
     r.features = static_cast<int>(keyframe_.tracks.size());
     r.feature_views.reserve(keyframe_.tracks.size());

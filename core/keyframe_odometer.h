@@ -104,6 +104,9 @@ class KeyframeOdometer final : public Odometer {
     cv::Mat left, right;
     Matrix6 covariance = Matrix6::Zero();       // of its pose from the origin
     Matrix6 step_covariance = Matrix6::Zero();  // of its pose relative to the parent
+    // Of its pose from the origin as the last closure's pose graph holds it
+    // (Odometer::KeptKeyframe::covariance); none until a closure covers it.
+    std::optional<Matrix6> graph_covariance;
     Pose T_parent_kf = Pose::Identity();        // that pose, as measured
     double travelled_m = 0, turned_rad = 0;
     double path_m = 0;  // walked since the start, along the parents

@@ -80,6 +80,10 @@ struct OdometryResult {
   // (the first frame: the first keyframe). 0 when lost.
   std::uint64_t keyframe_id = 0;
   Pose T_kf_cam = Pose::Identity();
+  // Its covariance (of an increment in the camera's own frame, as
+  // `covariance`): what the frame adds to its keyframe's. Absent when
+  // keyframe_id is 0 or the method does not estimate it.
+  std::optional<Matrix6> covariance_kf_cam;
   // When the relocalization joined a segment begun after a loss to the one
   // recognised: that segment's number, and the transform its poses take
   // into `segment`'s frame (p_joined = T_join * p_as_reported).
@@ -145,6 +149,10 @@ class Odometer {
   struct KeptKeyframe {
     Pose T_origin_kf = Pose::Identity();
     int segment = 0;
+    // Of T_origin_kf (an increment in the keyframe's own frame, as
+    // OdometryResult::covariance, the drift model's included) as the last
+    // loop closure's pose graph holds it; none until a closure covers it.
+    std::optional<Matrix6> covariance;
   };
   virtual std::optional<KeptKeyframe> kept_keyframe(std::uint64_t /*id*/) const { return std::nullopt; }
   // The map of kept keyframes: how many, its memory in bytes and how many

@@ -10,6 +10,7 @@
 #include <Eigen/SparseCore>
 #include <Eigen/Geometry>
 #include <cmath>
+#include <optional>
 
 #include "core/stereo_motion.h"
 
@@ -46,57 +47,79 @@ Vector6 edge_error(const PoseGraphEdge& edge, const Pose& T_from, const Pose& T_
   return r;
 }
 
+namespace {
+
+// The normal equations of the free poses at the current ones: H delta = b,
+// delta the right increments of the free poses, by `column`.
+struct Normal {
+  std::vector<int> column;  // per node: its first row, -1 where fixed
+  int free = 0;
+  Eigen::SparseMatrix<double> H;
+  Eigen::VectorXd b;
+};
+
+Normal columns_of(const PoseGraph& g) {
+  Normal out;
+  out.column.assign(g.T_origin_node.size(), -1);
+  for (std::size_t i = 0; i < g.T_origin_node.size(); ++i) {
+    if (i >= g.fixed.size() || !g.fixed[i]) out.column[i] = 6 * out.free++;
+  }
+  return out;
+}
+
+void linearize(const PoseGraph& g, Normal& eq) {
+  constexpr double kH = 1e-6;
+  std::vector<Eigen::Triplet<double>> triplets;
+  triplets.reserve(g.edges.size() * 4 * 36);
+  eq.b = Eigen::VectorXd::Zero(6 * eq.free);
+  for (const PoseGraphEdge& e : g.edges) {
+    const Pose& Ti = g.T_origin_node[static_cast<std::size_t>(e.from)];
+    const Pose& Tj = g.T_origin_node[static_cast<std::size_t>(e.to)];
+    const Vector6 r = edge_error(e, Ti, Tj);
+    Matrix66 J[2];
+    for (int k = 0; k < 6; ++k) {
+      Vector6 d = Vector6::Zero();
+      d(k) = kH;
+      J[0].col(k) = (edge_error(e, right_step(Ti, d), Tj) - edge_error(e, right_step(Ti, -d), Tj)) / (2 * kH);
+      J[1].col(k) = (edge_error(e, Ti, right_step(Tj, d)) - edge_error(e, Ti, right_step(Tj, -d))) / (2 * kH);
+    }
+    const int c[2] = {eq.column[static_cast<std::size_t>(e.from)], eq.column[static_cast<std::size_t>(e.to)]};
+    for (int a = 0; a < 2; ++a) {
+      if (c[a] < 0) continue;
+      eq.b.segment<6>(c[a]) -= J[a].transpose() * e.information * r;
+      for (int bb = 0; bb < 2; ++bb) {
+        if (c[bb] < 0) continue;
+        const Matrix66 H = J[a].transpose() * e.information * J[bb];
+        for (int row = 0; row < 6; ++row)
+          for (int col = 0; col < 6; ++col) triplets.emplace_back(c[a] + row, c[bb] + col, H(row, col));
+      }
+    }
+  }
+  eq.H.resize(6 * eq.free, 6 * eq.free);
+  eq.H.setFromTriplets(triplets.begin(), triplets.end());
+}
+
+}  // namespace
+
 PoseGraphReport optimize_pose_graph(PoseGraph& g, int max_iterations) {
   PoseGraphReport report;
   const std::size_t n = g.T_origin_node.size();
-  std::vector<int> column(n, -1);
-  int free = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (i >= g.fixed.size() || !g.fixed[i]) column[i] = 6 * free++;
-  }
+  Normal eq = columns_of(g);
   report.initial_cost = report.final_cost = cost_of(g);
-  if (free == 0 || g.edges.empty()) {
+  if (eq.free == 0 || g.edges.empty()) {
     report.solved = true;
     return report;
   }
-  constexpr double kH = 1e-6;
   for (int it = 0; it < max_iterations; ++it) {
-    std::vector<Eigen::Triplet<double>> triplets;
-    triplets.reserve(g.edges.size() * 4 * 36);
-    Eigen::VectorXd b = Eigen::VectorXd::Zero(6 * free);
-    for (const PoseGraphEdge& e : g.edges) {
-      const Pose& Ti = g.T_origin_node[static_cast<std::size_t>(e.from)];
-      const Pose& Tj = g.T_origin_node[static_cast<std::size_t>(e.to)];
-      const Vector6 r = edge_error(e, Ti, Tj);
-      Matrix66 J[2];
-      for (int k = 0; k < 6; ++k) {
-        Vector6 d = Vector6::Zero();
-        d(k) = kH;
-        J[0].col(k) = (edge_error(e, right_step(Ti, d), Tj) - edge_error(e, right_step(Ti, -d), Tj)) / (2 * kH);
-        J[1].col(k) = (edge_error(e, Ti, right_step(Tj, d)) - edge_error(e, Ti, right_step(Tj, -d))) / (2 * kH);
-      }
-      const int c[2] = {column[static_cast<std::size_t>(e.from)], column[static_cast<std::size_t>(e.to)]};
-      for (int a = 0; a < 2; ++a) {
-        if (c[a] < 0) continue;
-        b.segment<6>(c[a]) -= J[a].transpose() * e.information * r;
-        for (int bb = 0; bb < 2; ++bb) {
-          if (c[bb] < 0) continue;
-          const Matrix66 H = J[a].transpose() * e.information * J[bb];
-          for (int row = 0; row < 6; ++row)
-            for (int col = 0; col < 6; ++col) triplets.emplace_back(c[a] + row, c[bb] + col, H(row, col));
-        }
-      }
-    }
-    Eigen::SparseMatrix<double> H(6 * free, 6 * free);
-    H.setFromTriplets(triplets.begin(), triplets.end());
-    const Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> solver(H);
+    linearize(g, eq);
+    const Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> solver(eq.H);
     if (solver.info() != Eigen::Success) return report;
-    const Eigen::VectorXd delta = solver.solve(b);
+    const Eigen::VectorXd delta = solver.solve(eq.b);
     if (solver.info() != Eigen::Success || !delta.allFinite()) return report;
     double largest = 0;
     for (std::size_t i = 0; i < n; ++i) {
-      if (column[i] < 0) continue;
-      const Vector6 d = delta.segment<6>(column[i]);
+      if (eq.column[i] < 0) continue;
+      const Vector6 d = delta.segment<6>(eq.column[i]);
       g.T_origin_node[i] = right_step(g.T_origin_node[i], d);
       largest = std::max(largest, d.cwiseAbs().maxCoeff());
     }
@@ -106,6 +129,32 @@ PoseGraphReport optimize_pose_graph(PoseGraph& g, int max_iterations) {
   report.final_cost = cost_of(g);
   report.solved = true;
   return report;
+}
+
+std::optional<std::vector<Matrix6>> pose_graph_covariances(const PoseGraph& g) {
+  Normal eq = columns_of(g);
+  std::vector<Matrix6> out(g.T_origin_node.size(), Matrix6::Zero());
+  if (eq.free == 0) return out;
+  linearize(g, eq);
+  const Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> solver(eq.H);
+  if (solver.info() != Eigen::Success) return std::nullopt;
+  // A part of the graph with nothing fixed leaves pivots at rounding level.
+  const Eigen::VectorXd pivots = solver.vectorD();
+  if (!(pivots.minCoeff() > 1e-12 * pivots.cwiseAbs().maxCoeff())) return std::nullopt;
+  // Each free pose's block of H^-1: six solves per pose, against the unit
+  // vectors of its own rows.
+  Eigen::MatrixXd unit = Eigen::MatrixXd::Zero(6 * eq.free, 6);
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const int c = eq.column[i];
+    if (c < 0) continue;
+    unit.middleRows<6>(c).setIdentity();
+    const Eigen::MatrixXd x = solver.solve(unit);
+    unit.middleRows<6>(c).setZero();
+    if (solver.info() != Eigen::Success || !x.allFinite()) return std::nullopt;
+    const Matrix6 block = x.middleRows<6>(c);
+    out[i] = 0.5 * (block + block.transpose());
+  }
+  return out;
 }
 
 }  // namespace vodom

@@ -3,6 +3,7 @@
 // Gauss-Newton on Eigen's sparse Cholesky factorisation.
 #pragma once
 
+#include <optional>
 #include <vector>
 
 #include "core/types.h"
@@ -34,5 +35,11 @@ Eigen::Matrix<double, 6, 1> edge_error(const PoseGraphEdge& edge, const Pose& T_
 // Moves the free poses to minimise the summed squared errors; stops when a
 // step moves no pose by more than a micrometre and a microradian.
 PoseGraphReport optimize_pose_graph(PoseGraph& graph, int max_iterations = 10);
+
+// The covariance of each pose (of its right increment, translation then
+// rotation, as the edges' errors) at the graph's current poses, relative
+// to the fixed ones (zero for those): the blocks of the inverse of the
+// normal equations' matrix, to first order. Empty where they are singular.
+std::optional<std::vector<Matrix6>> pose_graph_covariances(const PoseGraph& graph);
 
 }  // namespace vodom

@@ -30,6 +30,7 @@ struct PoseSample {
   Pose T_correction = Pose::Identity();  // as Latest's
   std::uint64_t keyframe = 0;            // as Latest's
   Pose T_kf_cam = Pose::Identity();
+  std::optional<Matrix6> covariance_kf_cam;
 };
 
 // Which of a sample's stamps a time refers to (docs/api.md, `pose`).

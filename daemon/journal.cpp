@@ -93,13 +93,18 @@ nlohmann::json to_json(const Snapshot& s) {
     j["corrected"] = {{"T_scanner", pose_json(*s.T_scanner_corrected)}, {"wall_time", s.corrected_wall_time_s}};
   // Of protocol 1.5.
   j["joined"] = s.segment == 0;
-  if (s.keyframe != 0 && s.T_kf_cam) j["keyframe"] = {{"id", s.keyframe}, {"T_kf_cam", pose_json(*s.T_kf_cam)}};
+  if (s.keyframe != 0 && s.T_kf_cam) {
+    j["keyframe"] = {{"id", s.keyframe}, {"T_kf_cam", pose_json(*s.T_kf_cam)}};
+    // Of protocol 1.7.
+    if (s.covariance_kf_cam) j["keyframe"]["covariance"] = covariance_json(*s.covariance_kf_cam);
+  }
   j["revision"] = s.revision;
   if (s.original) {
     j["original"] = {{"T", pose_json(s.original->T_origin_cam)},
                      {"T_scanner", pose_json(s.original->T_scanner)},
                      {"segment", s.original->segment}};
     if (s.original->T_site) j["original"]["T_site"] = pose_json(*s.original->T_site);
+    if (s.original->covariance) j["original"]["covariance"] = covariance_json(*s.original->covariance);
     j["revised"] = {{"reason", s.revised_reason}, {"frame", s.revised_frame}, {"wall_time", s.revised_wall_time_s}};
   }
   return j;
@@ -109,12 +114,14 @@ namespace {
 
 // A revision record applied to its snapshot (as written, and as read back).
 void apply_revision(Snapshot& s, const nlohmann::json& j) {
-  if (!s.original) s.original = Snapshot::Original{s.T_origin_cam, s.T_scanner, s.T_site, s.segment};
+  if (!s.original) s.original = Snapshot::Original{s.T_origin_cam, s.T_scanner, s.T_site, s.segment, s.covariance};
   s.revision = j.at("revision").get<int>();
   s.T_origin_cam = pose_from_json(j.at("T"));
   s.T_scanner = pose_from_json(j.at("T_scanner"));
   if (j.contains("T_site")) s.T_site = pose_from_json(j.at("T_site"));
   s.segment = j.at("segment").get<int>();
+  // Of protocol 1.7: a revision stored before keeps the covariance as taken.
+  if (j.contains("covariance")) s.covariance = covariance_from_json(j.at("covariance"));
   s.revised_reason = j.at("reason").get<std::string>();
   s.revised_frame = j.at("frame").get<std::int64_t>();
   s.revised_wall_time_s = j.at("wall_time").get<double>();
@@ -156,12 +163,15 @@ Snapshot snapshot_from_json(const nlohmann::json& j) {
     if (j.contains("keyframe")) {
       s.keyframe = j.at("keyframe").at("id").get<std::uint64_t>();
       s.T_kf_cam = pose_from_json(j.at("keyframe").at("T_kf_cam"));
+      if (j.at("keyframe").contains("covariance"))
+        s.covariance_kf_cam = covariance_from_json(j.at("keyframe").at("covariance"));
     }
     if (j.contains("original")) {
       const nlohmann::json& o = j.at("original");
       s.original = Snapshot::Original{pose_from_json(o.at("T")), pose_from_json(o.at("T_scanner")), std::nullopt,
-                                      o.at("segment").get<int>()};
+                                      o.at("segment").get<int>(), std::nullopt};
       if (o.contains("T_site")) s.original->T_site = pose_from_json(o.at("T_site"));
+      if (o.contains("covariance")) s.original->covariance = covariance_from_json(o.at("covariance"));
       s.revision = j.at("revision").get<int>();
       s.revised_reason = j.at("revised").at("reason").get<std::string>();
       s.revised_frame = j.at("revised").at("frame").get<std::int64_t>();
@@ -378,6 +388,7 @@ Snapshot Journal::revise(const Revision& r, double wall_time_s) {
                       {"T", pose_json(r.T_origin_cam)}, {"T_scanner", pose_json(r.T_scanner)},
                       {"segment", r.segment},   {"reason", r.reason},
                       {"frame", r.frame},       {"wall_time", wall_time_s}};
+  if (r.covariance) j["covariance"] = covariance_json(*r.covariance);
   // The site origin stays where it was set: the snapshot's site pose moves as its scanner pose does.
   if (s.T_site) j["T_site"] = pose_json(*s.T_site * s.T_scanner.inverse(Eigen::Isometry) * r.T_scanner);
   write_record_locked(j.dump());

@@ -60,6 +60,10 @@ struct Snapshot {
   // odometer's frame, before any correction: what a revision starts from.
   std::uint64_t keyframe = 0;
   std::optional<Pose> T_kf_cam;
+  // Of T_kf_cam (an increment in the camera's own frame, odometer axes):
+  // what the frame added to its keyframe's uncertainty, which a revision
+  // adds to the keyframe's as the map then holds it.
+  std::optional<Matrix6> covariance_kf_cam;
   // Revised poses: T_origin_cam, T_scanner, T_site and segment above are the
   // newest revision's (0: as taken); `original` holds them as taken.
   int revision = 0;
@@ -67,6 +71,7 @@ struct Snapshot {
     Pose T_origin_cam = Pose::Identity(), T_scanner = Pose::Identity();
     std::optional<Pose> T_site;
     int segment = 0;
+    std::optional<Matrix6> covariance;
   };
   std::optional<Original> original;
   std::string revised_reason;  // what moved the keyframe: loop_closed or relocalized
@@ -82,6 +87,7 @@ struct Revision {
   int segment = 0;
   std::string reason;
   std::int64_t frame = 0;  // the frame whose closure moved it
+  std::optional<Matrix6> covariance;  // of T_scanner, as the map now holds the keyframe's
 };
 
 // A 4x4 pose as JSON rows, and back (throws JournalError if it is not 4x4 numbers).

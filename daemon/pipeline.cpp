@@ -256,16 +256,13 @@ void Pipeline::worker_loop() {
     l.T_origin_cam = correction * result.T_origin_cam;
     l.T_scanner = alignment_.T_scanner_odometer * l.T_origin_cam * alignment_.T_odometer_scanner;
     l.T_correction = alignment_.T_scanner_odometer * correction * alignment_.T_odometer_scanner;
-    if (result.covariance) {
-      // T_scanner = A T B = (A T_estimate B) exp(adjoint(B^-1) xi).
-      const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
-      l.covariance = covariance_on_fixed_axes(l.T_scanner, carry * *result.covariance * carry.transpose());
-    }
+    if (result.covariance) l.covariance = scanner_covariance(l.T_scanner, *result.covariance);
     l.segment = result.segment;
     l.relocalized = latest_.relocalized.after(result.relocalized, result.index, result.T_jump);
     l.loop_closed = latest_.loop_closed.after(result.loop_closed, result.index, result.T_jump);
     l.keyframe = result.keyframe_id;
     l.T_kf_cam = result.T_kf_cam;
+    l.covariance_kf_cam = result.covariance_kf_cam;
     l.features = result.features;
     l.tracked = result.tracked;
     l.inliers = result.inliers;
@@ -286,7 +283,8 @@ void Pipeline::worker_loop() {
                             l.covariance,
                             l.T_correction,
                             l.keyframe,
-                            l.T_kf_cam};
+                            l.T_kf_cam,
+                            l.covariance_kf_cam};
     // A result computed before a reset must not overwrite the reset pose.
     if (l.epoch >= latest_.epoch) latest_ = std::move(l);
     slot.unlock();
@@ -353,8 +351,14 @@ void Pipeline::follow(const Snapshot& s) {
   // A closure since the snapshot's frame (while it was being stored): the
   // worker revises it on its next frame.
   const bool check = moved_at_ > s.frame && s.epoch == moved_epoch_;
-  followed_.push_back({s.seq, s.epoch, s.keyframe, *s.T_kf_cam, C, s.T_origin_cam, s.segment, check});
+  followed_.push_back({s.seq, s.epoch, s.keyframe, *s.T_kf_cam, C, s.T_origin_cam, s.segment, check, s.covariance_kf_cam});
   to_check_ = to_check_ || check;
+}
+
+Matrix6 Pipeline::scanner_covariance(const Pose& T_scanner, const Matrix6& own) const {
+  // T_scanner = A T B = (A T_estimate B) exp(adjoint(B^-1) xi).
+  const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
+  return covariance_on_fixed_axes(T_scanner, carry * own * carry.transpose());
 }
 
 bool Pipeline::revise(Followed& f, int segment, const char* reason, std::int64_t frame) {
@@ -368,8 +372,16 @@ bool Pipeline::revise(Followed& f, int segment, const char* reason, std::int64_t
       kf->segment != f.segment) {
     f.T_origin_cam = T;
     f.segment = kf->segment;
-    revisions_.push_back({f.seq, T, alignment_.T_scanner_odometer * T * alignment_.T_odometer_scanner, f.segment,
-                          reason, frame});
+    const Pose T_scanner = alignment_.T_scanner_odometer * T * alignment_.T_odometer_scanner;
+    // The keyframe's uncertainty as the closure's graph now holds it,
+    // carried to the snapshot, and what the snapshot's own frame added to
+    // it; a keyframe no closure has covered keeps the covariance as taken.
+    std::optional<Matrix6> covariance;
+    if (f.covariance_kf_cam && kf->covariance) {
+      const Matrix6 carry = adjoint(f.T_kf_cam.inverse(Eigen::Isometry));
+      covariance = scanner_covariance(T_scanner, carry * *kf->covariance * carry.transpose() + *f.covariance_kf_cam);
+    }
+    revisions_.push_back({f.seq, T, T_scanner, f.segment, reason, frame, covariance});
   }
   return true;
 }

@@ -63,6 +63,7 @@ struct Latest {
   // before the correction (OdometryResult::keyframe_id, T_kf_cam; 0: none).
   std::uint64_t keyframe = 0;
   Pose T_kf_cam = Pose::Identity();
+  std::optional<Matrix6> covariance_kf_cam;  // OdometryResult's
   double latency_ms = 0;  // capture to result
   std::vector<FeatureView> feature_views;
   cv::Mat image;  // rectified left
@@ -194,7 +195,11 @@ class Pipeline {
     Pose T_origin_cam;                // as last stored
     int segment;
     bool check;  // stored after a closure that may have moved it
+    std::optional<Matrix6> covariance_kf_cam;
   };
+  // A covariance of T_origin_cam (an increment in the camera's own frame) as
+  // that of the scanner pose T_scanner, on the origin frame's axes.
+  Matrix6 scanner_covariance(const Pose& T_scanner, const Matrix6& own) const;
   // Queues f's revision if its keyframe, of `segment`, moved; false when
   // the keyframe is no longer kept. Under odometer_mutex_ and followed_mutex_.
   bool revise(Followed& f, int segment, const char* reason, std::int64_t frame);

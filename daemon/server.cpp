@@ -865,6 +865,7 @@ void Server::snapshot_now(const proto::Request& r, Reply done) {
   if (l.keyframe != 0) {
     s.keyframe = l.keyframe;
     s.T_kf_cam = l.T_kf_cam;
+    s.covariance_kf_cam = l.covariance_kf_cam;
   }
   store_snapshot(s, r.id, std::move(done));
 }
@@ -909,6 +910,8 @@ void Server::snapshot_at_rest(const proto::Request& r, std::int64_t asked_ns, Re
       // The mean where the newest frame's keyframe sees it: T_kf_cam * T_origin_cam^-1 * mean.
       s.keyframe = last.keyframe;
       s.T_kf_cam = last.T_kf_cam * last.T_origin_cam.inverse(Eigen::Isometry) * mean.T_origin_cam;
+      // The newest frame's, as the covariance.
+      s.covariance_kf_cam = last.covariance_kf_cam;
     }
     store_snapshot(s, r.id, std::move(done));
     return;

@@ -2,7 +2,9 @@
 // step 1 % long and turned 0.2 deg) and one loop constraint from the last
 // pose back to the first. Closed, the drift is spread along the loop: every
 // pose comes nearer the truth, the fixed one does not move, and a graph
-// whose edges already agree is left as it is.
+// whose edges already agree is left as it is. The poses' covariances: along
+// an open chain, each step's uncertainty added to the last one's carried
+// along; closed, they shrink, most at the far end of the loop.
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
@@ -10,6 +12,7 @@
 
 #include "core/metrics.h"
 #include "core/pose_graph.h"
+#include "core/types.h"
 
 namespace vodom {
 namespace {
@@ -94,6 +97,57 @@ TEST(PoseGraph, EdgesThatAgreeMoveNothing) {
   ASSERT_TRUE(report.solved);
   EXPECT_LT(report.initial_cost, 1e-12);
   EXPECT_LT(largest_error_m(chained, g.T_origin_node), 1e-9);
+}
+
+// The position part of a covariance: its trace, square metres.
+double position_variance(const Matrix6& c) { return c.topLeftCorner<3, 3>().trace(); }
+
+TEST(PoseGraph, CovariancesAreTheChainsOpenAndShrinkWhenTheLoopCloses) {
+  const std::vector<Pose> truth = circle();
+  PoseGraph g = drifting_graph(truth);
+  const auto open = pose_graph_covariances(g);
+  ASSERT_TRUE(open);
+  ASSERT_EQ(open->size(), truth.size());
+  // The first holds the gauge: exactly known. Each later one: the one
+  // before carried by the step (first order), plus the step's own.
+  EXPECT_EQ((*open)[0], Matrix6::Zero());
+  Matrix6 chained = Matrix6::Zero();
+  double worst = 0;
+  for (std::size_t i = 1; i < truth.size(); ++i) {
+    const PoseGraphEdge& e = g.edges[i - 1];
+    const Matrix6 carry = adjoint(e.T_from_to.inverse(Eigen::Isometry));
+    chained = carry * chained * carry.transpose() + e.information.inverse();
+    worst = std::max(worst, ((*open)[i] - chained).cwiseAbs().maxCoeff() / chained.cwiseAbs().maxCoeff());
+  }
+  EXPECT_LT(worst, 1e-6);
+
+  g.edges.push_back({0, static_cast<int>(truth.size() - 1), truth.front().inverse(Eigen::Isometry) * truth.back(),
+                     information(0.001, 0.0002)});
+  ASSERT_TRUE(optimize_pose_graph(g).solved);
+  const auto closed = pose_graph_covariances(g);
+  ASSERT_TRUE(closed);
+  std::size_t largest = 0;
+  for (std::size_t i = 1; i < truth.size(); ++i) {
+    EXPECT_LT(position_variance((*closed)[i]), position_variance((*open)[i])) << i;
+    // Symmetric and positive definite.
+    EXPECT_LT(((*closed)[i] - (*closed)[i].transpose()).cwiseAbs().maxCoeff(), 1e-18) << i;
+    EXPECT_GT((*closed)[i].ldlt().vectorD().minCoeff(), 0.0) << i;
+    if (position_variance((*closed)[i]) > position_variance((*closed)[largest])) largest = i;
+  }
+  const double end_mm = 1e3 * std::sqrt(position_variance(closed->back()));
+  std::printf("[ figures  ] pose graph covariances: end %.2f mm open, %.2f mm closed; the largest at pose %zu of %zu, "
+              "%.2f mm\n",
+              1e3 * std::sqrt(position_variance(open->back())), end_mm, largest, truth.size(),
+              1e3 * std::sqrt(position_variance((*closed)[largest])));
+  // The end is measured from the first by the closure (1 mm a coordinate):
+  // within sqrt(3) mm, whatever the chain says. The least known pose is
+  // half-way round.
+  EXPECT_LT(end_mm, std::sqrt(3.0) + 1e-9);
+  EXPECT_GE(largest, truth.size() / 2 - 3);
+  EXPECT_LE(largest, truth.size() / 2 + 3);
+  // Nothing to know of a graph without a fixed pose.
+  g.fixed.assign(truth.size(), false);
+  EXPECT_FALSE(pose_graph_covariances(g));
 }
 
 }  // namespace

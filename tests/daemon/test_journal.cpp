@@ -235,7 +235,8 @@ TEST(Journal, AnIoErrorAcknowledgesNothingAndLosesNothing) {
 
 // A revision is a record of its own too: read back onto its snapshot (the
 // newest winning), the pose as taken kept as `original`, the site pose
-// moving with the scanner pose; a revision the disk refuses changes nothing.
+// moving with the scanner pose, the covariance the newest revision's that
+// has one; a revision the disk refuses changes nothing.
 TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
   test::TempDir dir;
   Snapshot with_site = sample("b");
@@ -243,12 +244,17 @@ TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
   with_site.segment = 1;
   with_site.keyframe = 17;
   with_site.T_kf_cam = test::make_pose({0.0, 0.01, 0.0}, {0.0, 0.0, 0.2});
-  Revision first{2, test::make_pose({0.1, 0.2, -0.3}, {1.51, -0.25, 3.12}), Pose::Identity(), 0, "relocalized", 300};
+  with_site.covariance = Matrix6::Identity() * 4e-6;
+  with_site.covariance_kf_cam = Matrix6::Identity() * 1e-8;
+  // Stored before its covariance followed the map: the one as taken stays.
+  Revision first{2,          test::make_pose({0.1, 0.2, -0.3}, {1.51, -0.25, 3.12}), Pose::Identity(), 0,
+                 "relocalized", 300, std::nullopt};
   first.T_scanner = first.T_origin_cam;
   Revision second = first;
   second.T_origin_cam = second.T_scanner = test::make_pose({0.1, 0.21, -0.3}, {1.52, -0.25, 3.11});
   second.reason = "loop_closed";
   second.frame = 410;
+  second.covariance = Matrix6::Identity() * 1e-6;
   failures_left = 0;
   JournalCalls calls;
   calls.pwrite = failing_pwrite;
@@ -256,10 +262,13 @@ TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
     Journal j(dir.str(), calls);
     j.append(sample("a"));
     j.append(with_site);
-    EXPECT_THROW(j.revise({7, Pose::Identity(), Pose::Identity(), 0, "loop_closed", 1}, 1.0), std::out_of_range);
+    EXPECT_THROW(j.revise({7, Pose::Identity(), Pose::Identity(), 0, "loop_closed", 1, std::nullopt}, 1.0),
+                 std::out_of_range);
     const Snapshot once = j.revise(first, 20.0);
     EXPECT_EQ(once.revision, 1);
     EXPECT_EQ(once.segment, 0);
+    ASSERT_TRUE(once.covariance);
+    EXPECT_EQ(*once.covariance, *with_site.covariance);
     failures_left = 1;
     EXPECT_THROW(j.revise(second, 21.0), JournalError);
     EXPECT_EQ(j.since(0)[1].revision, 1);
@@ -282,7 +291,10 @@ TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
   ASSERT_TRUE(b.T_kf_cam);
   EXPECT_LT((b.T_kf_cam->matrix() - with_site.T_kf_cam->matrix()).cwiseAbs().maxCoeff(), 1e-15);
   EXPECT_LT((b.T_scanner.matrix() - second.T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
-  ASSERT_TRUE(b.original);
+  ASSERT_TRUE(b.covariance && b.original && b.original->covariance && b.covariance_kf_cam);
+  EXPECT_EQ(*b.covariance, *second.covariance);
+  EXPECT_EQ(*b.original->covariance, *with_site.covariance);
+  EXPECT_EQ(*b.covariance_kf_cam, *with_site.covariance_kf_cam);
   EXPECT_EQ(b.original->segment, 1);
   EXPECT_LT((b.original->T_scanner.matrix() - with_site.T_scanner.matrix()).cwiseAbs().maxCoeff(), 1e-15);
   ASSERT_TRUE(b.original->T_site && b.T_site);
@@ -304,6 +316,10 @@ TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
   EXPECT_EQ(round.revision, 2);
   ASSERT_TRUE(round.original);
   EXPECT_LT((round.original->T_origin_cam.matrix() - with_site.T_origin_cam.matrix()).cwiseAbs().maxCoeff(), 1e-15);
+  ASSERT_TRUE(round.covariance && round.original->covariance && round.covariance_kf_cam);
+  EXPECT_LT((*round.covariance - *second.covariance).cwiseAbs().maxCoeff(), 1e-18);
+  EXPECT_LT((*round.original->covariance - *with_site.covariance).cwiseAbs().maxCoeff(), 1e-18);
+  EXPECT_LT((*round.covariance_kf_cam - *with_site.covariance_kf_cam).cwiseAbs().maxCoeff(), 1e-20);
 }
 
 }  // namespace

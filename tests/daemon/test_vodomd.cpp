@@ -761,6 +761,17 @@ TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
     EXPECT_EQ(pose_of(s["original"]["T_scanner"]).matrix(), pose_of(taken[k]["T_scanner"]).matrix());
     const Pose moved = pose_of(s["original"]["T_scanner"]).inverse(Eigen::Isometry) * pose_of(s["T_scanner"]);
     EXPECT_GT(1e3 * moved.translation().norm(), 0.05);
+    // Its uncertainty as the closed loop now holds its keyframe's: less
+    // than as taken, the covariance as taken beside it.
+    ASSERT_TRUE(s.contains("covariance") && s["original"].contains("covariance")) << s.dump();
+    EXPECT_EQ(s["original"]["covariance"], taken[k]["covariance"]);
+    auto position_mm = [](const json& c) {
+      return 1e3 * std::sqrt(c[0][0].get<double>() + c[1][1].get<double>() + c[2][2].get<double>());
+    };
+    const double sigma_taken = position_mm(taken[k]["covariance"]), sigma_revised = position_mm(s["covariance"]);
+    std::printf("[ figures  ] revisit replayed: station %s position sigma %.2f mm as taken, %.2f mm as revised\n",
+                taken[k]["scan"].get<std::string>().c_str(), sigma_taken, sigma_revised);
+    EXPECT_LT(sigma_revised, sigma_taken);
     // Watchers were told, with the same move.
     const auto told = std::find_if(revised.begin(), revised.end(), [&](const json& e) {
       return e["seq"] == s["seq"] && e["revision"] == s["revision"];
