@@ -42,6 +42,7 @@ void KeyframeOdometer::reset_origin() {
     m.travelled_m = std::abs(travelled_m_ - m.travelled_m);
     m.turned_rad = std::abs(turned_rad_ - m.turned_rad);
     m.covariance = covariance_step_;
+    m.graph_covariance.reset();  // of the old origin
   }
   T_held_ = T_new_old * T_held_;
   T_origin_cam_ = Pose::Identity();
@@ -943,21 +944,24 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     }
     last_closure_ = cur.id;
     const Pose T_before = T_origin_cam_;
-    // The keyframes' uncertainty as the graph now holds it (its edges'
-    // drift and floors included): relative to the keyframe holding the
-    // gauge of their part of the graph (reached along the parents), plus
-    // that one's own carried to them, and the drift model's for its path.
-    if (const auto covariances = pose_graph_covariances(graph)) {
-      for (std::size_t n = 0; n < entry_of.size(); ++n) {
-        std::size_t root = n;
-        while (!graph.fixed[root]) root = static_cast<std::size_t>(node.at(map_[entry_of[root]].parent));
-        const MapKeyframe& gauge = map_[entry_of[root]];
-        const Matrix6 carry = adjoint(graph.T_origin_node[n].inverse(Eigen::Isometry) * graph.T_origin_node[root]);
-        map_[entry_of[n]].graph_covariance = with_drift((*covariances)[n] + carry * gauge.covariance * carry.transpose(),
-                                                        params_.uncertainty, gauge.travelled_m, gauge.turned_rad);
-      }
+    // The keyframes' new poses, and their uncertainty as the graph now
+    // holds it (its edges' drift and floors included): relative to the
+    // keyframe holding the gauge of their part of the graph (reached along
+    // the parents), plus that one's own carried to them, and the drift
+    // model's for its path. Without it, one of before no longer holds.
+    const auto covariances = pose_graph_covariances(graph);
+    for (std::size_t n = 0; n < entry_of.size(); ++n) {
+      MapKeyframe& k = map_[entry_of[n]];
+      k.kf.T_origin_kf = graph.T_origin_node[n];
+      k.graph_covariance.reset();
+      if (!covariances) continue;
+      std::size_t root = n;
+      while (!graph.fixed[root]) root = static_cast<std::size_t>(node.at(map_[entry_of[root]].parent));
+      const MapKeyframe& gauge = map_[entry_of[root]];
+      const Matrix6 carry = adjoint(graph.T_origin_node[n].inverse(Eigen::Isometry) * graph.T_origin_node[root]);
+      k.graph_covariance = with_drift((*covariances)[n] + carry * gauge.covariance * carry.transpose(),
+                                      params_.uncertainty, gauge.travelled_m, gauge.turned_rad);
     }
-    for (std::size_t n = 0; n < entry_of.size(); ++n) map_[entry_of[n]].kf.T_origin_kf = graph.T_origin_node[n];
     for (WindowEntry& w : window_) {
       if (const auto it = node.find(w.id); it != node.end()) w.T_origin_kf = graph.T_origin_node[static_cast<std::size_t>(it->second)];
     }

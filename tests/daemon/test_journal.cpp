@@ -320,6 +320,16 @@ TEST(Journal, RevisionsAreReadBackWithThePoseAsTaken) {
   EXPECT_LT((*round.covariance - *second.covariance).cwiseAbs().maxCoeff(), 1e-18);
   EXPECT_LT((*round.original->covariance - *with_site.covariance).cwiseAbs().maxCoeff(), 1e-18);
   EXPECT_LT((*round.covariance_kf_cam - *with_site.covariance_kf_cam).cwiseAbs().maxCoeff(), 1e-20);
+  // As a journal of protocol 1.6 has it: no covariance with the keyframe or
+  // as taken; read as such, the revised covariance kept.
+  nlohmann::json older = served;
+  older["keyframe"].erase("covariance");
+  older["original"].erase("covariance");
+  const Snapshot old = snapshot_from_json(older);
+  EXPECT_EQ(old.keyframe, 17u);
+  EXPECT_FALSE(old.covariance_kf_cam);
+  ASSERT_TRUE(old.original && old.covariance);
+  EXPECT_FALSE(old.original->covariance);
 }
 
 }  // namespace

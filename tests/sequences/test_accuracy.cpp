@@ -51,6 +51,12 @@ struct ProfileRun {
   // for a method that gives no covariance.
   double nees_ratio = 0, nees_translation = 0, nees_rotation = 0;  // also of each part alone
   int nees_frames = 0;
+  // The same of the poses as finally held (`held`), against the covariance
+  // the last closure's graph gives their keyframes (Odometer::KeptKeyframe),
+  // carried to each frame with its own share (covariance_kf_cam): of the
+  // frames whose keyframe a closure covered.
+  double held_nees_ratio = 0;
+  int held_nees_frames = 0;
 };
 
 // The error of an estimate as the increment xi of its covariance
@@ -109,8 +115,15 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
   MappedPoses mapped;
   std::map<std::uint64_t, std::size_t> keyframe_frame;  // keyframe number -> the frame that became it
   std::vector<std::optional<Matrix6>> covariances;
+  struct Measured {
+    std::uint64_t keyframe;
+    Pose T_kf_cam;
+    std::optional<Matrix6> covariance_kf_cam;
+  };
+  std::vector<Measured> measured;
   for (const StereoFrame& frame : frames) {
     const OdometryResult result = odometer->process(frame);
+    measured.push_back({result.keyframe_id, result.T_kf_cam, result.covariance_kf_cam});
     if (result.keyframe && result.keyframe_id != 0) keyframe_frame[result.keyframe_id] = trajectory.size();
     if (result.loop_closed) {
       const auto it = keyframe_frame.find(result.loop_keyframe);
@@ -170,6 +183,22 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
       r.nees_rotation = sum_r / (3.0 * r.nees_frames);
     }
   }
+  if (a.dropped == 0 && r.held.size() == r.truth.size() && measured.size() == r.truth.size()) {
+    const std::size_t n = judged(c, r.estimate).size();
+    double sum = 0;
+    for (std::size_t i = 1; i < n; ++i) {
+      const Measured& m = measured[i];
+      const auto kept = m.keyframe != 0 ? odometer->kept_keyframe(m.keyframe) : std::nullopt;
+      if (!kept || !kept->covariance || !m.covariance_kf_cam) continue;
+      const Matrix6 carry = adjoint(m.T_kf_cam.inverse(Eigen::Isometry));
+      const Matrix6 covariance = carry * *kept->covariance * carry.transpose() + *m.covariance_kf_cam;
+      const Eigen::Matrix<double, 6, 1> xi =
+          increment_to(r.held.front().inverse(Eigen::Isometry) * r.held[i], r.truth.front().inverse(Eigen::Isometry) * r.truth[i]);
+      sum += xi.dot(covariance.ldlt().solve(xi));
+      ++r.held_nees_frames;
+    }
+    if (r.held_nees_frames > 0) r.held_nees_ratio = sum / (6.0 * r.held_nees_frames);
+  }
   return r;
 }
 
@@ -205,6 +234,10 @@ void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
     std::printf("[ figures  ] %-12s %-7s covariance: mean NEES %.2f of its expected value (position alone %.2f, "
                 "rotation alone %.2f), %d frames\n",
                 c.name.c_str(), profile.c_str(), r.nees_ratio, r.nees_translation, r.nees_rotation, r.nees_frames);
+  if (r.held_nees_frames > 0)
+    std::printf("[ figures  ] %-12s %-7s as finally held, against the closure's covariance: mean NEES %.2f of its "
+                "expected value, %d frames\n",
+                c.name.c_str(), profile.c_str(), r.held_nees_ratio, r.held_nees_frames);
   ::testing::Test::RecordProperty(profile + "_max_position_mm", std::to_string(1e3 * r.errors.max_position_m));
   ::testing::Test::RecordProperty(profile + "_ate_mm", std::to_string(1e3 * r.errors.ate_m));
   EXPECT_TRUE(r.all_finite) << profile;
@@ -733,6 +766,13 @@ TEST(Accuracy, RevisitClosesTheLoop) {
   EXPECT_LT(again_deg, 0.057);
   EXPECT_LT(worst_mm, 0.0086);
   EXPECT_LT(worst_deg, 0.0764);
+  // The poses as finally held are as uncertain as the closure's graph says
+  // (the reported covariance's criterion, [0.5, 2]): measured 1.47 over
+  // 388 frames (those measured from a keyframe the closure covered; the
+  // rest were made after it).
+  EXPECT_GT(r.held_nees_frames, 300);
+  EXPECT_GE(r.held_nees_ratio, 0.5) << "the closure's covariance is too large";
+  EXPECT_LE(r.held_nees_ratio, 2.0) << "the closure's covariance is too small";
 }
 
 TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
