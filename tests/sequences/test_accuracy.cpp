@@ -735,6 +735,11 @@ TEST(Accuracy, ThreeLapsEachCloseWhereTheyBegan) {
     EXPECT_LT(1e3 * held_mm, bound_mm[lap - 1]) << "lap " << lap;
     EXPECT_LT(held_deg, bound_deg[lap - 1]) << "lap " << lap;
   }
+  // The poses as finally held against the closures' covariance: measured
+  // mean NEES 0.47 over 1 567 frames, on the pessimistic side (the graph
+  // gives every step at least 0.5 mm and 0.02 deg); never too small.
+  EXPECT_GT(r.held_nees_frames, 1000);
+  EXPECT_LE(r.held_nees_ratio, 2.0) << "the closures' covariance is too small";
 }
 
 TEST(Accuracy, RevisitClosesTheLoop) {
