@@ -296,7 +296,11 @@ TEST(Vodomd, SnapshotWaitsForTheRigToStandStill) {
   const Trajectory gt = *source.groundtruth();
   auto truth = [&](int frame) { return gt.front().T.inverse() * gt[static_cast<std::size_t>(frame)].T; };
   // Station k stands from unit 90k to 90k + 30 (of 390): frames 60 to 80 for the second.
-  test::Daemon daemon((dir.path() / "state").string(), {"--source", seq, "--realtime"});
+  // Four seconds to settle, not two: under the sanitizers the replay falls
+  // behind real time (decoding and tracking share the two cores), and the
+  // station comes up to two seconds after the request (measured 1.97 s).
+  test::Daemon daemon((dir.path() / "state").string(),
+                      {"--source", seq, "--realtime", "--set", "snapshot_settle_s=4"});
   ASSERT_TRUE(daemon.ready()) << "see " << daemon.log_path();
   test::LineClient c(daemon.unix_socket());
   c.read_json();
@@ -312,7 +316,7 @@ TEST(Vodomd, SnapshotWaitsForTheRigToStandStill) {
   EXPECT_GE(snap["still"]["frames"].get<int>(), 3);
   EXPECT_LE(snap["still"]["spread_mm"].get<double>(), 3.0);
   EXPECT_GT(snap["still"]["waited_s"].get<double>(), 0.5);  // about 20 frames at 20 Hz
-  EXPECT_LT(snap["still"]["waited_s"].get<double>(), 2.0);
+  EXPECT_LT(snap["still"]["waited_s"].get<double>(), 4.0);
   const Pose station = truth(70);
   const double stored_mm = 1e3 * (pose_of(snap["T"]).translation() - station.translation()).norm();
   const double before_mm = 1e3 * (pose_of(walking["T"]).translation() - station.translation()).norm();
