@@ -958,8 +958,8 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
       std::size_t root = n;
       while (!graph.fixed[root]) root = static_cast<std::size_t>(node.at(map_[entry_of[root]].parent));
       const MapKeyframe& gauge = map_[entry_of[root]];
-      const Matrix6 carry = adjoint(graph.T_origin_node[n].inverse(Eigen::Isometry) * graph.T_origin_node[root]);
-      k.graph_covariance = with_drift((*covariances)[n] + carry * gauge.covariance * carry.transpose(),
+      const Pose T_gauge_k = graph.T_origin_node[root].inverse(Eigen::Isometry) * graph.T_origin_node[n];
+      k.graph_covariance = with_drift((*covariances)[n] + covariance_carried(T_gauge_k, gauge.covariance),
                                       params_.uncertainty, gauge.travelled_m, gauge.turned_rad);
     }
     for (WindowEntry& w : window_) {

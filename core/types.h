@@ -29,6 +29,13 @@ inline Matrix6 adjoint(const Pose& T) {
   return A;
 }
 
+// A covariance of an increment in pose a's own frame, as that of pose b =
+// a * T_a_b in b's own frame (to first order; a's uncertainty alone).
+inline Matrix6 covariance_carried(const Pose& T_a_b, const Matrix6& of_a) {
+  const Matrix6 carry = adjoint(T_a_b.inverse(Eigen::Isometry));
+  return carry * of_a * carry.transpose();
+}
+
 // A covariance of an increment in the pose's own frame (T = estimate *
 // exp(xi)) as the covariance of (position, rotation) errors along the axes of
 // the frame the pose is expressed in: p = p_estimate + dp, R = exp(dtheta) *

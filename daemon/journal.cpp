@@ -120,7 +120,7 @@ void apply_revision(Snapshot& s, const nlohmann::json& j) {
   s.T_scanner = pose_from_json(j.at("T_scanner"));
   if (j.contains("T_site")) s.T_site = pose_from_json(j.at("T_site"));
   s.segment = j.at("segment").get<int>();
-  // Of protocol 1.7: a revision stored before keeps the covariance as taken.
+  // Of protocol 1.7; a revision without one keeps the covariance the snapshot has.
   if (j.contains("covariance")) s.covariance = covariance_from_json(j.at("covariance"));
   s.revised_reason = j.at("reason").get<std::string>();
   s.revised_frame = j.at("frame").get<std::int64_t>();

@@ -378,8 +378,7 @@ bool Pipeline::revise(Followed& f, int segment, const char* reason, std::int64_t
     // it; a keyframe no closure has covered keeps the covariance as taken.
     std::optional<Matrix6> covariance;
     if (f.covariance_kf_cam && kf->covariance) {
-      const Matrix6 carry = adjoint(f.T_kf_cam.inverse(Eigen::Isometry));
-      covariance = scanner_covariance(T_scanner, carry * *kf->covariance * carry.transpose() + *f.covariance_kf_cam);
+      covariance = scanner_covariance(T_scanner, covariance_carried(f.T_kf_cam, *kf->covariance) + *f.covariance_kf_cam);
     }
     revisions_.push_back({f.seq, T, T_scanner, f.segment, reason, frame, covariance});
   }

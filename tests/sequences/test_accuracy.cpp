@@ -190,8 +190,7 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
       const Measured& m = measured[i];
       const auto kept = m.keyframe != 0 ? odometer->kept_keyframe(m.keyframe) : std::nullopt;
       if (!kept || !kept->covariance || !m.covariance_kf_cam) continue;
-      const Matrix6 carry = adjoint(m.T_kf_cam.inverse(Eigen::Isometry));
-      const Matrix6 covariance = carry * *kept->covariance * carry.transpose() + *m.covariance_kf_cam;
+      const Matrix6 covariance = covariance_carried(m.T_kf_cam, *kept->covariance) + *m.covariance_kf_cam;
       const Eigen::Matrix<double, 6, 1> xi =
           increment_to(r.held.front().inverse(Eigen::Isometry) * r.held[i], r.truth.front().inverse(Eigen::Isometry) * r.truth[i]);
       sum += xi.dot(covariance.ldlt().solve(xi));
@@ -737,9 +736,11 @@ TEST(Accuracy, ThreeLapsEachCloseWhereTheyBegan) {
   }
   // The poses as finally held against the closures' covariance: measured
   // mean NEES 0.47 over 1 567 frames, on the pessimistic side (the graph
-  // gives every step at least 0.5 mm and 0.02 deg); never too small.
+  // gives every step at least 0.5 mm and 0.02 deg); never too small, and
+  // not more pessimistic than measured, less a third.
   EXPECT_GT(r.held_nees_frames, 1000);
   EXPECT_LE(r.held_nees_ratio, 2.0) << "the closures' covariance is too small";
+  EXPECT_GE(r.held_nees_ratio, 0.31) << "the closures' covariance is too large";
 }
 
 TEST(Accuracy, RevisitClosesTheLoop) {
