@@ -969,8 +969,7 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     keyframe_.T_origin_kf = closed.kf.T_origin_kf;
     T_origin_cam_ = keyframe_.T_origin_kf * T_kf_last_;
     // The uncertainty is the recognised keyframe's, carried by the closure.
-    const Matrix6 carry = adjoint(motion.T_ref_cur.inverse(Eigen::Isometry));
-    covariance_kf_ = carry * e.covariance * carry.transpose() + motion.covariance;
+    covariance_kf_ = covariance_carried(motion.T_ref_cur, e.covariance) + motion.covariance;
     covariance_cam_ = covariance_kf_;
     travelled_kf_m_ = travelled_m_ = e.travelled_m;
     turned_kf_rad_ = turned_rad_ = e.turned_rad;
@@ -1130,9 +1129,8 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   T_origin_cam_ = kf.T_origin_kf * T_kf_cur;
   last_tracked_ns_ = frame.t_ns;
   // First order: the keyframe's uncertainty carried to here, plus this motion's.
-  const Matrix6 carry = adjoint(T_kf_cur.inverse(Eigen::Isometry));
   covariance_step_ = motion.covariance;
-  covariance_cam_ = carry * covariance_kf_ * carry.transpose() + motion.covariance;
+  covariance_cam_ = covariance_carried(T_kf_cur, covariance_kf_) + motion.covariance;
   travelled_m_ = travelled_kf_m_ + T_kf_cur.translation().norm();
   turned_rad_ = turned_kf_rad_ + Eigen::AngleAxisd(T_kf_cur.rotation()).angle();
   result.T_prev_cur = T_last_cur_;

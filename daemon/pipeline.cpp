@@ -357,8 +357,7 @@ void Pipeline::follow(const Snapshot& s) {
 
 Matrix6 Pipeline::scanner_covariance(const Pose& T_scanner, const Matrix6& own) const {
   // T_scanner = A T B = (A T_estimate B) exp(adjoint(B^-1) xi).
-  const Matrix6 carry = adjoint(alignment_.T_odometer_scanner.inverse(Eigen::Isometry));
-  return covariance_on_fixed_axes(T_scanner, carry * own * carry.transpose());
+  return covariance_on_fixed_axes(T_scanner, covariance_carried(alignment_.T_odometer_scanner, own));
 }
 
 bool Pipeline::revise(Followed& f, int segment, const char* reason, std::int64_t frame) {
