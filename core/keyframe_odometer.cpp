@@ -164,28 +164,45 @@ double mean_brightness(const cv::Mat& image, const cv::Mat& valid) {
   return cv::mean(sampled, mask)[0];
 }
 
-// The gain that brings the right image to the left one's brightness: the
-// median ratio of the mean grey levels around each carried landmark in the two
-// images (the same surface in both). 1 with fewer than 20 landmarks to judge by.
-template <typename Sightings>
-double stereo_gain(const cv::Mat& left, const cv::Mat& right, const Sightings& carried) {
+// The median ratio of the mean grey levels of `a` around `at_a` to those of
+// `b` around `at_b` (the same surfaces, pairwise): a gain between the two
+// images that what covers part of one (a visitor's coat, a lamp come into
+// view) does not move. None with fewer than 20 pairs inside both images.
+std::optional<double> median_patch_ratio(const cv::Mat& a, const std::vector<cv::Point2d>& at_a, const cv::Mat& b,
+                                         const std::vector<cv::Point2d>& at_b) {
   constexpr int kHalf = 5;
-  const cv::Rect inside(0, 0, left.cols, left.rows);
+  const cv::Rect inside_a(0, 0, a.cols, a.rows), inside_b(0, 0, b.cols, b.rows);
+  auto patch = [](const cv::Point2d& p) {
+    return cv::Rect(static_cast<int>(std::lround(p.x)) - kHalf, static_cast<int>(std::lround(p.y)) - kHalf,
+                    2 * kHalf + 1, 2 * kHalf + 1);
+  };
   std::vector<double> ratios;
-  ratios.reserve(carried.size());
-  for (const auto& s : carried) {
-    const StereoObservation& o = s.observation;
-    const int y = static_cast<int>(std::lround(o.y()) - kHalf);
-    const cv::Rect l(static_cast<int>(std::lround(o.x())) - kHalf, y, 2 * kHalf + 1, 2 * kHalf + 1);
-    const cv::Rect r(static_cast<int>(std::lround(o.z())) - kHalf, y, 2 * kHalf + 1, 2 * kHalf + 1);
-    if ((l & inside) != l || (r & inside) != r) continue;
-    const double lm = cv::mean(left(l))[0], rm = cv::mean(right(r))[0];
-    if (lm > 2.0 && rm > 2.0) ratios.push_back(lm / rm);
+  ratios.reserve(at_a.size());
+  for (std::size_t i = 0; i < at_a.size(); ++i) {
+    const cv::Rect pa = patch(at_a[i]), pb = patch(at_b[i]);
+    if ((pa & inside_a) != pa || (pb & inside_b) != pb) continue;
+    const double ma = cv::mean(a(pa))[0], mb = cv::mean(b(pb))[0];
+    if (ma > 2.0 && mb > 2.0) ratios.push_back(ma / mb);
   }
-  if (ratios.size() < 20) return 1.0;
+  if (ratios.size() < 20) return std::nullopt;
   auto middle = ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2);
   std::nth_element(ratios.begin(), middle, ratios.end());
   return *middle;
+}
+
+// The gain that brings the right image to the left one's brightness, measured
+// around each carried landmark in the two images (the same surface in both).
+// 1 with fewer than 20 landmarks to judge by.
+template <typename Sightings>
+double stereo_gain(const cv::Mat& left, const cv::Mat& right, const Sightings& carried) {
+  std::vector<cv::Point2d> in_left, in_right;
+  in_left.reserve(carried.size());
+  in_right.reserve(carried.size());
+  for (const auto& s : carried) {
+    in_left.emplace_back(s.observation.x(), s.observation.y());
+    in_right.emplace_back(s.observation.z(), s.observation.y());
+  }
+  return median_patch_ratio(left, in_left, right, in_right).value_or(1.0);
 }
 
 }  // namespace
@@ -1014,19 +1031,47 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   // keyframe's (Lucas-Kanade assumes constant brightness, and an exposure
   // change of a few per cent otherwise shifts every track by a fraction of a
   // pixel), then the pyramid, while the image is still in the cache.
+  // The mean over the whole image is the precise measure of a change of the
+  // light that is the same everywhere (exposure, flicker); where it
+  // disagrees with the keyframe's features' own (their patches where the
+  // prediction puts them) by more than `local_light`, something in the view
+  // changed locally — a dark coat or a lamp filling part of it, the rig
+  // turned from a window to a wall — and the features' gain holds (the
+  // mean's would change the contrast of every patch: a black fifth of the
+  // view lost the frame).
+  std::vector<cv::Point2d> kept_at[2], now_at[2];
+  if (have_keyframe_ && params_.local_light) {
+    const Pose T_predicted_kf = (T_kf_last_ * T_last_cur_).inverse(Eigen::Isometry);
+    for (const Track& t : keyframe_.tracks) {
+      const Eigen::Vector3d q = T_predicted_kf * t.point;
+      if (q.z() <= 0.05) continue;
+      const StereoObservation p = rig_.project(q);
+      kept_at[0].emplace_back(t.ref.x(), t.ref.y());
+      kept_at[1].emplace_back(t.ref.z(), t.ref.y());
+      now_at[0].emplace_back(p.x(), p.y());
+      now_at[1].emplace_back(p.z(), p.y());
+    }
+  }
   Pyramid pyramids[2];
   double brightness[2] = {0, 0};
   const cv::Mat* masks[2] = {&valid_left_, &valid_right_};
+  const Pyramid* kf_pyramid[2] = {&keyframe_.left, &keyframe_.right};
   cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
     for (int i = range.start; i < range.end; ++i) {
       cv::Mat& image = rectified[i];
       rectify_into(maps_, i == 1, grey[i], image);
       brightness[i] = mean_brightness(image, *masks[i]);
       if (have_keyframe_ && brightness[i] > 1.0) {
-        const double gain = keyframe_.brightness[i] / brightness[i];
+        double gain = keyframe_.brightness[i] / brightness[i];
+        double matched = keyframe_.brightness[i];
+        if (const auto local = median_patch_ratio(kf_pyramid[i]->image(0), kept_at[i], image, now_at[i]);
+            local && std::abs(*local / gain - 1.0) > *params_.local_light) {
+          gain = *local;
+          matched = brightness[i] * gain;
+        }
         if (std::abs(gain - 1.0) > 1e-3) {
           image.convertTo(image, CV_8U, gain);
-          brightness[i] = keyframe_.brightness[i];
+          brightness[i] = matched;
         }
       }
       pyramids[i] = std::move(spare_[i]);

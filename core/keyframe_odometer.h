@@ -34,6 +34,13 @@ struct KeyframeParams {
   // search, so a level or two suffice.
   LkParams stereo{.max_level = 1, .window_px = 11, .max_iterations = 15, .epsilon_px = 0.02,
                   .max_error = std::nullopt};
+  // Each frame is brought to its keyframe's brightness in each camera by the
+  // ratio of the images' means (exposure, flicker: the same everywhere),
+  // unless the gain of the keyframe's features themselves (the median ratio
+  // of their patches, where the prediction puts them) differs from it by
+  // more than this share: something in the view changed locally (a dark
+  // coat or a lamp filling part of it), and theirs holds. None: the means.
+  std::optional<double> local_light = 0.05;
   GridParams grid;
   CheckParams checks;
   RobustParams robust;

@@ -332,5 +332,48 @@ TEST(KeyframeOdometer, TheMapOfADayFitsItsMemory) {
   EXPECT_LT(5000.0 * per_keyframe, 300.0 * 1024 * 1024);
 }
 
+// Something dark or bright close to the rig (a visitor's coat, a lamp)
+// covers a fifth of the view for a frame, in both cameras: the mean grey
+// level of the images moves by a fifth, the light on the rest of the scene
+// not at all. The frame is brought to the keyframe's brightness by its
+// features' own gain, and the rest of the view tracks as before. By the
+// images' means alone (`local_light` none) the frame is lost.
+TEST(KeyframeOdometer, ADarkOrBrightCoverOverPartOfTheViewIsNoChangeOfLight) {
+  for (const double cover : {0.0, 255.0}) {
+    for (const bool local : {true, false}) {
+      synth::SyntheticSource source(test::small_options("static", 8));
+      KeyframeParams params;
+      if (!local) params.local_light.reset();
+      KeyframeOdometer odometer(source.calibration(), params);
+      std::vector<OdometryResult> r;
+      while (auto f = source.next()) {
+        if (r.size() == 4) {
+          for (cv::Mat* image : {&f->left, &f->right}) {
+            *image = image->clone();
+            (*image)(cv::Rect(0, 0, image->cols / 5, image->rows)).setTo(cover);
+          }
+        }
+        r.push_back(odometer.process(*f));
+      }
+      ASSERT_EQ(r.size(), 8u);
+      std::printf("[ figures  ] cover %.0f, %s: inliers %d before, %d covered (%s), %d after\n", cover,
+                  local ? "features' gain" : "means alone", r[3].inliers, r[4].inliers, to_string(r[4].state),
+                  r[5].inliers);
+      if (local) {
+        for (std::size_t i = 1; i < r.size(); ++i) {
+          EXPECT_EQ(r[i].state, TrackingState::tracking) << "cover " << cover << ", frame " << i;
+          EXPECT_FALSE(r[i].keyframe) << "cover " << cover << ", frame " << i << ": the rig stands still";
+        }
+        // Those under the cover and at its edge are lost (measured: a
+        // quarter under black, a third under white); the rest hold.
+        EXPECT_GE(r[4].inliers, 0.6 * r[3].inliers) << "cover " << cover;
+        EXPECT_LT(r[4].inliers, 0.9 * r[3].inliers) << "cover " << cover << ": the cover hides too little to tell";
+      } else {
+        EXPECT_LT(r[4].inliers, 0.5 * r[3].inliers) << "cover " << cover << ": the control tells nothing";
+      }
+    }
+  }
+}
+
 }  // namespace
 }  // namespace vodom
