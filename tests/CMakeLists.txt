@@ -10,13 +10,20 @@ target_compile_definitions(vodom_test_support PRIVATE
   VODOM_SHARED_DATA_DEFAULT="${PROJECT_SOURCE_DIR}/../shared/data"
   VODOM_BINARY_DIR="${CMAKE_RUNTIME_OUTPUT_DIRECTORY}")
 
-# vodom_test(NAME LABEL sources...): LABEL is `unit` for the suites of one
-# folder's code (also run under the sanitizers), `cli` for the command-line
-# tool, `sequences` for the long runs on rendered and recorded sequences.
+# vodom_test(NAME LABEL [RUN_SERIAL] sources...): LABEL is `unit` for the
+# suites of one folder's code (also run under the sanitizers), `cli` for the
+# command-line tool, `sequences` for the long runs on rendered and recorded
+# sequences. RUN_SERIAL: its tests run with no other test beside them (they
+# replay in real time and hold work to the rig's pace).
 function(vodom_test name label)
-  add_executable(${name} ${ARGN})
+  cmake_parse_arguments(PARSE_ARGV 2 arg "RUN_SERIAL" "" "")
+  add_executable(${name} ${arg_UNPARSED_ARGUMENTS})
   target_link_libraries(${name} PRIVATE vodom_test_support vodom_drivers GTest::gtest_main vodom_warnings)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 900 LABELS ${label})
+  set(serial)
+  if(arg_RUN_SERIAL)
+    set(serial RUN_SERIAL TRUE)
+  endif()
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 900 LABELS ${label} ${serial})
 endfunction()
 
 vodom_test(test_core unit
@@ -52,7 +59,10 @@ target_link_libraries(test_daemon PRIVATE vodom_daemon nlohmann_json::nlohmann_j
 # The slow loop: vodomd, vodom register and its feedback together over a
 # rendered walk (a minute; not under the sanitizers, which vodom-register
 # is not built with).
-vodom_test(test_slow_loop sequences daemon/daemon_harness.cpp daemon/test_slow_loop.cpp)
+# A registration must fit between two stations of a real-time replay: with
+# a Release build, a browser and the registration tests beside it, station 5
+# came 10 frames late.
+vodom_test(test_slow_loop sequences RUN_SERIAL daemon/daemon_harness.cpp daemon/test_slow_loop.cpp)
 target_compile_definitions(test_slow_loop PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
   VODOM_TEST_OUTPUT_DIR="${CMAKE_BINARY_DIR}/Testing")
 add_dependencies(test_slow_loop vodomd vodom vodom-register)
