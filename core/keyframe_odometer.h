@@ -40,9 +40,10 @@ struct KeyframeParams {
   // of their patches, where the prediction puts them) differs from it by
   // more than this share: something in the view changed locally (a dark
   // coat or a lamp filling part of it), and theirs holds. None: the means.
-  // The two differ by up to 7 % on the rendered walks (the view changes
-  // under the rig; the patches sit where the prediction puts them), a band
-  // 10 % off the image's mean over a fifth of it already loses most tracks.
+  // The two differ by up to 6.8 % on `promenade` at 640x512 (the view
+  // changes under the rig; the patches sit where the prediction puts them);
+  // a band 10 % off the image's mean over a fifth of a static view already
+  // left 140 of 665 inliers by the means.
   std::optional<double> local_light = 0.10;
   GridParams grid;
   CheckParams checks;
