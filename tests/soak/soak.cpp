@@ -342,9 +342,13 @@ std::vector<std::string> daemon_args(const std::string& frames, double fps, doub
           "--set", "calibration=" + frames + "/stereoCalibration.yml", "--set", "left_camera=SOAKL",
           "--set", "right_camera=SOAKR", "--set", "camera_fps=" + std::to_string(fps),
           "--set", "idle_timeout_s=30",
-          // The pose history is full after a minute, inside the warm-up (at
-          // the default 600 s it would grow for ten: 10 MB at 60 Hz).
-          "--set", "history_s=60"};
+          // The pose history holds `history_s` of frames, 1.2 kB each: its
+          // memory follows the frame rate the machine reaches, and on a
+          // loaded one that swings from 10 to 180 fps between two rows — a
+          // minute of it from 0.7 to 13 MB, beyond the 5 MB the judgement
+          // allows. Ten seconds are full within the warm-up and swing by
+          // 2 MB at most (at the default 600 s it would grow for ten minutes).
+          "--set", "history_s=10"};
 }
 
 std::vector<std::string> with_size(std::vector<std::string> args, cv::Size size, int threads) {
