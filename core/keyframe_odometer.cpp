@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <opencv2/imgproc.hpp>
 
 #include "core/pose_graph.h"
@@ -164,6 +165,18 @@ double mean_brightness(const cv::Mat& image, const cv::Mat& valid) {
   return cv::mean(sampled, mask)[0];
 }
 
+// The sum of the grey levels of an 8-bit image over `r` (inside it). By hand:
+// cv::mean's dispatch costs more than the 121 additions of a feature's patch,
+// and the brightness match takes two per feature per camera on every frame.
+int patch_sum(const cv::Mat& image, const cv::Rect& r) {
+  int sum = 0;
+  for (int y = r.y; y < r.y + r.height; ++y) {
+    const std::uint8_t* row = image.ptr<std::uint8_t>(y) + r.x;
+    for (int x = 0; x < r.width; ++x) sum += row[x];
+  }
+  return sum;
+}
+
 // The median ratio of the mean grey levels of `a` around `at_a` to those of
 // `b` around `at_b` (the same surfaces, pairwise): a gain between the two
 // images that what covers part of one (a visitor's coat, a lamp come into
@@ -181,8 +194,8 @@ std::optional<double> median_patch_ratio(const cv::Mat& a, const std::vector<cv:
   for (std::size_t i = 0; i < at_a.size(); ++i) {
     const cv::Rect pa = patch(at_a[i]), pb = patch(at_b[i]);
     if ((pa & inside_a) != pa || (pb & inside_b) != pb) continue;
-    const double ma = cv::mean(a(pa))[0], mb = cv::mean(b(pb))[0];
-    if (ma > 2.0 && mb > 2.0) ratios.push_back(ma / mb);
+    const int sa = patch_sum(a, pa), sb = patch_sum(b, pb);
+    if (sa > 2 * pa.area() && sb > 2 * pb.area()) ratios.push_back(static_cast<double>(sa) / sb);
   }
   if (ratios.size() < 20) return std::nullopt;
   auto middle = ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2);
@@ -1041,8 +1054,13 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   // view lost the frame).
   std::vector<cv::Point2d> kept_at[2], now_at[2];
   if (have_keyframe_ && params_.local_light) {
+    // A median over a few hundred features spread over the view judges a
+    // gain to well under a per cent; every one of them would cost more.
+    constexpr std::size_t kSampled = 256;
     const Pose T_predicted_kf = (T_kf_last_ * T_last_cur_).inverse(Eigen::Isometry);
-    for (const Track& t : keyframe_.tracks) {
+    const std::size_t stride = std::max<std::size_t>(1, keyframe_.tracks.size() / kSampled);
+    for (std::size_t k = 0; k < keyframe_.tracks.size(); k += stride) {
+      const Track& t = keyframe_.tracks[k];
       const Eigen::Vector3d q = T_predicted_kf * t.point;
       if (q.z() <= 0.05) continue;
       const StereoObservation p = rig_.project(q);
