@@ -1056,11 +1056,10 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   if (have_keyframe_ && params_.local_light) {
     // A median over a few hundred features spread over the view judges a
     // gain to well under a per cent; every one of them would cost more.
-    constexpr std::size_t kSampled = 256;
+    const std::size_t tracks = keyframe_.tracks.size(), sampled = std::min<std::size_t>(tracks, 256);
     const Pose T_predicted_kf = (T_kf_last_ * T_last_cur_).inverse(Eigen::Isometry);
-    const std::size_t stride = std::max<std::size_t>(1, keyframe_.tracks.size() / kSampled);
-    for (std::size_t k = 0; k < keyframe_.tracks.size(); k += stride) {
-      const Track& t = keyframe_.tracks[k];
+    for (std::size_t i = 0; i < sampled; ++i) {
+      const Track& t = keyframe_.tracks[i * tracks / sampled];
       const Eigen::Vector3d q = T_predicted_kf * t.point;
       if (q.z() <= 0.05) continue;
       const StereoObservation p = rig_.project(q);

@@ -157,7 +157,7 @@ const std::vector<ConfigKey>& config_keys() {
       number_key("view_max_bytes", &Config::view_max_bytes, 4096, 1 << 28, "size limit of the `view` JPEG"),
       number_key("view_range_m", &Config::view_range_m, 0.1, 1e4,
                  "`view` draws features farther than this as out of range"),
-      number_key("history_s", &Config::history_s, 1, 86400, "seconds of poses kept for `pose` at a given time (1.2 kB a frame: 43 MB at 60 Hz)"),
+      number_key("history_s", &Config::history_s, 1, 86400, "seconds of poses kept for `pose` at a given time (1.2 kB a frame: 600 s at 60 Hz is 43 MB)"),
       number_key("snapshot_settle_s", &Config::snapshot_settle_s, 0, 60,
                  "a snapshot waits at most this long for the rig to stand still, else `moving`"),
       number_key("snapshot_still_s", &Config::snapshot_still_s, 0.01, 60,

@@ -31,6 +31,14 @@ std::int64_t wall_ns() {
   return static_cast<std::int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
 }
 
+void FrameRate::add(std::int64_t t_ns) {
+  if (last_ns_ > 0 && t_ns > last_ns_) {
+    const double interval = 1e-9 * static_cast<double>(t_ns - last_ns_);
+    mean_interval_s_ = mean_interval_s_ == 0 ? interval : 0.9 * mean_interval_s_ + 0.1 * interval;
+  }
+  last_ns_ = t_ns;
+}
+
 const char* to_string(PublicState state) {
   switch (state) {
     case PublicState::initializing:
@@ -180,12 +188,8 @@ void Pipeline::capture_loop() {
       std::lock_guard lock(stats_mutex_);
       ++stats_.frames_captured;
       stats_.skew_ms = 1e-6 * static_cast<double>(c.frame.t_ns_right - c.frame.t_ns);
-      if (last_capture_ns_ > 0) {
-        const double dt = 1e-9 * static_cast<double>(c.t_monotonic_ns - last_capture_ns_);
-        if (dt > 0)
-          stats_.capture_fps = stats_.capture_fps == 0 ? 1 / dt : 0.9 * stats_.capture_fps + 0.1 / dt;
-      }
-      last_capture_ns_ = c.t_monotonic_ns;
+      captured_.add(c.t_monotonic_ns);
+      stats_.capture_fps = captured_.fps();
     }
     std::unique_lock lock(queue_mutex_);
     if (options_.live) {
@@ -304,12 +308,8 @@ void Pipeline::worker_loop() {
     stats_.map_keyframes = map_keyframes;
     stats_.map_capacity = map_capacity;
     stats_.map_mb = map_mb;
-    if (last_processed_ns_ > 0) {
-      const double dt = 1e-9 * static_cast<double>(done - last_processed_ns_);
-      if (dt > 0)
-        stats_.pipeline_fps = stats_.pipeline_fps == 0 ? 1 / dt : 0.9 * stats_.pipeline_fps + 0.1 / dt;
-    }
-    last_processed_ns_ = done;
+    processed_.add(done);
+    stats_.pipeline_fps = processed_.fps();
     const double latency = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
     if (latencies_ms_.size() < 256) {
       latencies_ms_.push_back(latency);
@@ -328,8 +328,8 @@ Latest Pipeline::latest() const {
 PipelineStats Pipeline::stats() const {
   std::lock_guard lock(stats_mutex_);
   PipelineStats s = stats_;
-  if (last_capture_ns_ > 0)
-    s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - last_capture_ns_);
+  if (captured_.last_ns() > 0)
+    s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - captured_.last_ns());
   s.latency_p50_ms = percentile(latencies_ms_, 0.50);
   s.latency_p99_ms = percentile(latencies_ms_, 0.99);
   return s;

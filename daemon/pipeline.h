@@ -69,6 +69,21 @@ struct Latest {
   cv::Mat image;  // rectified left
 };
 
+// Frames per second from the times frames came: the reciprocal of a running
+// mean of their intervals (the last ten or so weigh most). A running mean of
+// the rates themselves reads high wherever frames come unevenly: a worker
+// taking two queued frames 1 ms apart adds 1 000 fps to it.
+class FrameRate {
+ public:
+  void add(std::int64_t t_ns);
+  double fps() const { return mean_interval_s_ > 0 ? 1 / mean_interval_s_ : 0; }
+  std::int64_t last_ns() const { return last_ns_; }  // 0: no frame yet
+
+ private:
+  std::int64_t last_ns_ = 0;
+  double mean_interval_s_ = 0;
+};
+
 struct PipelineStats {
   double capture_fps = 0, pipeline_fps = 0;
   std::int64_t frames_captured = 0, frames_processed = 0, frames_dropped = 0;
@@ -223,7 +238,7 @@ class Pipeline {
   std::vector<double> latencies_ms_;  // ring of recent values
   std::size_t latency_next_ = 0;
   std::deque<std::string> errors_;
-  std::int64_t last_capture_ns_ = 0, last_processed_ns_ = 0;
+  FrameRate captured_, processed_;
 
   std::atomic<std::int64_t> capture_heartbeat_ns_{0}, worker_heartbeat_ns_{0};
   std::atomic<bool> running_{false};

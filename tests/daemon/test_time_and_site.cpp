@@ -12,6 +12,7 @@
 #include "core/metrics.h"
 #include "daemon/history.h"
 #include "daemon/journal.h"
+#include "daemon/pipeline.h"
 #include "daemon/state.h"
 #include "drivers/recorded.h"
 #include "drivers/synthetic.h"
@@ -93,6 +94,26 @@ TEST(PoseHistory, KeepsItsSpanOnly) {
   for (int k = 0; k < 100; ++k) history.add(sample(k, 0.0));
   EXPECT_EQ(history.samples().size(), 21u);
   EXPECT_EQ(history.samples().front().frame, 79);
+}
+
+TEST(FrameRate, FramesThatComeUnevenlyAreCountedAtTheirRate) {
+  // 60 Hz on average, in pairs 1 ms apart (a worker taking two queued
+  // frames at once): 120 frames in 2 s read 60 fps, not the mean of the
+  // rates (1 000 and 31 fps, about 500).
+  FrameRate rate;
+  EXPECT_EQ(rate.fps(), 0.0);
+  std::int64_t t = 1'000'000'000;
+  for (int i = 0; i < 120; ++i) {
+    rate.add(t);
+    t += i % 2 == 0 ? 1'000'000 : 32'333'333;
+  }
+  EXPECT_NEAR(rate.fps(), 60.0, 60.0 * 0.1);
+  // Even frames read their rate exactly, and a time that does not move on
+  // (a repeated stamp) changes nothing.
+  FrameRate even;
+  for (int i = 0; i < 50; ++i) even.add(1'000'000'000 + i * 25'000'000LL);
+  even.add(even.last_ns());
+  EXPECT_NEAR(even.fps(), 40.0, 1e-9);
 }
 
 TEST(MeanPose, AveragesStillFramesAndMeasuresTheirSpread) {

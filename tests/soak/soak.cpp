@@ -344,10 +344,11 @@ std::vector<std::string> daemon_args(const std::string& frames, double fps, doub
           "--set", "idle_timeout_s=30",
           // The pose history holds `history_s` of frames, 1.2 kB each: its
           // memory follows the frame rate the machine reaches, and on a
-          // loaded one that swings from 10 to 180 fps between two rows — a
-          // minute of it from 0.7 to 13 MB, beyond the 5 MB the judgement
-          // allows. Ten seconds are full within the warm-up and swing by
-          // 2 MB at most (at the default 600 s it would grow for ten minutes).
+          // loaded one that swings from about 10 fps to the cameras' 120 Hz
+          // between two rows — a minute of it from 0.7 to 8.6 MB, beyond
+          // the 5 MB the judgement allows. Ten seconds are full within the
+          // warm-up and swing by 1.4 MB at most (at the default 600 s it
+          // would grow for ten minutes).
           "--set", "history_s=10"};
 }
 
