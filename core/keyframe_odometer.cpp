@@ -165,9 +165,11 @@ double mean_brightness(const cv::Mat& image, const cv::Mat& valid) {
   return cv::mean(sampled, mask)[0];
 }
 
-// The sum of the grey levels of an 8-bit image over `r` (inside it). By hand:
-// cv::mean's dispatch costs more than the 121 additions of a feature's patch,
-// and the brightness match takes two per feature per camera on every frame.
+// The sum of the grey levels of an 8-bit image over `r` (inside it). By hand,
+// for a patch of 121 pixels: cv::mean's generic dispatch is for whole images,
+// and the brightness match takes two patches per sampled feature per camera
+// on every frame (measured together with the sampling: docs/product.md,
+// "Conditions of a real day").
 int patch_sum(const cv::Mat& image, const cv::Rect& r) {
   int sum = 0;
   for (int y = r.y; y < r.y + r.height; ++y) {

@@ -189,7 +189,6 @@ void Pipeline::capture_loop() {
       ++stats_.frames_captured;
       stats_.skew_ms = 1e-6 * static_cast<double>(c.frame.t_ns_right - c.frame.t_ns);
       captured_.add(c.t_monotonic_ns);
-      stats_.capture_fps = captured_.fps();
     }
     std::unique_lock lock(queue_mutex_);
     if (options_.live) {
@@ -309,7 +308,6 @@ void Pipeline::worker_loop() {
     stats_.map_capacity = map_capacity;
     stats_.map_mb = map_mb;
     processed_.add(done);
-    stats_.pipeline_fps = processed_.fps();
     const double latency = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
     if (latencies_ms_.size() < 256) {
       latencies_ms_.push_back(latency);
@@ -328,6 +326,8 @@ Latest Pipeline::latest() const {
 PipelineStats Pipeline::stats() const {
   std::lock_guard lock(stats_mutex_);
   PipelineStats s = stats_;
+  s.capture_fps = captured_.fps();
+  s.pipeline_fps = processed_.fps();
   if (captured_.last_ns() > 0)
     s.last_frame_age_s = 1e-9 * static_cast<double>(monotonic_ns() - captured_.last_ns());
   s.latency_p50_ms = percentile(latencies_ms_, 0.50);

@@ -85,7 +85,7 @@ class FrameRate {
 };
 
 struct PipelineStats {
-  double capture_fps = 0, pipeline_fps = 0;
+  double capture_fps = 0, pipeline_fps = 0;  // FrameRate's, when asked
   std::int64_t frames_captured = 0, frames_processed = 0, frames_dropped = 0;
   double last_frame_age_s = -1;  // -1: no frame yet
   double skew_ms = 0;
