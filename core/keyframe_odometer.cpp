@@ -387,7 +387,16 @@ void KeyframeOdometer::keep_keyframe() {
     std::vector<Track>().swap(oldest.kf.tracks);
     trim_place(oldest);
   }
-  if (static_cast<int>(map_.size()) >= rp.map_keyframes) map_.pop_front();
+  if (static_cast<int>(map_.size()) >= rp.map_keyframes) {
+    // The oldest gives way, and the closures that reached it with it: the
+    // graph could no longer place them, and they would pile up for as long
+    // as the odometer runs.
+    const std::uint64_t gone = map_.front().id;
+    map_.pop_front();
+    closures_.erase(std::remove_if(closures_.begin(), closures_.end(),
+                                   [gone](const Closure& c) { return c.from == gone || c.to == gone; }),
+                    closures_.end());
+  }
   const MapKeyframe* parent = made_parent_ != 0 ? kept(made_parent_) : nullptr;
   m.id = keyframes_made_;
   m.parent = parent ? made_parent_ : 0;

@@ -541,17 +541,31 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
       break;
     }
   }
-  // Full, the map holds its memory too (a keyframe giving way for each one kept).
-  const Row* full = nullptr;
-  for (const Row& r : rows) {
-    if (r.t_s < o.warmup_s || r.map_capacity == 0 || r.map_keyframes < r.map_capacity) continue;
-    if (!full) full = &r;
-    if (r.map_mb - full->map_mb > 2.0) {
-      char text[160];
-      std::snprintf(text, sizeof text, "the full map grew from %.1f MB (t=%.0f s) to %.1f MB (t=%.0f s)",
-                    full->map_mb, full->t_s, r.map_mb, r.t_s);
+  // Full, the map holds its memory too (a keyframe giving way for each one
+  // kept). Its size swings as it does so, by minutes, not rows: the map
+  // holds whichever keyframes came last (after a dropout, after a
+  // relocalization at the replay's wrap), and at 150 keyframes that has
+  // been anywhere from 14.1 to 17.8 MB within one run, rising and falling.
+  // Its own bytes are counted exactly (no allocator warm-up), so every full
+  // row counts, from the first. Growth is the last third of them lying
+  // wholly above everything before it: a swing comes back down within what
+  // the map has held already; a map that keeps growing lifts its floor past
+  // that ceiling.
+  std::vector<const Row*> full;
+  for (const Row& r : rows)
+    if (r.map_capacity > 0 && r.map_keyframes >= r.map_capacity) full.push_back(&r);
+  if (full.size() >= 3) {
+    const auto last = static_cast<std::ptrdiff_t>(full.size() / 3);
+    const auto by_size = [](const Row* a, const Row* b) { return a->map_mb < b->map_mb; };
+    const Row* ceiling = *std::max_element(full.begin(), full.end() - last, by_size);
+    const Row* floor = *std::min_element(full.end() - last, full.end(), by_size);
+    if (floor->map_mb > ceiling->map_mb + 0.5) {
+      char text[240];
+      std::snprintf(text, sizeof text,
+                    "the full map grew: at least %.1f MB from t=%.0f s on, against at most %.1f MB (t=%.0f s) "
+                    "before",
+                    floor->map_mb, (*(full.end() - last))->t_s, ceiling->map_mb, ceiling->t_s);
       failed.push_back(text);
-      break;
     }
   }
   if (!base) failed.push_back("no row after the warm-up with both cameras in: run longer than --warmup-s");
