@@ -134,7 +134,8 @@ int daemon_child(int argc, char** argv) {
 struct ProcessSample {
   double rss_mb = 0;
   int descriptors = 0, sockets = 0, threads = 0;  // descriptors: files and devices, not sockets
-  double cpu_s = 0;  // user + system since it started
+  double cpu_s = 0;     // user + system since it started
+  double system_s = 0;  // of which in the kernel
 };
 
 ProcessSample sample_process(pid_t pid) {
@@ -159,7 +160,11 @@ ProcessSample sample_process(pid_t pid) {
     std::istringstream fields(text.substr(close + 2));
     std::vector<std::string> f((std::istream_iterator<std::string>(fields)), std::istream_iterator<std::string>());
     // Fields 14 and 15 of /proc/PID/stat (utime, stime), counted from the state (field 3).
-    if (f.size() > 12) s.cpu_s = (std::stod(f[11]) + std::stod(f[12])) / static_cast<double>(::sysconf(_SC_CLK_TCK));
+    if (f.size() > 12) {
+      const double tick = static_cast<double>(::sysconf(_SC_CLK_TCK));
+      s.system_s = std::stod(f[12]) / tick;
+      s.cpu_s = std::stod(f[11]) / tick + s.system_s;
+    }
   }
   return s;
 }
@@ -385,10 +390,11 @@ void measure(const Options& o, const fs::path& work, std::FILE* report) {
   const double cpu = p1.cpu_s - p0.cpu_s;
   std::fprintf(report,
                "measure: %dx%d GREY pairs at 60 Hz for %.0f s, threads %d: %.0f frames processed (%.1f fps), vodomd CPU %.3f "
-               "core-seconds per second of frames (%.3f of one core over the wall time), camera-to-pose latency "
-               "p50 %.1f ms, p99 %.1f ms, state %s\n",
+               "core-seconds per second of frames (%.3f of one core over the wall time, %.0f %% of it in the kernel), "
+               "camera-to-pose latency p50 %.1f ms, p99 %.1f ms, state %s\n",
                o.measure_size.width, o.measure_size.height, wall, o.threads, frames_done, frames_done / wall,
                frames_done > 0 ? cpu / (frames_done / 60.0) : 0.0, cpu / wall,
+               cpu > 0 ? 100.0 * (p1.system_s - p0.system_s) / cpu : 0.0,
                h1["pipeline"]["latency_ms"].value("p50", 0.0), h1["pipeline"]["latency_ms"].value("p99", 0.0),
                h1.value("state", "?").c_str());
   std::fflush(report);
