@@ -548,15 +548,15 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     }
   }
   // Full, the map holds its memory too (a keyframe giving way for each one
-  // kept). Its size swings as it does so, by minutes, not rows: the map
+  // kept). Its size swings as it does so, over minutes, not rows: the map
   // holds whichever keyframes came last (after a dropout, after a
   // relocalization at the replay's wrap), and at 150 keyframes that has
-  // been anywhere from 14.1 to 17.8 MB within one run, rising and falling.
-  // Its own bytes are counted exactly (no allocator warm-up), so every full
-  // row counts, from the first. Growth is the last third of them lying
-  // wholly above everything before it: a swing comes back down within what
-  // the map has held already; a map that keeps growing lifts its floor past
-  // that ceiling.
+  // been anywhere from 14.1 to 17.8 MB within one run, rising and falling
+  // (12 % either way of its middle). Its own bytes are counted exactly (no
+  // allocator warm-up), so every full row counts, from the first. Growth is
+  // the last third of them lying wholly above everything before it by more
+  // than a fifth: a swing comes back down within what the map has held, or
+  // near it; a map that keeps growing lifts its floor past that ceiling.
   std::vector<const Row*> full;
   for (const Row& r : rows)
     if (r.map_capacity > 0 && r.map_keyframes >= r.map_capacity) full.push_back(&r);
@@ -565,7 +565,7 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     const auto by_size = [](const Row* a, const Row* b) { return a->map_mb < b->map_mb; };
     const Row* ceiling = *std::max_element(full.begin(), full.end() - last, by_size);
     const Row* floor = *std::min_element(full.end() - last, full.end(), by_size);
-    if (floor->map_mb > ceiling->map_mb + 0.5) {
+    if (floor->map_mb > std::max(1.2 * ceiling->map_mb, ceiling->map_mb + 0.5)) {
       char text[240];
       std::snprintf(text, sizeof text,
                     "the full map grew: at least %.1f MB from t=%.0f s on, against at most %.1f MB (t=%.0f s) "
@@ -573,6 +573,8 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
                     floor->map_mb, (*(full.end() - last))->t_s, ceiling->map_mb, ceiling->t_s);
       failed.push_back(text);
     }
+  } else {
+    std::fprintf(report, "the map was full on %zu rows: too few to judge its growth (at least 3)\n", full.size());
   }
   if (!base) failed.push_back("no row after the warm-up with both cameras in: run longer than --warmup-s");
   for (const Row& r : rows) {
