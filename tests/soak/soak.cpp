@@ -554,8 +554,8 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
   // been anywhere from 14.1 to 17.8 MB within one run, rising and falling
   // (12 % either way of its middle). Its own bytes are counted exactly (no
   // allocator warm-up), so every full row counts, from the first. Growth is
-  // the last third of them lying wholly above everything before it by more
-  // than a fifth: a swing comes back down within what the map has held, or
+  // the last third of them lying wholly above the first third by more than
+  // a fifth: a swing comes back down within what the map held at first, or
   // near it; a map that keeps growing lifts its floor past that ceiling.
   std::vector<const Row*> full;
   for (const Row& r : rows)
@@ -563,14 +563,15 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
   if (full.size() >= 3) {
     const auto last = static_cast<std::ptrdiff_t>(full.size() / 3);
     const auto by_size = [](const Row* a, const Row* b) { return a->map_mb < b->map_mb; };
-    const Row* ceiling = *std::max_element(full.begin(), full.end() - last, by_size);
+    const Row* ceiling = *std::max_element(full.begin(), full.begin() + last, by_size);
     const Row* floor = *std::min_element(full.end() - last, full.end(), by_size);
     if (floor->map_mb > std::max(1.2 * ceiling->map_mb, ceiling->map_mb + 0.5)) {
       char text[240];
       std::snprintf(text, sizeof text,
                     "the full map grew: at least %.1f MB from t=%.0f s on, against at most %.1f MB (t=%.0f s) "
-                    "before",
-                    floor->map_mb, (*(full.end() - last))->t_s, ceiling->map_mb, ceiling->t_s);
+                    "until t=%.0f s",
+                    floor->map_mb, (*(full.end() - last))->t_s, ceiling->map_mb, ceiling->t_s,
+                    (*(full.begin() + last - 1))->t_s);
       failed.push_back(text);
     }
   } else {
