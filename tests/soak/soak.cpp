@@ -548,15 +548,19 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     }
   }
   // Full, the map holds its memory too (a keyframe giving way for each one
-  // kept). Its size swings as it does so, over minutes, not rows: the map
-  // holds whichever keyframes came last (after a dropout, after a
-  // relocalization at the replay's wrap), and at 150 keyframes that has
-  // been anywhere from 14.1 to 17.8 MB within one run, rising and falling
-  // (12 % either way of its middle). Its own bytes are counted exactly (no
-  // allocator warm-up), so every full row counts, from the first. Growth is
-  // the last third of them lying wholly above the first third by more than
-  // a fifth: a swing comes back down within what the map held at first, or
-  // near it; a map that keeps growing lifts its floor past that ceiling.
+  // kept). Its size swings as it does so, over minutes, not rows: the
+  // newest 16 keyframes keep every feature they were made with (the older
+  // ones at most 300), and the replay's parts differ in features, so at 150
+  // keyframes it has been anywhere from 14.1 to 17.8 MB within one run,
+  // rising and falling. Its own bytes are counted exactly (no allocator
+  // warm-up), so every full row counts, from the first. Growth is the last
+  // third of them lying wholly above the first third by more than a fifth:
+  // a swing comes back down within what the map held at first, or near it;
+  // a map that keeps growing lifts its floor past that ceiling. Coarse (on
+  // the rows of those runs, a steady 1 MB a minute over ten minutes passes
+  // two of three), but what leaks from a map leaks by keyframes: the images
+  // a keyframe gives up are 0.66 MB at 640x512, and it makes several a
+  // second.
   std::vector<const Row*> full;
   for (const Row& r : rows)
     if (r.map_capacity > 0 && r.map_keyframes >= r.map_capacity) full.push_back(&r);
@@ -565,7 +569,7 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     const auto by_size = [](const Row* a, const Row* b) { return a->map_mb < b->map_mb; };
     const Row* ceiling = *std::max_element(full.begin(), full.begin() + last, by_size);
     const Row* floor = *std::min_element(full.end() - last, full.end(), by_size);
-    if (floor->map_mb > std::max(1.2 * ceiling->map_mb, ceiling->map_mb + 0.5)) {
+    if (floor->map_mb > 1.2 * ceiling->map_mb) {
       char text[240];
       std::snprintf(text, sizeof text,
                     "the full map grew: at least %.1f MB from t=%.0f s on, against at most %.1f MB (t=%.0f s) "
