@@ -548,19 +548,19 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
     }
   }
   // Full, the map holds its memory too (a keyframe giving way for each one
-  // kept). Its size swings as it does so, over minutes, not rows: the
-  // newest 16 keyframes keep every feature they were made with (the older
-  // ones at most 300), and the replay's parts differ in features, so at 150
-  // keyframes it has been anywhere from 14.1 to 17.8 MB within one run,
-  // rising and falling. Its own bytes are counted exactly (no allocator
-  // warm-up), so every full row counts, from the first. Growth is the last
-  // third of them lying wholly above the first third by more than a fifth:
-  // a swing comes back down within what the map held at first, or near it;
-  // a map that keeps growing lifts its floor past that ceiling. Coarse (on
-  // the rows of those runs, a steady 1 MB a minute over ten minutes passes
-  // two of three), but what leaks from a map leaks by keyframes: the images
-  // a keyframe gives up are 0.66 MB at 640x512, and it makes several a
-  // second.
+  // kept). Its size swings as it does so, over minutes, not rows: anywhere
+  // from 13.8 to 17.8 MB at 150 keyframes within one run, rising and
+  // falling (the newest 16 keyframes keep every feature they were made
+  // with, the older ones at most 300, so the map's size follows the
+  // features of what it saw last). Its own bytes are counted exactly (no
+  // allocator warm-up), so every full row counts, from the first. Growth is
+  // the last third of them lying wholly above the first third by more than
+  // a fifth: the most a swing has lifted it is 15 % (14.8 -> 17.0 MB, the
+  // run that failed the 2 MB rule), plus a margin. Coarse (on the rows of
+  // four runs, a steady 1 MB a minute over ten minutes passes most), but
+  // what leaks from a map leaks by keyframes: the images a keyframe gives
+  // up are 0.66 MB at 640x512, and the replay fills all 150 within the
+  // first minute.
   std::vector<const Row*> full;
   for (const Row& r : rows)
     if (r.map_capacity > 0 && r.map_keyframes >= r.map_capacity) full.push_back(&r);
