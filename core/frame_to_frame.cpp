@@ -100,7 +100,7 @@ OdometryResult FrameToFrameOdometer::process(const StereoFrame& frame) {
   std::vector<cv::Point2f> previous_pixels;
   previous_pixels.reserve(features_.size());
   for (const Feature& f : features_) previous_pixels.push_back(f.pixel);
-  const FlowResult temporal = track(prev_left_, left, previous_pixels, params_.temporal);
+  const FlowResult temporal = vodom::track(prev_left_, left, previous_pixels, params_.temporal);
 
   std::vector<cv::Point2f> tracked_pixels;
   std::vector<Eigen::Vector3d> tracked_prev_points;

@@ -31,6 +31,7 @@ KeyframeOdometer::KeyframeOdometer(StereoCalibration calibration, KeyframeParams
       rig_(RectifiedRig::from(calibration_)) {}
 
 void KeyframeOdometer::reset_origin() {
+  finish();  // the keyframe work of the last frame, under the old origin
   // The keyframe keeps its place relative to the camera, so tracking goes on
   // unchanged in the new frame.
   const Pose T_new_old = T_origin_cam_.inverse(Eigen::Isometry);
@@ -87,6 +88,7 @@ Matrix6 KeyframeOdometer::reported_covariance() const {
 }
 
 void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
+  pending_.reset();  // nothing of before is kept
   forget_reference();
   // A new start: nothing kept from before relates to this pose.
   map_.clear();
@@ -1026,6 +1028,65 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
 }
 
 OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
+  OdometryResult result = track(frame);
+  if (std::optional<OdometryResult> finished = finish()) return std::move(*finished);
+  return result;
+}
+
+void KeyframeOdometer::fill_result(OdometryResult& r) const {
+  r.T_origin_cam = T_origin_cam_;
+  r.covariance = reported_covariance();
+  r.noise_sigma = noise_sigma_;
+  r.cells_covered = cells_covered_;
+  r.segment = segment_;
+  // Tracked, or the first frame (the first keyframe itself).
+  if (have_keyframe_ && (r.state == TrackingState::tracking ||
+                         (r.state == TrackingState::initializing && !r.segment_start))) {
+    r.keyframe_id = keyframe_.id;
+    r.T_kf_cam = T_kf_last_;
+    r.covariance_kf_cam = covariance_step_;
+  }
+  r.features = static_cast<int>(keyframe_.tracks.size());
+  r.feature_views.clear();
+  r.feature_views.reserve(keyframe_.tracks.size());
+  const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
+  for (const Track& t : keyframe_.tracks) {
+    r.feature_views.push_back({cv::Point2f(static_cast<float>(t.last.x()), static_cast<float>(t.last.y())),
+                               (T_last_kf * t.point).z()});
+  }
+}
+
+void KeyframeOdometer::report_relocalized(OdometryResult& r, const Pose& T_before) const {
+  // The jump as reported: after the window's adjustment, if this frame
+  // became a keyframe.
+  r.relocalized = true;
+  r.T_jump = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
+  r.T_prev_cur = r.T_jump;
+  if (joined_from_) {
+    r.joined_segment = joined_from_;
+    r.T_join = T_joined_;
+  }
+}
+
+std::optional<OdometryResult> KeyframeOdometer::finish() {
+  if (!pending_) return std::nullopt;
+  PendingKeyframe p = std::move(*pending_);
+  pending_.reset();
+  OdometryResult result = std::move(p.result);
+  make_keyframe(std::move(p.left), std::move(p.right), p.brightness, p.seen, true);
+  result.keyframe = true;
+  // A frame just relocalized was placed against the map already: it closes
+  // no loop of its own (and reports one jump, not two).
+  if (!p.relocalized) close_loop(result);
+  // The step from the last frame includes the closure's jump.
+  if (result.loop_closed) result.T_prev_cur = p.T_before.inverse(Eigen::Isometry) * T_origin_cam_;
+  if (p.relocalized) report_relocalized(result, p.T_before);
+  fill_result(result);
+  return result;
+}
+
+OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
+  finish();  // work left from the frame before, if any
   OdometryResult result = result_for(frame, T_origin_cam_);
   frame_t_ns_ = frame.t_ns;
   cv::Mat grey[2];
@@ -1106,26 +1167,8 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
       build_pyramid(image, pyramid_params(), pyramids[i]);
     }
   });
-  auto finish = [&](OdometryResult& r) {
-    r.T_origin_cam = T_origin_cam_;
-    r.covariance = reported_covariance();
-    r.noise_sigma = noise_sigma_;
-    r.cells_covered = cells_covered_;
-    r.segment = segment_;
-    // Tracked, or the first frame (the first keyframe itself).
-    if (have_keyframe_ && (r.state == TrackingState::tracking ||
-                           (r.state == TrackingState::initializing && !r.segment_start))) {
-      r.keyframe_id = keyframe_.id;
-      r.T_kf_cam = T_kf_last_;
-      r.covariance_kf_cam = covariance_step_;
-    }
-    r.features = static_cast<int>(keyframe_.tracks.size());
-    r.feature_views.reserve(keyframe_.tracks.size());
-    const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
-    for (const Track& t : keyframe_.tracks) {
-      r.feature_views.push_back({cv::Point2f(static_cast<float>(t.last.x()), static_cast<float>(t.last.y())),
-                                 (T_last_kf * t.point).z()});
-    }
+  auto filled = [&](OdometryResult& r) -> OdometryResult& {
+    fill_result(r);
     return r;
   };
   const double since_lost_s = 1e-9 * static_cast<double>(frame.t_ns - lost_at_ns_);
@@ -1145,7 +1188,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
       result.motion = have_keyframe_ && result.state != TrackingState::lost ? MotionStatus::ok
                                                                              : MotionStatus::too_few_points;
       result.keyframe = have_keyframe_;
-      return finish(result);
+      return filled(result);
     }
   } else {
     // Keyframe to current frame, from the constant-velocity prediction.
@@ -1163,7 +1206,7 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
       start_seeking();
       make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, {}, false);
       result.keyframe = have_keyframe_;
-      return finish(result);
+      return filled(result);
     }
     // A segment begun after a loss looks for the places of before now and then.
     const RelocalizationParams& rp = params_.relocalization;
@@ -1229,29 +1272,25 @@ OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
                             motion.inliers < kp.min_tracked || angle_deg > kp.max_rotation_deg ||
                             T_kf_cur.translation().norm() > kp.max_translation_ratio * median_depth;
   if (view_changed) {
-    make_keyframe(std::move(pyramids[0]), std::move(pyramids[1]), brightness, seen, true);
-    result.keyframe = true;
-    // A frame just relocalized was placed against the map already: it closes
-    // no loop of its own (and reports one jump, not two).
-    if (!relocalized) close_loop(result);
-    // The step from the last frame includes the closure's jump.
-    if (result.loop_closed) result.T_prev_cur = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
-  } else {
-    spare_[0] = std::move(pyramids[0]);
-    spare_[1] = std::move(pyramids[1]);
+    // The keyframe's own work is left to finish(); the result as tracked
+    // goes out now, from the keyframe it was measured against.
+    PendingKeyframe p;
+    p.left = std::move(pyramids[0]);
+    p.right = std::move(pyramids[1]);
+    p.brightness[0] = brightness[0];
+    p.brightness[1] = brightness[1];
+    p.seen = std::move(seen);
+    p.relocalized = relocalized;
+    p.T_before = T_before;
+    if (relocalized) report_relocalized(result, T_before);
+    p.result = filled(result);
+    pending_ = std::move(p);
+    return result;
   }
-  if (relocalized) {
-    // The jump as reported: after the window's adjustment, if this frame
-    // became a keyframe.
-    result.relocalized = true;
-    result.T_jump = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
-    result.T_prev_cur = result.T_jump;
-    if (joined_from_) {
-      result.joined_segment = joined_from_;
-      result.T_join = T_joined_;
-    }
-  }
-  return finish(result);
+  spare_[0] = std::move(pyramids[0]);
+  spare_[1] = std::move(pyramids[1]);
+  if (relocalized) report_relocalized(result, T_before);
+  return filled(result);
 }
 
 }  // namespace vodom

@@ -62,6 +62,8 @@ class KeyframeOdometer final : public Odometer {
   KeyframeOdometer(StereoCalibration calibration, KeyframeParams params);
 
   OdometryResult process(const StereoFrame& frame) override;
+  OdometryResult track(const StereoFrame& frame) override;
+  std::optional<OdometryResult> finish() override;
   void reset_origin() override;
   void start_from(const Pose& T_origin_cam) override;
   const Pose& pose() const override { return T_origin_cam_; }
@@ -207,6 +209,21 @@ class KeyframeOdometer final : public Odometer {
   cv::Mat valid_left_, valid_right_;  // rectified pixels that see the scene, less a border
   Keyframe keyframe_;
   Pyramid spare_[2];    // buffers for the next frame's pyramids
+  // A tracked frame that makes a keyframe, its keyframe work not yet done
+  // (track, finish).
+  struct PendingKeyframe {
+    Pyramid left, right;
+    double brightness[2] = {0, 0};
+    std::vector<Sighting> seen;
+    bool relocalized = false;
+    Pose T_before = Pose::Identity();  // the pose before the frame
+    OdometryResult result;             // as tracked
+  };
+  std::optional<PendingKeyframe> pending_;
+  // The result's pose, uncertainty and reference as the odometer holds them now.
+  void fill_result(OdometryResult& r) const;
+  // A relocalized frame's jump and join, as the pose now stands.
+  void report_relocalized(OdometryResult& r, const Pose& T_before) const;
   ImagePool pools_[2];  // rectified images, left and right
   bool have_keyframe_ = false;
   bool started_ = false;

@@ -133,6 +133,19 @@ class Odometer {
   // `discontinuity` starts a new segment from the held pose.
   virtual OdometryResult process(const StereoFrame& frame) = 0;
 
+  // The same in two steps, for a caller that answers with the pose as soon
+  // as it is measured (vodomd): `track` measures the frame and returns its
+  // result as tracked; where the frame makes a keyframe, the keyframe's own
+  // work (its new features, the window's adjustment, the place kept, a loop
+  // looked for and closed) is left to `finish`, which does it and returns
+  // the frame's result as `process` would have (its pose as adjusted, a
+  // closure's jump), or nothing when no work was left. `process` is the
+  // two in a row, and the odometer's state after them is the same either
+  // way. Work left pending is done before anything else the odometer is
+  // asked to do (the next frame, a reset), without a result.
+  virtual OdometryResult track(const StereoFrame& frame) { return process(frame); }
+  virtual std::optional<OdometryResult> finish() { return std::nullopt; }
+
   // The current pose becomes the new origin; tracking continues.
   virtual void reset_origin() = 0;
 

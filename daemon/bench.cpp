@@ -30,8 +30,34 @@ double status_mb(const std::string& key) {
   throw std::runtime_error("/proc/self/status has no " + key + " line: cannot measure memory");
 }
 
+nlohmann::json share_json(const ProfileFigures::Share& s) {
+  return {{"frames", s.frames}, {"p50", s.p50_ms}, {"p99", s.p99_ms}, {"max", s.max_ms}};
+}
+
+ProfileFigures::Share share_from(const nlohmann::json& j) {
+  ProfileFigures::Share s;
+  s.frames = j.at("frames");
+  s.p50_ms = j.at("p50");
+  s.p99_ms = j.at("p99");
+  s.max_ms = j.at("max");
+  return s;
+}
+
+ProfileFigures::Share share_of(const std::vector<double>& ms) {
+  ProfileFigures::Share s;
+  s.frames = static_cast<int>(ms.size());
+  s.p50_ms = percentile(ms, 0.50);
+  s.p99_ms = percentile(ms, 0.99);
+  s.max_ms = ms.empty() ? 0.0 : *std::max_element(ms.begin(), ms.end());
+  return s;
+}
+
 nlohmann::json figures_json(const ProfileFigures& f) {
   return {{"profile", f.profile},
+          {"keyframe", share_json(f.keyframe)},
+          {"other", share_json(f.other)},
+          {"closure", share_json(f.closure)},
+          {"to_pose", share_json(f.to_pose)},
           {"frames", f.frames},
           {"fps", f.fps},
           {"p50", f.p50_ms},
@@ -59,6 +85,10 @@ ProfileFigures figures_from(const nlohmann::json& j) {
   f.map_keyframes = j.at("map_keyframes");
   f.map_mb = j.at("map_mb");
   f.lost = j.at("lost");
+  f.keyframe = share_from(j.at("keyframe"));
+  f.other = share_from(j.at("other"));
+  f.closure = share_from(j.at("closure"));
+  f.to_pose = share_from(j.at("to_pose"));
   return f;
 }
 
@@ -80,13 +110,17 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
   ProfileFigures f;
   f.profile = profile;
   const std::unique_ptr<Odometer> odometer = make_odometer(calibration, profile_named(profile));
-  std::vector<double> latency;
+  std::vector<double> latency, to_pose_ms, keyframe_ms, other_ms, closure_ms;
   double total = 0.0, tracked = 0.0;
   for (const StereoFrame& frame : frames) {
+    // As vodomd runs it: the pose first, then the keyframe's own work.
     const auto start = std::chrono::steady_clock::now();
-    const OdometryResult result = odometer->process(frame);
-    const double ms =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    OdometryResult result = odometer->track(frame);
+    const auto tracked_at = std::chrono::steady_clock::now();
+    if (std::optional<OdometryResult> finished = odometer->finish()) result = std::move(*finished);
+    const auto end = std::chrono::steady_clock::now();
+    const double ms = std::chrono::duration<double, std::milli>(end - start).count();
+    const double pose_ms = std::chrono::duration<double, std::milli>(tracked_at - start).count();
     tracked += result.tracked;
     f.lost += result.state == TrackingState::lost;
     if (f.frames++ == 0) {
@@ -95,7 +129,14 @@ ProfileFigures run_profile(const std::vector<StereoFrame>& shared_frames,
     }
     total += ms;
     latency.push_back(ms);
+    to_pose_ms.push_back(pose_ms);
+    (result.keyframe ? keyframe_ms : other_ms).push_back(ms);
+    if (result.loop_closed) closure_ms.push_back(ms);
   }
+  f.keyframe = share_of(keyframe_ms);
+  f.other = share_of(other_ms);
+  f.closure = share_of(closure_ms);
+  f.to_pose = share_of(to_pose_ms);
   f.fps = total > 0 ? 1e3 * static_cast<double>(latency.size()) / total : 0.0;
   f.p50_ms = percentile(latency, 0.50);
   f.p99_ms = percentile(latency, 0.99);
@@ -221,7 +262,14 @@ nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv
   const ProfileFigures* standard = nullptr;
   for (const ProfileFigures& f : figures) {
     profiles[f.profile] = {{"fps", f.fps},
-                           {"latency_ms", {{"p50", f.p50_ms}, {"p99", f.p99_ms}, {"max", f.max_ms}}},
+                           {"latency_ms",
+                            {{"p50", f.p50_ms},
+                             {"p99", f.p99_ms},
+                             {"max", f.max_ms},
+                             {"keyframe", share_json(f.keyframe)},
+                             {"other", share_json(f.other)},
+                             {"closure", share_json(f.closure)},
+                             {"to_pose", share_json(f.to_pose)}}},
                            {"first_frame_ms", f.first_frame_ms},
                            {"peak_rss_mb", f.peak_rss_mb},
                            {"features", f.features},

@@ -15,8 +15,20 @@ namespace vodom {
 struct ProfileFigures {
   std::string profile;
   int frames = 0;
-  double fps = 0;  // frames / total time in Odometer::process
+  double fps = 0;  // frames / total time in Odometer::track and finish
   double p50_ms = 0, p99_ms = 0, max_ms = 0;
+  // The same split by what a frame did: those that made a keyframe (which
+  // also describe the place, look for a loop and adjust the window), the
+  // others, and those among the first that closed a loop.
+  struct Share {
+    int frames = 0;
+    double p50_ms = 0, p99_ms = 0, max_ms = 0;
+  };
+  Share keyframe, other, closure;
+  // Every frame's time to its pose (Odometer::track, before the keyframe's
+  // work that Odometer::finish does): what vodomd's camera-to-pose latency
+  // adds up from.
+  Share to_pose;
   double first_frame_ms = 0;  // builds the rectification maps and buffers; not in the figures above
   double peak_rss_mb = 0;     // the odometer's peak resident memory, beyond the frames held
   double features = 0;        // mean features tracked into each frame

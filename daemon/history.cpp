@@ -103,6 +103,14 @@ void PoseHistory::add(const PoseSample& sample) {
     samples_.pop_front();
 }
 
+void PoseHistory::replace_newest(const PoseSample& sample) {
+  if (!samples_.empty() && samples_.back().frame == sample.frame && samples_.back().epoch == sample.epoch) {
+    samples_.back() = sample;
+    return;
+  }
+  add(sample);
+}
+
 std::variant<InterpolatedPose, HistoryMiss> PoseHistory::at(TimeBase base, std::int64_t t_ns) const {
   const std::string name = to_string(base);
   if (samples_.empty()) return HistoryMiss{"out_of_history", "no pose has been recorded yet"};

@@ -77,6 +77,9 @@ class PoseHistory {
   // Appends the newest sample and forgets those older than the span (by the
   // monotonic clock).
   void add(const PoseSample& sample);
+  // The newest sample as measured again (its frame's keyframe work done);
+  // added when it is not of the same frame and epoch.
+  void replace_newest(const PoseSample& sample);
   std::variant<InterpolatedPose, HistoryMiss> at(TimeBase base, std::int64_t t_ns) const;
   const std::deque<PoseSample>& samples() const { return samples_; }
 

@@ -14,9 +14,10 @@
 
 namespace vodom {
 
-Latest::Jumps Latest::Jumps::after(bool jumped, std::int64_t at, const Pose& T_jump) const {
+Latest::Jumps Latest::Jumps::after(bool jumped, std::int64_t at, const Pose& T_jump, bool again) const {
   if (!jumped) return *this;
-  return {count + 1, at, 1e3 * T_jump.translation().norm(), rotation_angle_deg(T_jump.linear())};
+  const bool counted = again && count > 0 && frame == at;
+  return {counted ? count : count + 1, at, 1e3 * T_jump.translation().norm(), rotation_angle_deg(T_jump.linear())};
 }
 
 std::int64_t monotonic_ns() {
@@ -225,96 +226,119 @@ void Pipeline::worker_loop() {
     }
     queue_cv_.notify_all();
     if (!c) continue;
-    OdometryResult result;
-    std::int64_t epoch;
-    std::size_t map_keyframes = 0, map_capacity = 0;
-    double map_mb = 0;
-    {
-      std::lock_guard lock(odometer_mutex_);
-      try {
-        result = odometer_->process(c->frame);
-      } catch (const std::exception& e) {
-        note_error(std::string("odometer: ") + e.what());
-        continue;
+    // The frame's pose goes out as soon as it is tracked; where it makes a
+    // keyframe, the keyframe's work follows (Odometer::track, finish) and
+    // the frame is published again as that leaves it (its pose adjusted, a
+    // loop closed). The next frame waits for that work, not this one's pose.
+    std::optional<OdometryResult> result;
+    bool first = true;
+    while (true) {
+      std::int64_t epoch = 0;
+      MapFigures map;
+      {
+        std::lock_guard lock(odometer_mutex_);
+        try {
+          if (first) {
+            result = odometer_->track(c->frame);
+          } else {
+            result = odometer_->finish();
+          }
+        } catch (const std::exception& e) {
+          note_error(std::string("odometer: ") + e.what());
+          break;
+        }
+        if (!result) break;
+        epoch = epoch_;
+        revise_followed(*result, epoch);
+        map = {odometer_->map_keyframes(), odometer_->map_capacity(),
+               static_cast<double>(odometer_->map_bytes()) / (1024.0 * 1024.0)};
       }
-      epoch = epoch_;
-      revise_followed(result, epoch);
-      map_keyframes = odometer_->map_keyframes();
-      map_capacity = odometer_->map_capacity();
-      map_mb = static_cast<double>(odometer_->map_bytes()) / (1024.0 * 1024.0);
+      publish(std::move(*result), *c, epoch, map, !first);
+      first = false;
     }
-    const std::int64_t done = monotonic_ns();
-    // The correction is read and the result published under one lock, so
-    // that a `correct` between the two cannot be undone by this frame.
-    std::unique_lock slot(slot_mutex_);
-    const Pose correction = correction_cam_;
-    Latest l;
-    l.has_frame = true;
-    l.frame = result.index;
-    l.t_source_ns = result.t_ns;
-    l.t_monotonic_ns = c->t_monotonic_ns;
-    l.t_wall_ns = c->t_wall_ns;
-    l.tracking = result.state;
-    l.epoch = epoch;
-    l.T_origin_cam = correction * result.T_origin_cam;
-    l.T_scanner = alignment_.T_scanner_odometer * l.T_origin_cam * alignment_.T_odometer_scanner;
-    l.T_correction = alignment_.T_scanner_odometer * correction * alignment_.T_odometer_scanner;
-    if (result.covariance) l.covariance = scanner_covariance(l.T_scanner, *result.covariance);
-    l.segment = result.segment;
-    l.relocalized = latest_.relocalized.after(result.relocalized, result.index, result.T_jump);
-    l.loop_closed = latest_.loop_closed.after(result.loop_closed, result.index, result.T_jump);
-    l.keyframe = result.keyframe_id;
-    l.T_kf_cam = result.T_kf_cam;
-    l.covariance_kf_cam = result.covariance_kf_cam;
-    l.features = result.features;
-    l.tracked = result.tracked;
-    l.inliers = result.inliers;
-    l.quality = result.quality;
-    l.latency_ms = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
-    l.feature_views = std::move(result.feature_views);
-    l.image = result.rectified_left;
-    const PoseSample sample{l.frame,
-                            l.t_source_ns,
-                            l.t_monotonic_ns,
-                            l.t_wall_ns,
-                            l.tracking,
-                            result.segment_start || result.relocalized || result.loop_closed,
-                            l.segment,
-                            l.epoch,
-                            l.T_origin_cam,
-                            l.T_scanner,
-                            l.covariance,
-                            l.T_correction,
-                            l.keyframe,
-                            l.T_kf_cam,
-                            l.covariance_kf_cam};
-    // A result computed before a reset must not overwrite the reset pose.
-    if (l.epoch >= latest_.epoch) latest_ = std::move(l);
-    slot.unlock();
-    {
-      std::lock_guard lock(history_mutex_);
-      history_.add(sample);
-      const Eigen::Vector3d p = sample.T_origin_cam.translation();
-      if (sample.tracking == TrackingState::tracking &&
-          (track_.empty() || track_.back().epoch != sample.epoch ||
-           std::hypot(p.x() - track_.back().x, p.z() - track_.back().z) > 0.02)) {
-        track_.push_back({sample.epoch, p.x(), p.z()});
-        if (track_.size() > 20000) track_.pop_front();
-      }
-    }
-    std::lock_guard lock(stats_mutex_);
-    ++stats_.frames_processed;
-    stats_.map_keyframes = map_keyframes;
-    stats_.map_capacity = map_capacity;
-    stats_.map_mb = map_mb;
-    processed_.add(done);
-    const double latency = 1e-6 * static_cast<double>(done - c->t_monotonic_ns);
-    if (latencies_ms_.size() < 256) {
-      latencies_ms_.push_back(latency);
+  }
+}
+
+void Pipeline::publish(OdometryResult result, const Captured& c, std::int64_t epoch, const MapFigures& map,
+                       bool again) {
+  const std::int64_t done = monotonic_ns();
+  // The correction is read and the result published under one lock, so
+  // that a `correct` between the two cannot be undone by this frame.
+  std::unique_lock slot(slot_mutex_);
+  const Pose correction = correction_cam_;
+  Latest l;
+  l.has_frame = true;
+  l.frame = result.index;
+  l.t_source_ns = result.t_ns;
+  l.t_monotonic_ns = c.t_monotonic_ns;
+  l.t_wall_ns = c.t_wall_ns;
+  l.tracking = result.state;
+  l.epoch = epoch;
+  l.T_origin_cam = correction * result.T_origin_cam;
+  l.T_scanner = alignment_.T_scanner_odometer * l.T_origin_cam * alignment_.T_odometer_scanner;
+  l.T_correction = alignment_.T_scanner_odometer * correction * alignment_.T_odometer_scanner;
+  if (result.covariance) l.covariance = scanner_covariance(l.T_scanner, *result.covariance);
+  l.segment = result.segment;
+  l.relocalized = latest_.relocalized.after(result.relocalized, result.index, result.T_jump, again);
+  l.loop_closed = latest_.loop_closed.after(result.loop_closed, result.index, result.T_jump, again);
+  l.keyframe = result.keyframe_id;
+  l.T_kf_cam = result.T_kf_cam;
+  l.covariance_kf_cam = result.covariance_kf_cam;
+  l.features = result.features;
+  l.tracked = result.tracked;
+  l.inliers = result.inliers;
+  l.quality = result.quality;
+  // Camera to pose: when the frame's pose was first out.
+  l.latency_ms = again && latest_.frame == result.index ? latest_.latency_ms
+                                                         : 1e-6 * static_cast<double>(done - c.t_monotonic_ns);
+  l.feature_views = std::move(result.feature_views);
+  l.image = result.rectified_left;
+  const PoseSample sample{l.frame,
+                          l.t_source_ns,
+                          l.t_monotonic_ns,
+                          l.t_wall_ns,
+                          l.tracking,
+                          result.segment_start || result.relocalized || result.loop_closed,
+                          l.segment,
+                          l.epoch,
+                          l.T_origin_cam,
+                          l.T_scanner,
+                          l.covariance,
+                          l.T_correction,
+                          l.keyframe,
+                          l.T_kf_cam,
+                          l.covariance_kf_cam};
+  // A result computed before a reset must not overwrite the reset pose.
+  if (l.epoch >= latest_.epoch) latest_ = std::move(l);
+  slot.unlock();
+  {
+    std::lock_guard lock(history_mutex_);
+    if (again) {
+      history_.replace_newest(sample);
     } else {
-      latencies_ms_[latency_next_] = latency;
-      latency_next_ = (latency_next_ + 1) % latencies_ms_.size();
+      history_.add(sample);
     }
+    const Eigen::Vector3d p = sample.T_origin_cam.translation();
+    if (sample.tracking == TrackingState::tracking &&
+        (track_.empty() || track_.back().epoch != sample.epoch ||
+         std::hypot(p.x() - track_.back().x, p.z() - track_.back().z) > 0.02)) {
+      track_.push_back({sample.epoch, p.x(), p.z()});
+      if (track_.size() > 20000) track_.pop_front();
+    }
+  }
+  std::lock_guard lock(stats_mutex_);
+  stats_.map_keyframes = map.keyframes;
+  stats_.map_capacity = map.capacity;
+  stats_.map_mb = map.mb;
+  if (again) return;  // counted, and its latency taken, when first out
+  ++stats_.frames_processed;
+  processed_.add(done);
+  const double latency = 1e-6 * static_cast<double>(done - c.t_monotonic_ns);
+  if (latencies_ms_.size() < 256) {
+    latencies_ms_.push_back(latency);
+  } else {
+    latencies_ms_[latency_next_] = latency;
+    latency_next_ = (latency_next_ + 1) % latencies_ms_.size();
   }
 }
 

@@ -55,8 +55,10 @@ struct Latest {
   struct Jumps {
     std::int64_t count = 0, frame = -1;
     double mm = 0, deg = 0;
-    // These after frame `at`, whose pose jumped by T_jump if `jumped`.
-    Jumps after(bool jumped, std::int64_t at, const Pose& T_jump) const;
+    // These after frame `at`, whose pose jumped by T_jump if `jumped`;
+    // `again` for the same frame's result once its keyframe work is done
+    // (a jump already counted at `at` is not counted twice, only revised).
+    Jumps after(bool jumped, std::int64_t at, const Pose& T_jump, bool again = false) const;
   };
   Jumps relocalized, loop_closed;
   // The keyframe the pose was measured from and the pose relative to it,
@@ -174,6 +176,13 @@ class Pipeline {
   };
   void capture_loop();
   void worker_loop();
+  struct MapFigures {
+    std::size_t keyframes = 0, capacity = 0;
+    double mb = 0;
+  };
+  // A frame's result out to `latest`, the history and the statistics;
+  // `again` for the same frame's result once its keyframe work is done.
+  void publish(OdometryResult result, const Captured& c, std::int64_t epoch, const MapFigures& map, bool again);
   void note_error(const std::string& message);
   // After each result: when it moved kept keyframes, the snapshots on them
   // move too, and those stored since such a move are checked against it.

@@ -961,6 +961,17 @@ int cmd_bench(const std::vector<std::string>& args) {
                 f.p50_ms, f.p99_ms, f.max_ms, f.first_frame_ms, f.peak_rss_mb, f.features, f.lost, f.map_keyframes,
                 f.map_mb);
   }
+  std::printf("\nby what a frame did (p50 / p99 / max, ms):\n");
+  for (const ProfileFigures& f : figures) {
+    auto share = [](const char* what, const ProfileFigures::Share& s) {
+      std::printf("  %-28s %5d frames %9.2f %9.2f %9.2f\n", what, s.frames, s.p50_ms, s.p99_ms, s.max_ms);
+    };
+    std::printf("%s\n", f.profile.c_str());
+    share("made a keyframe", f.keyframe);
+    share("  of which closed a loop", f.closure);
+    share("made none", f.other);
+    share("every frame, to its pose", f.to_pose);
+  }
   std::printf("\nfps by round:");
   for (const ProfileFigures& f : figures) {
     std::printf("  %s", f.profile.c_str());

@@ -171,6 +171,21 @@ TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
     EXPECT_GT(p50, 0.0) << profile;
     EXPECT_LE(p50, p99) << profile;
     EXPECT_LE(p99, p["latency_ms"]["max"].get<double>()) << profile;
+    // The same frames split by what they did (the first frame is left out),
+    // and each frame's time to its pose, which is at most its whole time.
+    const auto& by = p["latency_ms"];
+    EXPECT_EQ(by["keyframe"]["frames"].get<int>() + by["other"]["frames"].get<int>(), 11) << profile;
+    EXPECT_LE(by["closure"]["frames"].get<int>(), by["keyframe"]["frames"].get<int>()) << profile;
+    EXPECT_EQ(by["to_pose"]["frames"].get<int>(), 11) << profile;
+    EXPECT_LE(by["to_pose"]["p99"].get<double>(), p99) << profile;
+    EXPECT_LE(by["to_pose"]["max"].get<double>(), p["latency_ms"]["max"].get<double>()) << profile;
+    // 12 frames of line: the keyframe method makes a keyframe within them, the seed none.
+    if (std::string(profile) == "default") {
+      EXPECT_GT(by["keyframe"]["frames"].get<int>(), 0);
+      EXPECT_GE(by["keyframe"]["max"].get<double>(), by["keyframe"]["p50"].get<double>());
+    } else {
+      EXPECT_EQ(by["keyframe"]["frames"].get<int>(), 0);
+    }
     // Memory the odometer took beyond the frames (measured 14.4 MB for the
     // seed and 15.8 MB for the default profile at this size, with OpenCV's
     // thread pool): its buffers at least, and no more than the measure plus half.

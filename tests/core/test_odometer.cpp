@@ -375,5 +375,57 @@ TEST(KeyframeOdometer, ADarkOrBrightCoverOverPartOfTheViewIsNoChangeOfLight) {
   }
 }
 
+
+// vodomd answers with a frame's pose as soon as it is tracked and does the
+// keyframe's own work after (Odometer::track, finish): the odometer ends up
+// exactly where `process` takes it, and the result `finish` gives is the
+// one `process` gives. Over 4 m of `line` with a gap, so that a
+// relocalized frame is among them.
+TEST(KeyframeOdometer, ThePoseFirstAndTheKeyframeWorkAfterIsProcessInTwoSteps) {
+  synth::SyntheticSource source(test::small_options("line", 200));
+  const std::vector<StereoFrame> frames = with_gap(source, 40, 20, 30);
+  KeyframeOdometer whole(source.calibration(), KeyframeParams{});
+  KeyframeOdometer stepwise(source.calibration(), KeyframeParams{});
+  // Never asked to finish: the work is done when the next frame comes.
+  KeyframeOdometer unfinished(source.calibration(), KeyframeParams{});
+  int keyframes = 0, relocalized = 0;
+  for (const StereoFrame& f : frames) {
+    const OdometryResult a = whole.process(f);
+    const OdometryResult tracked = stepwise.track(f);
+    const std::optional<OdometryResult> finished = stepwise.finish();
+    EXPECT_FALSE(stepwise.finish()) << f.index << ": the work is done once";
+    const OdometryResult c = unfinished.track(f);
+    EXPECT_EQ(tracked.index, f.index);
+    EXPECT_TRUE(c.T_origin_cam.isApprox(tracked.T_origin_cam, 1e-12)) << f.index;
+    const OdometryResult& b = finished ? *finished : tracked;
+    EXPECT_TRUE(b.T_origin_cam.isApprox(a.T_origin_cam, 1e-12)) << f.index;
+    EXPECT_TRUE(b.T_prev_cur.isApprox(a.T_prev_cur, 1e-12)) << f.index;
+    EXPECT_EQ(b.state, a.state) << f.index;
+    EXPECT_EQ(b.keyframe, a.keyframe) << f.index;
+    EXPECT_EQ(b.keyframe_id, a.keyframe_id) << f.index;
+    EXPECT_EQ(b.features, a.features) << f.index;
+    EXPECT_EQ(b.relocalized, a.relocalized) << f.index;
+    EXPECT_EQ(b.loop_closed, a.loop_closed) << f.index;
+    if (!finished) {
+      EXPECT_TRUE(c.T_origin_cam.isApprox(a.T_origin_cam, 1e-12)) << f.index;
+      continue;
+    }
+    // A tracked frame that makes a keyframe: measured from the keyframe
+    // before, its pose then moved by the window's adjustment by millimetres.
+    ++keyframes;
+    relocalized += a.relocalized;
+    EXPECT_EQ(tracked.state, TrackingState::tracking) << f.index;
+    EXPECT_FALSE(tracked.keyframe) << f.index;
+    EXPECT_NE(tracked.keyframe_id, finished->keyframe_id) << f.index;
+    EXPECT_EQ(tracked.relocalized, a.relocalized) << f.index;
+    // Measured 0.6-2.4 mm on the walk, 6.5 and 5.3 mm on the relocalized
+    // frame and the keyframe after it (placed against a keyframe 1.1 m back).
+    EXPECT_LT(distance_m(tracked.T_origin_cam, a.T_origin_cam), 0.01) << f.index;
+  }
+  EXPECT_GE(keyframes, 3);
+  EXPECT_EQ(relocalized, 1) << "the frame after the gap is relocalized and makes a keyframe";
+  EXPECT_TRUE(unfinished.pose().isApprox(whole.pose(), 1e-12));
+}
+
 }  // namespace
 }  // namespace vodom

@@ -96,6 +96,45 @@ TEST(PoseHistory, KeepsItsSpanOnly) {
   EXPECT_EQ(history.samples().front().frame, 79);
 }
 
+// A frame that makes a keyframe is published when tracked and again when
+// its keyframe work is done: the second replaces the first, and a frame of
+// another number or origin is added as usual.
+TEST(PoseHistory, AFrameMeasuredAgainReplacesItsFirstSample) {
+  PoseHistory history(600);
+  for (int k = 0; k < 5; ++k) history.add(sample(k, 0.1 * k));
+  history.replace_newest(sample(4, 0.45));
+  ASSERT_EQ(history.samples().size(), 5u);
+  EXPECT_NEAR(history.samples().back().T_origin_cam.translation().x(), 0.45, 1e-12);
+  const auto exact = std::get<InterpolatedPose>(history.at(TimeBase::source, 4 * 50'000'000));
+  EXPECT_NEAR(exact.T_origin_cam.translation().x(), 0.45, 1e-12);
+  history.replace_newest(sample(5, 0.5));  // not the newest's frame: added
+  EXPECT_EQ(history.samples().size(), 6u);
+  PoseSample other = sample(5, 0.0);
+  other.epoch = 2;  // after a reset: not the same sample
+  history.replace_newest(other);
+  EXPECT_EQ(history.samples().size(), 7u);
+}
+
+// The same frame's jump, published again once its keyframe work has
+// adjusted it, is one event with its final size, not two.
+TEST(LatestJumps, AJumpMeasuredAgainIsCountedOnce) {
+  const Pose jump = test::make_pose({0, 0, 0}, {0.010, 0, 0});
+  const Pose adjusted = test::make_pose({0, 0, 0}, {0.012, 0, 0});
+  const Latest::Jumps none;
+  const Latest::Jumps first = none.after(true, 30, jump);
+  EXPECT_EQ(first.count, 1);
+  EXPECT_NEAR(first.mm, 10.0, 1e-9);
+  const Latest::Jumps again = first.after(true, 30, adjusted, true);
+  EXPECT_EQ(again.count, 1);
+  EXPECT_EQ(again.frame, 30);
+  EXPECT_NEAR(again.mm, 12.0, 1e-9);
+  // A jump of its own on a later frame, or the same frame number in a new
+  // pass of a replay (not `again`), counts.
+  EXPECT_EQ(again.after(true, 31, jump, true).count, 2);
+  EXPECT_EQ(again.after(true, 30, jump).count, 2);
+  EXPECT_EQ(again.after(false, 31, jump).count, 1);
+}
+
 TEST(FrameRate, FramesThatComeUnevenlyAreCountedAtTheirRate) {
   // 60 Hz on average, in pairs 1 ms apart (a worker taking two queued
   // frames at once): 120 frames in 2 s read 60 fps, not the mean of the
