@@ -1045,6 +1045,12 @@ void KeyframeOdometer::fill_result(OdometryResult& r) const {
     r.keyframe_id = keyframe_.id;
     r.T_kf_cam = T_kf_last_;
     r.covariance_kf_cam = covariance_step_;
+  } else {
+    // (A result as tracked names the keyframe it was measured from; once
+    // finished without one, it names none.)
+    r.keyframe_id = 0;
+    r.T_kf_cam = Pose::Identity();
+    r.covariance_kf_cam.reset();
   }
   r.features = static_cast<int>(keyframe_.tracks.size());
   r.feature_views.clear();

@@ -141,8 +141,8 @@ class Odometer {
   // the frame's result as `process` would have (its pose as adjusted, a
   // closure's jump), or nothing when no work was left. `process` is the
   // two in a row, and the odometer's state after them is the same either
-  // way. Work left pending is done before anything else the odometer is
-  // asked to do (the next frame, a reset), without a result.
+  // way. Work left pending is done before the next frame or a reset of the
+  // origin, without a result; a new start (start_from) drops it.
   virtual OdometryResult track(const StereoFrame& frame) { return process(frame); }
   virtual std::optional<OdometryResult> finish() { return std::nullopt; }
 

@@ -372,9 +372,11 @@ void Pipeline::follow(const Snapshot& s) {
   const Pose A = alignment_.T_scanner_odometer, B = alignment_.T_odometer_scanner;
   const Pose C = s.T_correction ? B * *s.T_correction * A : Pose::Identity();
   std::lock_guard lock(followed_mutex_);
-  // A closure since the snapshot's frame (while it was being stored): the
-  // worker revises it on its next frame.
-  const bool check = moved_at_ > s.frame && s.epoch == moved_epoch_;
+  // A closure since the snapshot's frame (while it was being stored), or on
+  // that frame itself (a snapshot can take a frame's pose as tracked, before
+  // its keyframe work closes a loop): the worker checks it on its next frame
+  // (one that did not move records no revision).
+  const bool check = moved_at_ >= s.frame && s.epoch == moved_epoch_;
   followed_.push_back({s.seq, s.epoch, s.keyframe, *s.T_kf_cam, C, s.T_origin_cam, s.segment, check, s.covariance_kf_cam});
   to_check_ = to_check_ || check;
 }

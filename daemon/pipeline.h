@@ -194,7 +194,7 @@ class Pipeline {
   StereoAlignment alignment_;
   PipelineOptions options_;
   std::unique_ptr<Odometer> odometer_;
-  std::mutex odometer_mutex_;  // process() vs reset()
+  std::mutex odometer_mutex_;  // track() and finish() vs reset() and the revisions' lookups
 
   mutable std::mutex slot_mutex_;
   Latest latest_;

@@ -406,6 +406,14 @@ TEST(KeyframeOdometer, ThePoseFirstAndTheKeyframeWorkAfterIsProcessInTwoSteps) {
     EXPECT_EQ(b.features, a.features) << f.index;
     EXPECT_EQ(b.relocalized, a.relocalized) << f.index;
     EXPECT_EQ(b.loop_closed, a.loop_closed) << f.index;
+    EXPECT_TRUE(b.T_kf_cam.isApprox(a.T_kf_cam, 1e-12)) << f.index;
+    EXPECT_TRUE(b.T_jump.isApprox(a.T_jump, 1e-12)) << f.index;
+    ASSERT_EQ(b.covariance.has_value(), a.covariance.has_value()) << f.index;
+    if (a.covariance) {
+      EXPECT_TRUE(b.covariance->isApprox(*a.covariance, 1e-12)) << f.index;
+    }
+    ASSERT_EQ(b.covariance_kf_cam.has_value(), a.covariance_kf_cam.has_value()) << f.index;
+    EXPECT_EQ(b.feature_views.size(), a.feature_views.size()) << f.index;
     if (!finished) {
       EXPECT_TRUE(c.T_origin_cam.isApprox(a.T_origin_cam, 1e-12)) << f.index;
       continue;

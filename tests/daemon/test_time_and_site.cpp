@@ -116,7 +116,8 @@ TEST(PoseHistory, AFrameMeasuredAgainReplacesItsFirstSample) {
 }
 
 // The same frame's jump, published again once its keyframe work has
-// adjusted it, is one event with its final size, not two.
+// adjusted it, is counted once and holds its final size (a `watch` tick
+// between the two has told the first).
 TEST(LatestJumps, AJumpMeasuredAgainIsCountedOnce) {
   const Pose jump = test::make_pose({0, 0, 0}, {0.010, 0, 0});
   const Pose adjusted = test::make_pose({0, 0, 0}, {0.012, 0, 0});
