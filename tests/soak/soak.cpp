@@ -380,8 +380,19 @@ void measure(const Options& o, const fs::path& work, std::FILE* report) {
   h0 = health_of(d.port());
   const ProcessSample p0 = sample_process(d.pid());
   const auto t0 = Clock::now();
-  std::this_thread::sleep_for(std::chrono::duration<double>(o.measure_s));
+  // vodomd's latency figures cover its last 256 frames (4.3 s at 60 Hz): one
+  // such window every 4 s, so that the whole measurement is seen.
+  std::vector<double> window_p99;
+  const auto until = t0 + std::chrono::duration<double>(o.measure_s);
+  for (auto next = t0 + std::chrono::seconds(4); next < until; next += std::chrono::seconds(4)) {
+    std::this_thread::sleep_until(next);
+    const json h = health_of(d.port());
+    if (h.is_object() && h.contains("pipeline")) window_p99.push_back(h["pipeline"]["latency_ms"].value("p99", 0.0));
+  }
+  std::this_thread::sleep_until(until);
   const json h1 = health_of(d.port());
+  if (h1.is_object() && h1.contains("pipeline")) window_p99.push_back(h1["pipeline"]["latency_ms"].value("p99", 0.0));
+  std::sort(window_p99.begin(), window_p99.end());
   const ProcessSample p1 = sample_process(d.pid());
   if (!h1.is_object() || !h1.contains("pipeline")) throw std::runtime_error("the measuring vodomd gave no health");
   const double wall = seconds_since(t0);
@@ -391,12 +402,14 @@ void measure(const Options& o, const fs::path& work, std::FILE* report) {
   std::fprintf(report,
                "measure: %dx%d GREY pairs at 60 Hz for %.0f s, threads %d: %.0f frames processed (%.1f fps), vodomd CPU %.3f "
                "core-seconds per second of frames (%.3f of one core over the wall time, %.0f %% of it in the kernel), "
-               "camera-to-pose latency p50 %.1f ms, p99 %.1f ms, state %s\n",
+               "camera-to-pose latency p50 %.1f ms, p99 %.1f ms (of the last 256 frames; over %zu windows of 256 "
+               "frames, one every 4 s: median %.1f ms, largest %.1f ms), state %s\n",
                o.measure_size.width, o.measure_size.height, wall, o.threads, frames_done, frames_done / wall,
                frames_done > 0 ? cpu / (frames_done / 60.0) : 0.0, cpu / wall,
                cpu > 0 ? 100.0 * (p1.system_s - p0.system_s) / cpu : 0.0,
                h1["pipeline"]["latency_ms"].value("p50", 0.0), h1["pipeline"]["latency_ms"].value("p99", 0.0),
-               h1.value("state", "?").c_str());
+               window_p99.size(), window_p99.empty() ? 0.0 : window_p99[(window_p99.size() - 1) / 2],
+               window_p99.empty() ? 0.0 : window_p99.back(), h1.value("state", "?").c_str());
   std::fflush(report);
   if (d.stop() != 0) throw std::runtime_error("the measuring vodomd did not stop cleanly:\n" + d.log_text());
 }
