@@ -1045,15 +1045,8 @@ void KeyframeOdometer::fill_result(OdometryResult& r) const {
     r.keyframe_id = keyframe_.id;
     r.T_kf_cam = T_kf_last_;
     r.covariance_kf_cam = covariance_step_;
-  } else {
-    // (A result as tracked names the keyframe it was measured from; once
-    // finished without one, it names none.)
-    r.keyframe_id = 0;
-    r.T_kf_cam = Pose::Identity();
-    r.covariance_kf_cam.reset();
   }
   r.features = static_cast<int>(keyframe_.tracks.size());
-  r.feature_views.clear();
   r.feature_views.reserve(keyframe_.tracks.size());
   const Pose T_last_kf = T_kf_last_.inverse(Eigen::Isometry);
   for (const Track& t : keyframe_.tracks) {
@@ -1289,9 +1282,10 @@ OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
     p.relocalized = relocalized;
     p.T_before = T_before;
     if (relocalized) report_relocalized(result, T_before);
-    p.result = filled(result);
+    // As measured; finish() fills in the rest as the keyframe leaves it.
+    p.result = result;
     pending_ = std::move(p);
-    return result;
+    return filled(result);
   }
   spare_[0] = std::move(pyramids[0]);
   spare_[1] = std::move(pyramids[1]);

@@ -217,7 +217,7 @@ class KeyframeOdometer final : public Odometer {
     std::vector<Sighting> seen;
     bool relocalized = false;
     Pose T_before = Pose::Identity();  // the pose before the frame
-    OdometryResult result;             // as tracked
+    OdometryResult result;             // as measured, before fill_result
   };
   std::optional<PendingKeyframe> pending_;
   // The result's pose, uncertainty and reference as the odometer holds them now.

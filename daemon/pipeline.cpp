@@ -230,32 +230,29 @@ void Pipeline::worker_loop() {
     // keyframe, the keyframe's work follows (Odometer::track, finish) and
     // the frame is published again as that leaves it (its pose adjusted, a
     // loop closed). The next frame waits for that work, not this one's pose.
-    std::optional<OdometryResult> result;
-    bool first = true;
-    while (true) {
+    // Whether there was a result to publish.
+    auto step = [&](bool again) {
+      std::optional<OdometryResult> result;
       std::int64_t epoch = 0;
       MapFigures map;
       {
         std::lock_guard lock(odometer_mutex_);
         try {
-          if (first) {
-            result = odometer_->track(c->frame);
-          } else {
-            result = odometer_->finish();
-          }
+          result = again ? odometer_->finish() : std::optional<OdometryResult>(odometer_->track(c->frame));
         } catch (const std::exception& e) {
           note_error(std::string("odometer: ") + e.what());
-          break;
+          return false;
         }
-        if (!result) break;
+        if (!result) return false;
         epoch = epoch_;
         revise_followed(*result, epoch);
         map = {odometer_->map_keyframes(), odometer_->map_capacity(),
                static_cast<double>(odometer_->map_bytes()) / (1024.0 * 1024.0)};
       }
-      publish(std::move(*result), *c, epoch, map, !first);
-      first = false;
-    }
+      publish(std::move(*result), *c, epoch, map, again);
+      return true;
+    };
+    if (step(false)) step(true);
   }
 }
 
