@@ -305,6 +305,7 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
                                            params.window_px) > *params.light_variation;
   // It starts where the pyramid left it, a few tenths of a pixel away (the
   // light's two unknowns take a few more steps).
+  forward.photometric = photometric;
   const int iterations = photometric ? 5 : 3;
   if (scales.size() == points.size() || photometric) {
     // Below a 1 % change of scale the square window's error is far below the

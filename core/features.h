@@ -19,6 +19,9 @@ std::vector<cv::Point2f> detect(const cv::Mat& grey, const std::vector<cv::Point
 struct FlowResult {
   std::vector<cv::Point2f> points;
   std::vector<unsigned char> ok;
+  // track_checked: the light varied across the image, and every track was
+  // refined with its patch's own gain and offset.
+  bool photometric = false;
 };
 
 // Tracks `points` from image `from` to image `to`. Points leaving the image,

@@ -149,7 +149,7 @@ int KeyframeOdometer::image_margin() const {
 
 LkParams KeyframeOdometer::pyramid_params() const {
   LkParams p = params_.tracking;
-  p.window_px = std::max(params_.tracking.window_px, params_.stereo.window_px);
+  p.window_px = std::max({params_.tracking.window_px, params_.stereo.window_px, params_.weak_window_px});
   p.max_level = std::max(params_.tracking.max_level, params_.stereo.max_level);
   return p;
 }
@@ -577,7 +577,8 @@ double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
 }  // namespace
 
 KeyframeOdometer::Measurement KeyframeOdometer::measure(const Keyframe& kf, const Pyramid pyramids[2],
-                                                       const Pose& T_kf_predicted, const Pose& T_kf_last) const {
+                                                       const Pose& T_kf_predicted, const Pose& T_kf_last,
+                                                       bool still) const {
   // Where the keyframe's features should be now, by the prediction.
   const Pose T_predicted_kf = T_kf_predicted.inverse(Eigen::Isometry);
   const std::size_t n = kf.tracks.size();
@@ -607,10 +608,36 @@ KeyframeOdometer::Measurement KeyframeOdometer::measure(const Keyframe& kf, cons
   FlowResult flow[2];
   const Pyramid* kf_pyramid[2] = {&kf.left, &kf.right};
   const cv::Mat* valid[2] = {&valid_left_, &valid_right_};
+  // Weak texture (soft blotches found at a coarse level) has little
+  // gradient per pixel: standing still, where nothing moves the patches
+  // between frames, and where weak texture holds most of the view, its
+  // tracks are measured again with a larger window, unless the light varies
+  // across the image (then it would vary across the larger window too).
+  std::vector<std::size_t> weak;
+  if (still) {
+    for (std::size_t i = 0; i < n; ++i)
+      if (kf.tracks[i].weak()) weak.push_back(i);
+    if (2 * weak.size() < n) weak.clear();
+  }
+  const LkParams weak_tracking = params_.weak(params_.tracking);
   cv::parallel_for_(cv::Range(0, 2), [&](const cv::Range& range) {
     for (int i = range.start; i < range.end; ++i) {
       flow[i] = track_checked(*kf_pyramid[i], pyramids[i], from[i], guess[i], params_.tracking,
                               params_.checks.forward_backward_px, *valid[i], scales);
+      if (weak.empty() || flow[i].photometric || weak_tracking.window_px == params_.tracking.window_px) continue;
+      std::vector<cv::Point2f> weak_from, weak_guess;
+      std::vector<float> weak_scales;
+      for (std::size_t k : weak) {
+        weak_from.push_back(from[i][k]);
+        weak_guess.push_back(guess[i][k]);
+        weak_scales.push_back(scales[k]);
+      }
+      const FlowResult f = track_checked(*kf_pyramid[i], pyramids[i], weak_from, weak_guess, weak_tracking,
+                                         params_.checks.forward_backward_px, *valid[i], weak_scales);
+      for (std::size_t k = 0; k < weak.size(); ++k) {
+        flow[i].points[weak[k]] = f.points[k];
+        flow[i].ok[weak[k]] = f.ok[k];
+      }
     }
   });
 
@@ -1086,6 +1113,8 @@ std::optional<OdometryResult> KeyframeOdometer::finish() {
 
 OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
   finish();  // work left from the frame before, if any
+  // Standing still up to the last frame; this one counts on once it is measured.
+  const int still_before = std::exchange(still_frames_, 0);
   OdometryResult result = result_for(frame, T_origin_cam_);
   frame_t_ns_ = frame.t_ns;
   cv::Mat grey[2];
@@ -1191,7 +1220,8 @@ OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
     }
   } else {
     // Keyframe to current frame, from the constant-velocity prediction.
-    m = measure(keyframe_, pyramids, T_kf_last_ * T_last_cur_, T_kf_last_);
+    m = measure(keyframe_, pyramids, T_kf_last_ * T_last_cur_, T_kf_last_,
+                still_before >= params_.selection.still_frames);
     if (m.motion.status != MotionStatus::ok) {
       result.tracked = static_cast<int>(m.correspondences.size());
       result.motion = m.motion.status;
@@ -1267,6 +1297,12 @@ OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
   const KeyframeSelection& kp = params_.selection;
   const double angle_deg = Eigen::AngleAxisd(T_kf_cur.rotation()).angle() * 180.0 / M_PI;
   const double median_depth = motion.median_depth_m;
+  // Standing still: the step from the last frame within the noise of the estimate.
+  const bool still = !relocalized && frames_ > 1 &&
+                     T_last_cur_.translation().norm() < kp.still_sigmas * motion.translation_sigma_m &&
+                     Eigen::AngleAxisd(T_last_cur_.rotation()).angle() * 180.0 / M_PI <
+                         kp.still_sigmas * motion.rotation_sigma_deg;
+  still_frames_ = still ? still_before + 1 : 0;
   const bool view_changed = motion.inliers < kp.min_tracked_ratio * static_cast<double>(kf.initial_tracks) ||
                             motion.inliers < kp.min_tracked || angle_deg > kp.max_rotation_deg ||
                             T_kf_cur.translation().norm() > kp.max_translation_ratio * median_depth;

@@ -5,6 +5,7 @@
 // error, and a windowed bundle adjustment at every new keyframe.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <deque>
 #include <unordered_map>
@@ -45,6 +46,18 @@ struct KeyframeParams {
   // a band 10 % off the image's mean over a fifth of a static view already
   // left 140 of 665 inliers by the means.
   std::optional<double> local_light = 0.10;
+  // The tracking window of a weak feature while the rig stands still
+  // (KeyframeSelection::still_frames): its texture is soft blotches found at
+  // a coarse pyramid level (GridParams::weak_level), with little gradient in
+  // each pixel, so a larger window gathers more of them; where the rig
+  // moves, the patch changes across it.
+  int weak_window_px = 21;
+  // Lucas-Kanade parameters `p` as weak features take them.
+  LkParams weak(const LkParams& p) const {
+    LkParams w = p;
+    w.window_px = std::max(p.window_px, weak_window_px);
+    return w;
+  }
   GridParams grid;
   CheckParams checks;
   RobustParams robust;
@@ -82,6 +95,8 @@ class KeyframeOdometer final : public Odometer {
     Eigen::Vector3d point;   // in the keyframe's camera frame
     StereoObservation last;  // where it was last seen
     double weight = 1.0;     // information of its measurements, relative to a clear corner's
+    // Weak texture (GridPass::weak) is all that weighs less than a clear corner.
+    bool weak() const { return weight < 1.0; }
   };
   // The reference: its rectified pyramids and features.
   struct Keyframe {
@@ -143,8 +158,9 @@ class KeyframeOdometer final : public Odometer {
     std::vector<std::size_t> track_of;  // the keyframe track of each correspondence
     RobustMotionEstimate motion;
   };
+  // `still`: the rig stands still (weak features take their larger window).
   Measurement measure(const Keyframe& kf, const Pyramid pyramids[2], const Pose& T_kf_predicted,
-                      const Pose& T_kf_last) const;
+                      const Pose& T_kf_last, bool still = false) const;
   // The current frame recognised against the kept keyframes: when lost
   // (`T_origin_now` is the held pose), any of them; in a segment begun
   // after a loss (`T_origin_now` is this frame's pose in it), those of other
@@ -260,6 +276,7 @@ class KeyframeOdometer final : public Odometer {
   std::uint64_t last_closure_ = 0;  // the keyframe that closed the last loop
   int segment_ = 0, next_segment_ = 1;
   bool seeking_ = false, new_segment_pending_ = false;
+  int still_frames_ = 0;  // frames in a row whose step was within the noise (KeyframeSelection::still_sigmas)
   std::int64_t frame_t_ns_ = 0, last_tracked_ns_ = 0, lost_at_ns_ = 0, segment_start_ns_ = 0;
   Pose T_held_ = Pose::Identity();  // the pose when the odometer was last lost
   std::uint64_t attempts_ = 0;

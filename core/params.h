@@ -129,6 +129,11 @@ struct RobustParams {
 struct KeyframeSelection {
   double min_tracked_ratio = 0.6;      // keep the keyframe while this share of its features is an inlier
   int min_tracked = 150;               // ... and at least this many
+  // The rig stands still where this many steps in a row (from one frame to
+  // the next) are each within still_sigmas of the estimate's 1-sigma, in
+  // position and in rotation: not a start or a stop, still moving a little.
+  int still_frames = 3;
+  double still_sigmas = 2.0;
   double max_rotation_deg = 10.0;      // or until the view turned this far
   double max_translation_ratio = 0.2;  // or moved this share of the median scene depth
 };

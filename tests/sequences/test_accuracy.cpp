@@ -381,9 +381,10 @@ const std::vector<Case>& cases() {
 
     c = named("plaster");
     // One station, at the end: standing there is judged, no step between stations.
-    // default measured: 49.8 mm, 1.27 deg, ATE 13.2 mm, end 13.5 mm, 1.21 deg, turned 0.127 deg off; scale
-    // 1.00065; standing 0.514 mm, 0.0452 deg
-    c.standard = scaled(standing(bounds(74.6, 1.91, 19.8, 20.3, 1.81, 0.19), 0.771, 0.0678), 1.0, 0.002);
+    // default measured: 49.8 mm, 1.27 deg, ATE 13.2 mm, end 13.8 mm, 1.24 deg, turned 0.111 deg off; scale
+    // 1.00065; standing 0.407 mm, 0.0361 deg (0.514 mm, 0.0452 deg before weak features took a larger
+    // window while standing still)
+    c.standard = scaled(standing(bounds(74.6, 1.91, 19.8, 20.3, 1.81, 0.19), 0.61, 0.054), 1.0, 0.002);
     // seed measured: 317 mm, 6.72 deg, ATE 110 mm, end 271 mm, 5.91 deg, turned 0.084 deg off;
     // scale 1.02488; standing 27.4 mm, 2.65 deg
     c.seed = scaled(seed_band(standing(bounds(423, 8.96, 146.4, 361.6, 7.88, 0.112), 36.6, 3.53)), 1.02488, 0.004);
@@ -834,10 +835,18 @@ TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
 
 // Plaster walls of a few grey levels under sensor noise 2, walked along and
 // up to 0.6 m from the end wall, then standing still: the product's daily
-// scene. No frame may be lost (the thesis' method tracks it too).
+// scene. No frame may be lost (the thesis' method tracks it too). Beside
+// the bounds, the product's own targets (docs/product.md): the end within
+// 0.5 % of the path, the largest error within 1 %, and standing still
+// within half a millimetre.
 TEST(Accuracy, PlasterToTheWallAndStill) {
   const Both b = run_case(case_named("plaster"));
-  EXPECT_GT(b.standard.errors.path_length_m, 9.0);
+  const PathErrors& e = b.standard.errors;
+  EXPECT_GT(e.path_length_m, 9.0);
+  EXPECT_EQ(b.standard.lost, 0);
+  EXPECT_LT(e.end_position_m, 0.005 * e.path_length_m);
+  EXPECT_LT(e.max_position_m, 0.01 * e.path_length_m);
+  EXPECT_LT(e.hold_position_m, 0.5e-3);
 }
 
 TEST(Accuracy, KittiTurn) {
