@@ -836,7 +836,8 @@ TEST(Accuracy, TexturelessIsLostWithoutPhantomMotion) {
 // Plaster walls of a few grey levels under sensor noise 2, walked along and
 // up to 0.6 m from the end wall, then standing still: the product's daily
 // scene. No frame may be lost (the thesis' method tracks it too). Beside
-// the bounds, the product's own targets (docs/product.md): the end within
+// the bounds, the product's own targets (docs/product.md, "Synthetic
+// scenarios"): the end within
 // 0.5 % of the path, the largest error within 1 %, and standing still
 // within half a millimetre.
 TEST(Accuracy, PlasterToTheWallAndStill) {
