@@ -106,6 +106,20 @@ struct CheckParams {
 struct RobustParams {
   int ransac_iterations = 120;
   double inlier_px = 2.0;
+  // Where the matches scatter more than inlier_px assumes (motion blur
+  // smears a feature by pixels along the motion, and its track scatters by
+  // a pixel that way), a cut at inlier_px keeps the tracks that happen to
+  // agree with a wrong motion and drops the rest: on a pan at 95 deg/s with
+  // 8 ms of blur, a step came out 19.2 mm off the truth from 259 of 327
+  // tracks. So once the motion is refined, where the median error of the
+  // clear corners (weight 1; weak texture scatters by its own, which its
+  // weight holds) within max_inlier_px is more than inlier_px /
+  // inlier_median_ratio, the inliers are taken again within that many
+  // times the median, at most max_inlier_px (= inlier_px: never), and
+  // refined until they no longer change: that step 1.6 mm off. A sharp
+  // frame's median error is a quarter to a third of inlier_px.
+  double inlier_median_ratio = 2.5;
+  double max_inlier_px = 4.0;
   double huber_px = 1.0;
   int refine_iterations = 10;
   int min_inliers = 40;            // fewer: lost

@@ -122,6 +122,22 @@ int mark_inliers(const RectifiedRig& rig, const std::vector<StereoCorrespondence
   return count;
 }
 
+// The inlier threshold for the final estimate (RobustParams::inlier_median_ratio).
+double inlier_threshold(const RectifiedRig& rig, const std::vector<StereoCorrespondence>& cs, const Pose& T_cur_ref,
+                        const RobustParams& params) {
+  if (params.max_inlier_px <= params.inlier_px) return params.inlier_px;
+  std::vector<double> errors;
+  errors.reserve(cs.size());
+  Residuals r;
+  const Motion m(T_cur_ref);
+  for (const StereoCorrespondence& c : cs)
+    if (c.weight >= 1.0 && residuals(rig, c, m, r) && error_px(r) < params.max_inlier_px) errors.push_back(error_px(r));
+  if (static_cast<int>(errors.size()) < params.min_inliers) return params.inlier_px;
+  const auto middle = errors.begin() + static_cast<std::ptrdiff_t>(errors.size() / 2);
+  std::nth_element(errors.begin(), middle, errors.end());
+  return std::clamp(params.inlier_median_ratio * *middle, params.inlier_px, params.max_inlier_px);
+}
+
 struct Refinement {
   Pose T_cur_ref;
   Matrix6 H = Matrix6::Zero();  // normal matrix of the inliers at the solution (their weights, no Huber)
@@ -287,6 +303,23 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
     }
     T = refined.T_cur_ref;
   }
+  // Where the refined motion's errors say that the matches scatter more than
+  // the threshold assumes, again at the wider threshold: it takes in what
+  // the narrow one left out, a few more with each refinement, until none
+  // changes (three rounds at most).
+  const double inlier_px = inlier_threshold(rig, cs, T, params);
+  if (inlier_px > params.inlier_px) {
+    std::vector<unsigned char> wide;
+    for (int round = 0; round < 3; ++round) {
+      const std::vector<unsigned char> before = wide;
+      mark_inliers(rig, cs, T, inlier_px, wide);
+      if (wide == before) break;
+      const Refinement r = refine(rig, cs, wide, T, params);
+      if (!r.ok) break;
+      refined = r;
+      T = r.T_cur_ref;
+    }
+  }
 
   double sum2 = 0.0;
   Residuals r;
@@ -294,7 +327,7 @@ RobustMotionEstimate estimate_motion_robust(const RectifiedRig& rig,
   std::vector<double> depths;
   depths.reserve(cs.size());
   for (std::size_t i = 0; i < cs.size(); ++i) {
-    if (residuals(rig, cs[i], final_motion, r) && error_px(r) < params.inlier_px) {
+    if (residuals(rig, cs[i], final_motion, r) && error_px(r) < inlier_px) {
       out.inlier[i] = 1;
       ++out.inliers;
       sum2 += r.cur.squaredNorm() + r.ref.squaredNorm();

@@ -310,6 +310,53 @@ TEST(RobustMotion, HalfTheCorrespondencesWrongWithNoise) {
   EXPECT_LT(rms_r_deg, 0.024);
 }
 
+// Motion blur: the current frame's tracks scatter by a pixel along the
+// motion (both images alike), a fifth of a pixel across it, and a fifth of
+// the correspondences are wrong. A cut at inlier_px keeps the share of the
+// scattered tracks that agrees with a wrong motion; the threshold widened
+// from the median error takes them all in (RobustParams::inlier_median_ratio).
+TEST(RobustMotion, TracksScatteredAlongABlurAreAllTakenIn) {
+  const RectifiedRig rig = test_rig();
+  const int trials = 30;
+  RobustParams narrow;
+  narrow.max_inlier_px = narrow.inlier_px;
+  double sum2[2] = {0, 0};
+  int rejected[2] = {0, 0}, wrong_accepted[2] = {0, 0};
+  for (int t = 0; t < trials; ++t) {
+    MotionProblem m = motion_problem(rig, 0.0, 0.2, static_cast<std::uint32_t>(200 + t));
+    std::mt19937 rng(static_cast<std::uint32_t>(900 + t));
+    std::normal_distribution<double> g(0, 1);
+    for (StereoCorrespondence& c : m.correspondences) {
+      const double along = 1.0 * g(rng);
+      c.cur += Eigen::Vector3d(along, 0.2 * g(rng), along);
+      c.cur.z() += 0.2 * g(rng);
+      ASSERT_TRUE(rig.triangulate(c.cur, c.point_cur));
+    }
+    for (int k = 0; k < 2; ++k) {
+      const RobustParams& params = k == 0 ? RobustParams{} : narrow;
+      const RobustMotionEstimate e = estimate_motion_robust(rig, m.correspondences, {Pose::Identity()}, params,
+                                                            static_cast<std::uint64_t>(t));
+      ASSERT_EQ(e.status, MotionStatus::ok) << "trial " << t;
+      sum2[k] += increment(e.T_ref_cur, m.T_ref_cur).head<3>().squaredNorm();
+      for (std::size_t i = 0; i < m.outlier.size(); ++i) {
+        rejected[k] += !m.outlier[i] && !e.inlier[i];
+        wrong_accepted[k] += m.outlier[i] && e.inlier[i];
+      }
+    }
+  }
+  const double rms[2] = {std::sqrt(sum2[0] / trials), std::sqrt(sum2[1] / trials)};
+  std::printf("[ figures  ] robust motion, 1 px along a blur, 20 %% wrong: RMS error %.2f mm widened, %.2f mm at "
+              "inlier_px; right ones rejected %.1f and %.1f, wrong ones taken %.1f and %.1f per trial\n",
+              1e3 * rms[0], 1e3 * rms[1], rejected[0] / double(trials), rejected[1] / double(trials),
+              wrong_accepted[0] / double(trials), wrong_accepted[1] / double(trials));
+  // Measured: 1.41 mm against 1.74 mm, 19.6 right ones rejected per trial
+  // against 41.4 (of some 240), no wrong one taken by either.
+  EXPECT_LT(rms[0], 0.9 * rms[1]);
+  EXPECT_LT(rejected[0], 0.6 * rejected[1]);
+  EXPECT_LT(rms[0], 0.0021);
+  EXPECT_LE(wrong_accepted[0], trials / 3);
+}
+
 TEST(RobustMotion, TooFewOrOnlyWrongCorrespondencesAreNotMotion) {
   const RectifiedRig rig = test_rig();
   MotionProblem few = motion_problem(rig, 0.0, 0.0, 2);

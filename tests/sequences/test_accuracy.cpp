@@ -246,9 +246,10 @@ void judge(const Case& c, const std::string& profile, const ProfileRun& r) {
   // 0.83 stations, 0.95 static, 0.98 promenade, 1.30 plaster, 1.41 the bare
   // wall's tracked frames). Not on the recordings: there the error is
   // dominated by what the model does not know (README, uncertainty).
-  // Not where a condition is known to be beyond the model (target false:
-  // fast turns with blur), nor under flicker (nees_checked false: 0.45, a
-  // pessimistic covariance).
+  // Not where a condition is known to be beyond the model (target false),
+  // nor under flicker (nees_checked false: 0.45, a pessimistic covariance).
+  // Fast turns with blur: 1.91, its covariance too small where blur biases
+  // whole frames (a step 10 mm off at a 1-sigma of 1.5 mm on seed 3).
   if (profile == "default" && !c.recording && c.target && c.nees_checked) {
     EXPECT_GT(r.nees_frames, 0) << c.name << ": no covariance";
     EXPECT_GE(r.nees_ratio, 0.5) << c.name << ": the covariance is too large";
@@ -519,14 +520,19 @@ const std::vector<Case>& cases() {
       k.exposure_ms = 8;
     });
     // The first 120 frames (6 s of pans back and forth): the blur renders
-    // each image seven times. Not lost, but not honest either: at 120 deg/s
-    // with 8 ms of blur a step is reported as tracking 17.7 mm off.
+    // each image seven times. Never lost, and every step within 1 cm (9.1
+    // mm at most) since the inliers of a frame whose clear corners scatter
+    // are taken within a threshold widened from their median error
+    // (RobustParams::inlier_median_ratio); before, a step was reported as
+    // tracking 17.7 mm off (ATE 8.91 mm, largest 20 mm / 0.329 deg, end
+    // 16.2 mm / 0.286 deg). The rotation's random walk came out larger
+    // here, smaller on seed 3 (end 0.76 deg before, 0.50 after), from
+    // per-step errors of the same size (0.037 and 0.039 deg rms here).
     c.rendered_frames = 120;
     c.may_lose = true;
-    c.target = false;
-    // default measured: 20 mm, 0.329 deg, ATE 8.91 mm, end 16.2 mm, 0.286 deg, turned 0.124 deg off; scale
-    // 1.00006
-    c.standard = scaled(bounds(30, 0.494, 13.4, 24.2, 0.43, 0.186), 1.0, 0.002);
+    // default measured: 23.2 mm, 0.676 deg, ATE 6.9 mm, end 23.1 mm, 0.51 deg, turned 0.0796 deg off; scale
+    // 0.99858
+    c.standard = scaled(bounds(34.8, 1.01, 10.4, 34.6, 0.765, 0.119), 1.0, 0.002);
     v.push_back(c);
 
     c = named("euroc-static");
@@ -869,9 +875,9 @@ TEST(Accuracy, EurocStatic) {
 // target: no lost frame and within 1.5 times the clean run's ATE (4.5 mm,
 // Accuracy.Stations) where the view is still good (visitors, flicker with
 // and without bands, exposure); where it is not (dim, fast), lost if need be, but honestly: no
-// step reported as tracking more than 1 cm off the true one. Cases marked
-// `target = false` are known not to meet it (fast): their
-// bounds only hold them from getting worse.
+// step reported as tracking more than 1 cm off the true one. A case marked
+// `target = false` would be known not to meet it: its bounds would only
+// hold it from getting worse (none is, now).
 class ARealDay : public ::testing::TestWithParam<std::string> {};
 
 TEST_P(ARealDay, OnStations) {
