@@ -118,8 +118,16 @@ struct RobustParams {
   // times the median, at most max_inlier_px (= inlier_px: never), and
   // refined until they no longer change: that step 1.6 mm off. A sharp
   // frame's median error is a quarter to a third of inlier_px.
+  // Only where the scatter is a blur's, along one direction: the clear
+  // corners' errors in the image spread at least min_elongation times more
+  // one way than across it (their second moments' eigenvalues: 1.5-3 on
+  // the pans of `stations --fast --blur`). A sharp frame's large errors are
+  // the view's own (patches turned or foreshortened at the end of a half
+  // turn; 1.06-1.32 on `revisit`), and widened there the poses came out
+  // worse (`revisit`'s stations 0.4 mm, `loop3`'s ATE 0.5 mm).
   double inlier_median_ratio = 2.5;
   double max_inlier_px = 4.0;
+  double min_elongation = 1.4;
   double huber_px = 1.0;
   int refine_iterations = 10;
   int min_inliers = 40;            // fewer: lost

@@ -2,6 +2,7 @@
 #include "core/stereo_motion.h"
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
@@ -128,11 +129,22 @@ double inlier_threshold(const RectifiedRig& rig, const std::vector<StereoCorresp
   if (params.max_inlier_px <= params.inlier_px) return params.inlier_px;
   std::vector<double> errors;
   errors.reserve(cs.size());
+  // The second moments of the errors in the image (the rows' and the
+  // columns', the two images' columns averaged), of both frames.
+  Eigen::Matrix2d moments = Eigen::Matrix2d::Zero();
   Residuals r;
   const Motion m(T_cur_ref);
-  for (const StereoCorrespondence& c : cs)
-    if (c.weight >= 1.0 && residuals(rig, c, m, r) && error_px(r) < params.max_inlier_px) errors.push_back(error_px(r));
+  for (const StereoCorrespondence& c : cs) {
+    if (c.weight < 1.0 || !residuals(rig, c, m, r) || !(error_px(r) < params.max_inlier_px)) continue;
+    errors.push_back(error_px(r));
+    for (const Eigen::Vector3d* e : {&r.cur, &r.ref}) {
+      const Eigen::Vector2d d(0.5 * (e->x() + e->z()), e->y());
+      moments += d * d.transpose();
+    }
+  }
   if (static_cast<int>(errors.size()) < params.min_inliers) return params.inlier_px;
+  const Eigen::Vector2d spread = Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(moments).eigenvalues();
+  if (!(spread(1) >= params.min_elongation * params.min_elongation * spread(0))) return params.inlier_px;
   const auto middle = errors.begin() + static_cast<std::ptrdiff_t>(errors.size() / 2);
   std::nth_element(errors.begin(), middle, errors.end());
   return std::clamp(params.inlier_median_ratio * *middle, params.inlier_px, params.max_inlier_px);

@@ -357,6 +357,38 @@ TEST(RobustMotion, TracksScatteredAlongABlurAreAllTakenIn) {
   EXPECT_LE(wrong_accepted[0], trials / 3);
 }
 
+// Scatter as large in every direction is not a blur's (a sharp frame's
+// large errors are the view's own, patches turned at the end of a turn):
+// the threshold stays at inlier_px, and the estimate is the narrow one.
+TEST(RobustMotion, ScatterInEveryDirectionIsNotWidened) {
+  const RectifiedRig rig = test_rig();
+  RobustParams narrow, ungated;
+  narrow.max_inlier_px = narrow.inlier_px;
+  ungated.min_elongation = 1.0;
+  int widened_ungated = 0;
+  for (int t = 0; t < 10; ++t) {
+    MotionProblem m = motion_problem(rig, 0.0, 0.2, static_cast<std::uint32_t>(300 + t));
+    std::mt19937 rng(static_cast<std::uint32_t>(700 + t));
+    std::normal_distribution<double> g(0, 1);
+    for (StereoCorrespondence& c : m.correspondences) {
+      const double along = 0.8 * g(rng);
+      c.cur += Eigen::Vector3d(along, 0.8 * g(rng), along + 0.1 * g(rng));
+      ASSERT_TRUE(rig.triangulate(c.cur, c.point_cur));
+    }
+    const RobustMotionEstimate e = estimate_motion_robust(rig, m.correspondences, {Pose::Identity()},
+                                                          RobustParams{}, static_cast<std::uint64_t>(t));
+    const RobustMotionEstimate n = estimate_motion_robust(rig, m.correspondences, {Pose::Identity()}, narrow,
+                                                          static_cast<std::uint64_t>(t));
+    ASSERT_EQ(e.status, MotionStatus::ok) << "trial " << t;
+    EXPECT_EQ(e.inliers, n.inliers) << "trial " << t;
+    EXPECT_LT(increment(e.T_ref_cur, n.T_ref_cur).norm(), 1e-12) << "trial " << t;
+    // The median alone would widen it.
+    widened_ungated += estimate_motion_robust(rig, m.correspondences, {Pose::Identity()}, ungated,
+                                              static_cast<std::uint64_t>(t)).inliers > n.inliers;
+  }
+  EXPECT_EQ(widened_ungated, 10);
+}
+
 TEST(RobustMotion, TooFewOrOnlyWrongCorrespondencesAreNotMotion) {
   const RectifiedRig rig = test_rig();
   MotionProblem few = motion_problem(rig, 0.0, 0.0, 2);
