@@ -881,9 +881,7 @@ RobustMotionEstimate KeyframeOdometer::refine_closure(const MapKeyframe& e, cons
     if (!rig_.triangulate(c.cur, c.point_cur)) continue;
     cs.push_back(c);
   }
-  RobustParams strict = params_.robust;
-  strict.max_inlier_px = strict.inlier_px;
-  return estimate_motion_robust(rig_, cs, {T_e_cur}, strict, frames_);
+  return estimate_motion_robust(rig_, cs, {T_e_cur}, params_.robust.at_inlier_px(), frames_);
 }
 
 namespace {
@@ -956,9 +954,8 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
       return D.translation().norm() <= rp.confirm_m && angle_deg(D) <= rp.confirm_deg;
     };
     // A place is matched by descriptors and confirmed strictly: at inlier_px.
-    RobustParams matching = params_.robust;
+    RobustParams matching = params_.robust.at_inlier_px();
     matching.min_inliers = rp.min_inliers;
-    matching.max_inlier_px = matching.inlier_px;
     const RobustMotionEstimate matched =
         estimate_motion_robust(rig_, cs, {T_e_cur_odometry, place.T_kf_cur}, matching, frames_);
     const Pose guess = matched.status == MotionStatus::ok && agrees(matched.T_ref_cur) ? matched.T_ref_cur

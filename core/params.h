@@ -128,6 +128,12 @@ struct RobustParams {
   double inlier_median_ratio = 2.5;
   double max_inlier_px = 4.0;
   double min_elongation = 1.4;
+  // The same with the threshold never widened: a confirmation's, strict.
+  RobustParams at_inlier_px() const {
+    RobustParams p = *this;
+    p.max_inlier_px = p.inlier_px;
+    return p;
+  }
   double huber_px = 1.0;
   int refine_iterations = 10;
   int min_inliers = 40;            // fewer: lost

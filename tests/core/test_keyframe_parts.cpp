@@ -318,8 +318,7 @@ TEST(RobustMotion, HalfTheCorrespondencesWrongWithNoise) {
 TEST(RobustMotion, TracksScatteredAlongABlurAreAllTakenIn) {
   const RectifiedRig rig = test_rig();
   const int trials = 30;
-  RobustParams narrow;
-  narrow.max_inlier_px = narrow.inlier_px;
+  const RobustParams narrow = RobustParams{}.at_inlier_px();
   double sum2[2] = {0, 0};
   int rejected[2] = {0, 0}, wrong_accepted[2] = {0, 0};
   for (int t = 0; t < trials; ++t) {
@@ -354,7 +353,7 @@ TEST(RobustMotion, TracksScatteredAlongABlurAreAllTakenIn) {
   EXPECT_LT(rms[0], 0.9 * rms[1]);
   EXPECT_LT(rejected[0], 0.6 * rejected[1]);
   EXPECT_LT(rms[0], 0.0021);
-  EXPECT_LE(wrong_accepted[0], trials / 3);
+  EXPECT_EQ(wrong_accepted[0], 0);
 }
 
 // Scatter as large in every direction is not a blur's (a sharp frame's
@@ -362,8 +361,8 @@ TEST(RobustMotion, TracksScatteredAlongABlurAreAllTakenIn) {
 // the threshold stays at inlier_px, and the estimate is the narrow one.
 TEST(RobustMotion, ScatterInEveryDirectionIsNotWidened) {
   const RectifiedRig rig = test_rig();
-  RobustParams narrow, ungated;
-  narrow.max_inlier_px = narrow.inlier_px;
+  const RobustParams narrow = RobustParams{}.at_inlier_px();
+  RobustParams ungated;
   ungated.min_elongation = 1.0;
   int widened_ungated = 0;
   for (int t = 0; t < 10; ++t) {
