@@ -5,6 +5,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <stdexcept>
+#include <opencv2/core/hal/intrin.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
@@ -98,6 +101,10 @@ FlowResult lucas_kanade_guided(const Pyramid& from, const Pyramid& to, const std
                                int max_level) {
   FlowResult result;
   if (points.empty()) return result;
+  // A pyramid without its derivatives is a source at its base level only
+  // (where derivatives_around has filled them in).
+  if (!from.complete && std::min(max_level, from.max_level) > 0)
+    throw std::logic_error("Lucas-Kanade from a pyramid without the derivatives of its upper levels");
   result.points = guesses;
   std::vector<unsigned char> status;
   std::vector<float> error;
@@ -117,8 +124,114 @@ FlowResult lucas_kanade_guided(const Pyramid& from, const Pyramid& to, const std
 
 void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& p) {
   p.size = grey.size();
-  p.max_level = cv::buildOpticalFlowPyramid(grey, p.levels, cv::Size(params.window_px, params.window_px),
-                                            params.max_level, true);
+  p.window = cv::Size(params.window_px, params.window_px);
+  p.max_level = cv::buildOpticalFlowPyramid(grey, p.levels, p.window, params.max_level, true);
+  p.complete = true;
+}
+
+void build_pyramid_images(const cv::Mat& grey, const LkParams& params, Pyramid& p) {
+  p.size = grey.size();
+  p.window = cv::Size(params.window_px, params.window_px);
+  // The images as build_pyramid makes them (OpenCV builds the images the
+  // same way with or without the derivatives), into buffers of their own.
+  p.max_level = cv::buildOpticalFlowPyramid(grey, p.images, p.window, params.max_level, false);
+  const std::size_t levels = static_cast<std::size_t>(p.max_level) + 1;
+  p.levels.resize(2 * levels);
+  for (std::size_t k = 0; k < levels; ++k) {
+    const cv::Mat& image = p.images[k];
+    p.levels[2 * k] = image;
+    // The derivatives' buffer, kept from the last build where it fits: its
+    // margin is zero as OpenCV's (a constant border), and stays so, as only
+    // the image's own pixels are ever written.
+    cv::Mat& deriv = p.levels[2 * k + 1];
+    cv::Size whole;
+    cv::Point offset;
+    if (!deriv.empty()) deriv.locateROI(whole, offset);
+    if (deriv.empty() || deriv.type() != CV_16SC2 || deriv.size() != image.size() || offset.x != p.window.width ||
+        offset.y != p.window.height || whole != image.size() + p.window * 2) {
+      cv::Mat buffer(image.size() + p.window * 2, CV_16SC2, cv::Scalar::all(0));
+      deriv = buffer(cv::Rect(cv::Point(p.window.width, p.window.height), image.size()));
+    }
+  }
+  p.complete = false;
+}
+
+void derivatives_around(Pyramid& p, const std::vector<cv::Point2f>& points, int window_px) {
+  if (p.complete || p.levels.size() < 2) return;
+  const cv::Mat& image = p.levels[0];
+  cv::Mat& deriv = p.levels[1];
+  const int rows = image.rows, cols = image.cols;
+  // OpenCV's Scharr derivatives (calcScharrDeriv): 3-10-3 smoothing across,
+  // a central difference along, the image mirrored at its edges without
+  // repeating the edge (BORDER_REFLECT_101), in 16-bit integers.
+  auto mirror = [](int i, int n) { return i < 0 ? (n > 1 ? 1 : 0) : i >= n ? (n > 1 ? n - 2 : 0) : i; };
+  const float half = 0.5f * static_cast<float>(window_px - 1);
+  // Lucas-Kanade reads the window from the floor of (point - half) and one
+  // pixel past it for interpolation (and its vector loads a little beyond);
+  // two pixels of slack on every side.
+  constexpr int kSlack = 2;
+  const int side = window_px + 1 + 2 * kSlack;
+  std::vector<int> column(static_cast<std::size_t>(side) + 2);
+  std::vector<std::int16_t> across(column.size()), along(column.size());
+  for (const cv::Point2f& pt : points) {
+    if (!std::isfinite(pt.x) || !std::isfinite(pt.y)) continue;
+    const int x0 = static_cast<int>(std::floor(pt.x - half)) - kSlack;
+    const int y0 = static_cast<int>(std::floor(pt.y - half)) - kSlack;
+    const int xa = std::max(0, x0), xb = std::min(cols, x0 + side);
+    const int ya = std::max(0, y0), yb = std::min(rows, y0 + side);
+    if (xa >= xb || ya >= yb) continue;
+    // The columns the smoothing reads: one either side, mirrored at the edges.
+    const int n = xb - xa + 2;
+    for (int j = 0; j < n; ++j) column[static_cast<std::size_t>(j)] = mirror(xa - 1 + j, cols);
+    for (int y = ya; y < yb; ++y) {
+      const unsigned char* above = image.ptr<unsigned char>(mirror(y - 1, rows));
+      const unsigned char* row = image.ptr<unsigned char>(y);
+      const unsigned char* below = image.ptr<unsigned char>(mirror(y + 1, rows));
+      std::int16_t* out = deriv.ptr<std::int16_t>(y) + 2 * xa;
+#if CV_SIMD128
+      // Eight at a time where every pixel read is inside the image (a few
+      // past the patch are written too, with their own true values).
+      const int blocks = (xb - xa + 7) / 8;
+      if (xa >= 1 && xa + 8 * blocks <= cols - 1) {
+        const cv::v_int16x8 three = cv::v_setall_s16(3), ten = cv::v_setall_s16(10);
+        auto load = [](const unsigned char* p) { return cv::v_reinterpret_as_s16(cv::v_load_expand(p)); };
+        for (int b = 0; b < blocks; ++b) {
+          const int x = xa + 8 * b;
+          const cv::v_int16x8 a0 = load(above + x - 1), r0 = load(row + x - 1), b0 = load(below + x - 1);
+          const cv::v_int16x8 a1 = load(above + x), b1 = load(below + x);
+          const cv::v_int16x8 a2 = load(above + x + 1), r2 = load(row + x + 1), b2 = load(below + x + 1);
+          const cv::v_int16x8 dx = ((a2 + b2) * three + r2 * ten) - ((a0 + b0) * three + r0 * ten);
+          const cv::v_int16x8 dy = ((b2 - a2) + (b0 - a0)) * three + (b1 - a1) * ten;
+          cv::v_int16x8 low, high;
+          cv::v_zip(dx, dy, low, high);
+          cv::v_store(out + 16 * b, low);
+          cv::v_store(out + 16 * b + 8, high);
+        }
+        continue;
+      }
+#endif
+      for (int j = 0; j < n; ++j) {
+        const int x = column[static_cast<std::size_t>(j)];
+        across[static_cast<std::size_t>(j)] = static_cast<std::int16_t>((above[x] + below[x]) * 3 + row[x] * 10);
+        along[static_cast<std::size_t>(j)] = static_cast<std::int16_t>(below[x] - above[x]);
+      }
+      for (int j = 0; j + 2 < n; ++j) {
+        out[2 * j] = static_cast<std::int16_t>(across[j + 2] - across[j]);
+        out[2 * j + 1] = static_cast<std::int16_t>((along[j + 2] + along[j]) * 3 + along[j + 1] * 10);
+      }
+    }
+  }
+}
+
+void complete_derivatives(Pyramid& p) {
+  if (p.complete || p.levels.empty()) return;
+  // Built again from its base image (in place, as before): the same images,
+  // and every level's derivatives.
+  const cv::Mat base = p.levels[0];
+  LkParams params;
+  params.window_px = p.window.width;
+  params.max_level = p.max_level;
+  build_pyramid(base, params, p);
 }
 
 namespace {
@@ -287,7 +400,7 @@ double light_variation(const cv::Mat& from, const cv::Mat& to, const std::vector
   return 1.4826 * median(ratios);
 }
 
-FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
+FlowResult track_checked(const Pyramid& from, Pyramid& to, const std::vector<cv::Point2f>& points,
                          const std::vector<cv::Point2f>& guesses, const LkParams& params,
                          double round_trip_px, const cv::Mat& valid_to, const std::vector<float>& scales) {
   FlowResult forward = lucas_kanade_guided(from, to, points, guesses, params, params.max_level);
@@ -340,6 +453,7 @@ FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vect
   // patch itself, beyond the patch's one gain and offset (measured on the
   // rolling shutter's bands: ATE 5.9 mm this way, 9.7 mm with the patch's
   // light on the way back too).
+  derivatives_around(to, sources, params.window_px);
   const FlowResult backward = lucas_kanade_guided(to, from, sources, starts, params, 0);
   const double limit2 = round_trip_px * round_trip_px;
   for (std::size_t k = 0; k < index.size(); ++k) {

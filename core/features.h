@@ -47,6 +47,12 @@ struct Pyramid {
   std::vector<cv::Mat> levels;  // OpenCV's layout: image, derivatives, image, ...
   int max_level = 0;
   cv::Size size;
+  cv::Size window;  // the window it was built for: its images' and derivatives' margin
+  // Whether every level's derivatives are there (`build_pyramid`); after
+  // `build_pyramid_images`, only those of the base level around the points
+  // given to `derivatives_around`, until `complete_derivatives`.
+  bool complete = false;
+  std::vector<cv::Mat> images;  // the levels' images alone (build_pyramid_images' buffers)
   const cv::Mat& image(int level) const { return levels[static_cast<std::size_t>(level) * 2]; }
   bool empty() const { return levels.empty(); }
 };
@@ -54,6 +60,23 @@ struct Pyramid {
 // Builds into `pyramid`, reusing its buffers. `grey` is used in place (not
 // copied) when it is a view with a margin of at least the window around it.
 void build_pyramid(const cv::Mat& grey, const LkParams& params, Pyramid& pyramid);
+
+// The same pyramid's images, without its derivatives: a frame's pyramid is
+// the target of its tracks, and the source only of their way back, at the
+// base level from where they arrived. Those few patches' derivatives
+// (`derivatives_around`) cost a fraction of the image's (at 1280x1024, 0.7
+// ms per image), and only a frame that becomes a keyframe needs them all
+// (`complete_derivatives`). Either way the derivatives are OpenCV's own,
+// bit for bit.
+void build_pyramid_images(const cv::Mat& grey, const LkParams& params, Pyramid& pyramid);
+
+// The base level's derivatives where Lucas-Kanade with a `window_px` window
+// reads them for a track starting at each of `points`. Nothing to do on a
+// complete pyramid.
+void derivatives_around(Pyramid& pyramid, const std::vector<cv::Point2f>& points, int window_px);
+
+// Every level's derivatives, as `build_pyramid` makes them, from its images.
+void complete_derivatives(Pyramid& pyramid);
 
 // How much the light's change from `from` to `to` differs across the
 // image, where each ok track's patch (`window_px` square, scaled by
@@ -74,7 +97,8 @@ double light_variation(const cv::Mat& from, const cv::Mat& to, const std::vector
 // surroundings appear in `to` than in `from`. Where that differs from 1, the
 // forward result is refined at full resolution against the patch of `from`
 // sampled at that scale, instead of the shifted square window.
-FlowResult track_checked(const Pyramid& from, const Pyramid& to, const std::vector<cv::Point2f>& points,
+// `to` may be `build_pyramid_images`' (its derivatives are filled in where the way back needs them).
+FlowResult track_checked(const Pyramid& from, Pyramid& to, const std::vector<cv::Point2f>& points,
                          const std::vector<cv::Point2f>& guesses, const LkParams& params,
                          double round_trip_px, const cv::Mat& valid_to,
                          const std::vector<float>& scales = {});

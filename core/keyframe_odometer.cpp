@@ -239,6 +239,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   // docs/product.md). The frames after follow this keyframe's brightness in
   // each camera, so it is done here only.
   double kept_brightness[2] = {brightness[0], brightness[1]};
+  complete_derivatives(left);
   // Differences below 1.5 % are left alone: a pair's steady mismatch (1 % in
   // the renders) is absorbed as before; matching those too made nothing
   // measurably better (on the KITTI recording the rotation moved by tenths of
@@ -250,6 +251,8 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
     right.image(0).convertTo(matched, CV_8U, g);
     build_pyramid(matched, pyramid_params(), right);
     kept_brightness[1] *= g;
+  } else {
+    complete_derivatives(right);
   }
   kf.tracks.clear();
   std::vector<cv::Point2f> existing;
@@ -576,7 +579,7 @@ double keyframe_quality(const RobustMotionEstimate& e, int tracked) {
 
 }  // namespace
 
-KeyframeOdometer::Measurement KeyframeOdometer::measure(const Keyframe& kf, const Pyramid pyramids[2],
+KeyframeOdometer::Measurement KeyframeOdometer::measure(const Keyframe& kf, Pyramid pyramids[2],
                                                        const Pose& T_kf_predicted, const Pose& T_kf_last,
                                                        bool still) const {
   // Where the keyframe's features should be now, by the prediction.
@@ -1193,7 +1196,9 @@ OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
         }
       }
       pyramids[i] = std::move(spare_[i]);
-      build_pyramid(image, pyramid_params(), pyramids[i]);
+      // Its derivatives where the tracks' way back needs them; all of them
+      // only if it becomes a keyframe (make_keyframe, after its pose).
+      build_pyramid_images(image, pyramid_params(), pyramids[i]);
     }
   });
   auto filled = [&](OdometryResult& r) -> OdometryResult& {

@@ -159,7 +159,7 @@ class KeyframeOdometer final : public Odometer {
     RobustMotionEstimate motion;
   };
   // `still`: the rig stands still (weak features take their larger window).
-  Measurement measure(const Keyframe& kf, const Pyramid pyramids[2], const Pose& T_kf_predicted,
+  Measurement measure(const Keyframe& kf, Pyramid pyramids[2], const Pose& T_kf_predicted,
                       const Pose& T_kf_last, bool still = false) const;
   // The current frame recognised against the kept keyframes: when lost
   // (`T_origin_now` is the held pose), any of them; in a segment begun

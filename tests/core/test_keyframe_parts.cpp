@@ -9,6 +9,7 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <random>
 #include <opencv2/imgproc.hpp>
 #include <set>
@@ -546,7 +547,7 @@ TEST(CheckedTracking, TracksLandOnTheTrueProjectionAndBadOnesAreRejected) {
   // The rig 0.15 m further down the hall: where each keyframe point is now
   // follows from its true depth and the true motion.
   const Rendered a = render("line", 0.10, 1.0, 3);
-  const Rendered b = render("line", 0.1075, 1.0, 4);
+  Rendered b = render("line", 0.1075, 1.0, 4);
   const RectifiedRig rig = RectifiedRig::from(a.source->calibration());
   const Pose T_left_rect = a.source->renderer().T_left_rect();
   const Pose T_b_a = (b.T_world_left * T_left_rect).inverse() * (a.T_world_left * T_left_rect);
@@ -598,6 +599,81 @@ TEST(CheckedTracking, TracksLandOnTheTrueProjectionAndBadOnesAreRejected) {
   std::printf("[ figures  ] checked tracking from 11 px off without a pyramid: %d of %zu accepted wrong\n",
               wrong_accepted, kept.size());
   EXPECT_LT(wrong_accepted, static_cast<int>(0.055 * static_cast<double>(kept.size()))) << "of " << kept.size();
+}
+
+// Two pyramids hold the same when every level's image and derivatives are
+// equal, bit for bit.
+bool same_pyramid(const Pyramid& a, const Pyramid& b) {
+  if (a.levels.size() != b.levels.size() || a.max_level != b.max_level) return false;
+  for (std::size_t k = 0; k < a.levels.size(); ++k) {
+    const cv::Mat& x = a.levels[k];
+    const cv::Mat& y = b.levels[k];
+    if (x.size() != y.size() || x.type() != y.type()) return false;
+    for (int r = 0; r < x.rows; ++r)
+      if (std::memcmp(x.ptr(r), y.ptr(r), x.cols * x.elemSize()) != 0) return false;
+  }
+  return true;
+}
+
+TEST(CheckedTracking, AFramesPyramidWithoutItsDerivativesTracksTheSameBitForBit) {
+  // A frame's pyramid is the target of its tracks and the source only of
+  // their way back, at its base level: built without its derivatives (their
+  // buffers holding anything, as reused ones do), with those of the patches
+  // the way back reads filled in, every track ends exactly where it ends
+  // with all of them; completed, the pyramid is the full one.
+  const Rendered a = render("line", 0.10, 1.0, 3);
+  const Rendered b = render("line", 0.1075, 1.0, 4);
+  // The odometer's pyramids: its largest window's margin.
+  const LkParams built{.max_level = 3, .window_px = 21};
+  Pyramid from, full, partial;
+  build_pyramid(a.left, built, from);
+  build_pyramid(b.left, built, full);
+  build_pyramid(b.left, built, partial);
+  build_pyramid_images(b.left, built, partial);
+  ASSERT_FALSE(partial.complete);
+  for (int k = 0; k <= partial.max_level; ++k) partial.levels[2 * k + 1].setTo(cv::Scalar::all(1234));
+  std::vector<cv::Point2f> points =
+      detect_grid(from, a.valid_left, {}, GridParams{}, estimate_noise_sigma(a.left, a.valid_left));
+  ASSERT_GT(points.size(), 100u);
+  // And some near the edges, whose windows reach past the image.
+  for (const cv::Point2f p : {cv::Point2f(2.5f, 3.25f), cv::Point2f(636.7f, 508.1f), cv::Point2f(1.0f, 250.0f),
+                              cv::Point2f(320.0f, 510.5f)})
+    points.push_back(p);
+  std::vector<cv::Point2f> guesses;
+  std::vector<float> scales;
+  for (const cv::Point2f& p : points) {
+    guesses.push_back(p + cv::Point2f(-3.1f, 1.7f));
+    scales.push_back(1.0f + 0.02f * static_cast<float>(guesses.size() % 3));
+  }
+  const cv::Mat everywhere(b.left.size(), CV_8U, cv::Scalar(255));
+  for (const int window : {11, 21}) {
+    const LkParams lk{.max_level = 3, .window_px = window, .max_iterations = 10, .epsilon_px = 0.01};
+    const FlowResult expected = track_checked(from, full, points, guesses, lk, 0.6, everywhere, scales);
+    // One whose buffers were another's, one made afresh.
+    Pyramid fresh;
+    build_pyramid_images(b.left, built, fresh);
+    int tracked = 0, differ = 0;
+    for (Pyramid* to : {&partial, &fresh}) {
+      const FlowResult got = track_checked(from, *to, points, guesses, lk, 0.6, everywhere, scales);
+      ASSERT_EQ(got.points.size(), expected.points.size());
+      for (std::size_t i = 0; i < points.size(); ++i) {
+        tracked += to == &partial && expected.ok[i] != 0;
+        differ += got.ok[i] != expected.ok[i] ||
+                  std::memcmp(&got.points[i], &expected.points[i], sizeof(cv::Point2f)) != 0;
+      }
+    }
+    std::printf("[ figures  ] window %d: %d of %zu tracked, %d differ\n", window, tracked, points.size(), differ);
+    EXPECT_GT(tracked, static_cast<int>(points.size() / 2));
+    EXPECT_EQ(differ, 0) << "window " << window;
+  }
+  // Not a source at its upper levels until completed.
+  Pyramid target = full;
+  const LkParams lk{.max_level = 3, .window_px = 11, .max_iterations = 10, .epsilon_px = 0.01};
+  EXPECT_THROW(track_checked(partial, target, points, points, lk, 0.6, everywhere), std::logic_error);
+  complete_derivatives(partial);
+  EXPECT_TRUE(partial.complete);
+  EXPECT_TRUE(same_pyramid(partial, full));
+  EXPECT_FALSE(same_pyramid(partial, from));
 }
 
 
