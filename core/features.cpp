@@ -156,82 +156,83 @@ void build_pyramid_images(const cv::Mat& grey, const LkParams& params, Pyramid& 
   p.complete = false;
 }
 
+namespace {
+
+// OpenCV's Scharr derivatives (calcScharrDeriv) of the pixels [x0, x1) x
+// [y0, y1) of `image` into `deriv` (CV_16SC2, the image's size): 3-10-3
+// smoothing across, a central difference along, the image mirrored at its
+// edges without repeating the edge (BORDER_REFLECT_101), in 16-bit integers.
+void scharr_into(const cv::Mat& image, cv::Mat& deriv, int x0, int x1, int y0, int y1) {
+  const int rows = image.rows, cols = image.cols;
+  auto mirror = [](int i, int n) { return i < 0 ? (n > 1 ? 1 : 0) : i >= n ? (n > 1 ? n - 2 : 0) : i; };
+  for (int y = y0; y < y1; ++y) {
+    const unsigned char* above = image.ptr<unsigned char>(mirror(y - 1, rows));
+    const unsigned char* row = image.ptr<unsigned char>(y);
+    const unsigned char* below = image.ptr<unsigned char>(mirror(y + 1, rows));
+    std::int16_t* out = deriv.ptr<std::int16_t>(y);
+    auto across = [&](int x) { return (above[x] + below[x]) * 3 + row[x] * 10; };
+    auto along = [&](int x) { return below[x] - above[x]; };
+    int x = x0;
+    // The edge columns one by one, mirrored.
+    for (; x < x1 && x < 1; ++x) {
+      const int l = mirror(x - 1, cols), r = mirror(x + 1, cols);
+      out[2 * x] = static_cast<std::int16_t>(across(r) - across(l));
+      out[2 * x + 1] = static_cast<std::int16_t>((along(r) + along(l)) * 3 + along(x) * 10);
+    }
+#if CV_SIMD128
+    // Eight at a time while every pixel read is inside the image (the last
+    // block may write a few past x1, with their own true values).
+    const cv::v_int16x8 three = cv::v_setall_s16(3), ten = cv::v_setall_s16(10);
+    auto load = [](const unsigned char* p) { return cv::v_reinterpret_as_s16(cv::v_load_expand(p)); };
+    for (; x < x1 && x + 8 <= cols - 1; x += 8) {
+      const cv::v_int16x8 a0 = load(above + x - 1), r0 = load(row + x - 1), b0 = load(below + x - 1);
+      const cv::v_int16x8 a1 = load(above + x), b1 = load(below + x);
+      const cv::v_int16x8 a2 = load(above + x + 1), r2 = load(row + x + 1), b2 = load(below + x + 1);
+      const cv::v_int16x8 dx = ((a2 + b2) * three + r2 * ten) - ((a0 + b0) * three + r0 * ten);
+      const cv::v_int16x8 dy = ((b2 - a2) + (b0 - a0)) * three + (b1 - a1) * ten;
+      cv::v_int16x8 low, high;
+      cv::v_zip(dx, dy, low, high);
+      cv::v_store(out + 2 * x, low);
+      cv::v_store(out + 2 * x + 8, high);
+    }
+#endif
+    for (; x < x1; ++x) {
+      const int l = mirror(x - 1, cols), r = mirror(x + 1, cols);
+      out[2 * x] = static_cast<std::int16_t>(across(r) - across(l));
+      out[2 * x + 1] = static_cast<std::int16_t>((along(r) + along(l)) * 3 + along(x) * 10);
+    }
+  }
+}
+
+}  // namespace
+
 void derivatives_around(Pyramid& p, const std::vector<cv::Point2f>& points, int window_px) {
   if (p.complete || p.levels.size() < 2) return;
   const cv::Mat& image = p.levels[0];
-  cv::Mat& deriv = p.levels[1];
-  const int rows = image.rows, cols = image.cols;
-  // OpenCV's Scharr derivatives (calcScharrDeriv): 3-10-3 smoothing across,
-  // a central difference along, the image mirrored at its edges without
-  // repeating the edge (BORDER_REFLECT_101), in 16-bit integers.
-  auto mirror = [](int i, int n) { return i < 0 ? (n > 1 ? 1 : 0) : i >= n ? (n > 1 ? n - 2 : 0) : i; };
   const float half = 0.5f * static_cast<float>(window_px - 1);
   // Lucas-Kanade reads the window from the floor of (point - half) and one
   // pixel past it for interpolation (and its vector loads a little beyond);
   // two pixels of slack on every side.
   constexpr int kSlack = 2;
   const int side = window_px + 1 + 2 * kSlack;
-  std::vector<int> column(static_cast<std::size_t>(side) + 2);
-  std::vector<std::int16_t> across(column.size()), along(column.size());
   for (const cv::Point2f& pt : points) {
     if (!std::isfinite(pt.x) || !std::isfinite(pt.y)) continue;
     const int x0 = static_cast<int>(std::floor(pt.x - half)) - kSlack;
     const int y0 = static_cast<int>(std::floor(pt.y - half)) - kSlack;
-    const int xa = std::max(0, x0), xb = std::min(cols, x0 + side);
-    const int ya = std::max(0, y0), yb = std::min(rows, y0 + side);
-    if (xa >= xb || ya >= yb) continue;
-    // The columns the smoothing reads: one either side, mirrored at the edges.
-    const int n = xb - xa + 2;
-    for (int j = 0; j < n; ++j) column[static_cast<std::size_t>(j)] = mirror(xa - 1 + j, cols);
-    for (int y = ya; y < yb; ++y) {
-      const unsigned char* above = image.ptr<unsigned char>(mirror(y - 1, rows));
-      const unsigned char* row = image.ptr<unsigned char>(y);
-      const unsigned char* below = image.ptr<unsigned char>(mirror(y + 1, rows));
-      std::int16_t* out = deriv.ptr<std::int16_t>(y) + 2 * xa;
-#if CV_SIMD128
-      // Eight at a time where every pixel read is inside the image (a few
-      // past the patch are written too, with their own true values).
-      const int blocks = (xb - xa + 7) / 8;
-      if (xa >= 1 && xa + 8 * blocks <= cols - 1) {
-        const cv::v_int16x8 three = cv::v_setall_s16(3), ten = cv::v_setall_s16(10);
-        auto load = [](const unsigned char* p) { return cv::v_reinterpret_as_s16(cv::v_load_expand(p)); };
-        for (int b = 0; b < blocks; ++b) {
-          const int x = xa + 8 * b;
-          const cv::v_int16x8 a0 = load(above + x - 1), r0 = load(row + x - 1), b0 = load(below + x - 1);
-          const cv::v_int16x8 a1 = load(above + x), b1 = load(below + x);
-          const cv::v_int16x8 a2 = load(above + x + 1), r2 = load(row + x + 1), b2 = load(below + x + 1);
-          const cv::v_int16x8 dx = ((a2 + b2) * three + r2 * ten) - ((a0 + b0) * three + r0 * ten);
-          const cv::v_int16x8 dy = ((b2 - a2) + (b0 - a0)) * three + (b1 - a1) * ten;
-          cv::v_int16x8 low, high;
-          cv::v_zip(dx, dy, low, high);
-          cv::v_store(out + 16 * b, low);
-          cv::v_store(out + 16 * b + 8, high);
-        }
-        continue;
-      }
-#endif
-      for (int j = 0; j < n; ++j) {
-        const int x = column[static_cast<std::size_t>(j)];
-        across[static_cast<std::size_t>(j)] = static_cast<std::int16_t>((above[x] + below[x]) * 3 + row[x] * 10);
-        along[static_cast<std::size_t>(j)] = static_cast<std::int16_t>(below[x] - above[x]);
-      }
-      for (int j = 0; j + 2 < n; ++j) {
-        out[2 * j] = static_cast<std::int16_t>(across[j + 2] - across[j]);
-        out[2 * j + 1] = static_cast<std::int16_t>((along[j + 2] + along[j]) * 3 + along[j + 1] * 10);
-      }
-    }
+    const int xa = std::max(0, x0), xb = std::min(image.cols, x0 + side);
+    const int ya = std::max(0, y0), yb = std::min(image.rows, y0 + side);
+    if (xa < xb && ya < yb) scharr_into(image, p.levels[1], xa, xb, ya, yb);
   }
 }
 
 void complete_derivatives(Pyramid& p) {
   if (p.complete || p.levels.empty()) return;
-  // Built again from its base image (in place, as before): the same images,
-  // and every level's derivatives.
-  const cv::Mat base = p.levels[0];
-  LkParams params;
-  params.window_px = p.window.width;
-  params.max_level = p.max_level;
-  build_pyramid(base, params, p);
+  // Every level's from its image (the margins are zero already).
+  for (int k = 0; k <= p.max_level; ++k) {
+    const cv::Mat& image = p.image(k);
+    scharr_into(image, p.levels[static_cast<std::size_t>(2 * k + 1)], 0, image.cols, 0, image.rows);
+  }
+  p.complete = true;
 }
 
 namespace {
