@@ -162,6 +162,9 @@ namespace {
 // [y0, y1) of `image` into `deriv` (CV_16SC2, the image's size): 3-10-3
 // smoothing across, a central difference along, the image mirrored at its
 // edges without repeating the edge (BORDER_REFLECT_101), in 16-bit integers.
+// For patches: each output reads its own nine pixels, which a patch's few
+// rows need, where OpenCV's two passes over whole rows are the faster for
+// a whole image.
 void scharr_into(const cv::Mat& image, cv::Mat& deriv, int x0, int x1, int y0, int y1) {
   const int rows = image.rows, cols = image.cols;
   auto mirror = [](int i, int n) { return i < 0 ? (n > 1 ? 1 : 0) : i >= n ? (n > 1 ? n - 2 : 0) : i; };
@@ -227,12 +230,15 @@ void derivatives_around(Pyramid& p, const std::vector<cv::Point2f>& points, int 
 
 void complete_derivatives(Pyramid& p) {
   if (p.complete || p.levels.empty()) return;
-  // Every level's from its image (the margins are zero already).
-  for (int k = 0; k <= p.max_level; ++k) {
-    const cv::Mat& image = p.image(k);
-    scharr_into(image, p.levels[static_cast<std::size_t>(2 * k + 1)], 0, image.cols, 0, image.rows);
-  }
-  p.complete = true;
+  // Built again from its base image (in place, as before): the same images,
+  // and every level's derivatives. OpenCV's own derivatives of the whole
+  // pyramid (0.9 ms with the images at 1280x1024) are faster than
+  // scharr_into's over every pixel (1.1-1.3 ms).
+  const cv::Mat base = p.levels[0];
+  LkParams params;
+  params.window_px = p.window.width;
+  params.max_level = p.max_level;
+  build_pyramid(base, params, p);
 }
 
 namespace {
