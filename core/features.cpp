@@ -644,76 +644,26 @@ namespace {
 
 // Integer disparity of the best zero-mean NCC along the row, at pyramid level `level`;
 // -1 when no position is similar enough or the best is not distinct.
-//
-// The correlations are computed here from exact integer sums rather than by
-// cv::matchTemplate: for one 9x9 patch along a row of some sixty positions
-// its set-up (integral images, a transform) cost 17 us a call, and a
-// keyframe matches hundreds (4-5 ms of a keyframe's work at 1280x1024).
-// A flat window of the right image scores 0, as matchTemplate's does.
 int search_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p, int d_min, int d_max, int half,
                      double min_ncc) {
   const int x = cvRound(p.x), y = cvRound(p.y);
   if (x - half < 0 || y - half < 0 || x + half >= left.cols || y + half >= left.rows) return -1;
   const int x_lo = std::max(half, x - d_max), x_hi = std::min(right.cols - 1 - half, x - d_min);
   if (x_hi < x_lo) return -1;
-  const int side = 2 * half + 1, n = side * side;
-  // The patch, zero-mean in integers (times n), and its spread.
-  std::vector<int> patch(static_cast<std::size_t>(n));
-  std::int64_t sum_t = 0, sum_tt = 0;
-  for (int r = 0; r < side; ++r) {
-    const unsigned char* row = left.ptr<unsigned char>(y - half + r) + (x - half);
-    for (int c = 0; c < side; ++c) {
-      patch[static_cast<std::size_t>(r * side + c)] = row[c];
-      sum_t += row[c];
-      sum_tt += row[c] * row[c];
-    }
+  const cv::Mat templ = left(cv::Rect(x - half, y - half, 2 * half + 1, 2 * half + 1));
+  const cv::Mat strip = right(cv::Rect(x_lo - half, y - half, x_hi - x_lo + 2 * half + 1, 2 * half + 1));
+  cv::Mat score;
+  cv::matchTemplate(strip, templ, score, cv::TM_CCOEFF_NORMED);
+  const float* s = score.ptr<float>(0);
+  int best = -1;
+  for (int i = 0; i < score.cols; ++i) {
+    if (std::isfinite(s[i]) && (best < 0 || s[i] > s[best])) best = i;
   }
-  const std::int64_t spread_t = n * sum_tt - sum_t * sum_t;
-  // A flat patch matches everywhere alike: no decision.
-  if (spread_t <= 0) return -1;
-  // The strip's column sums, so each position's window sums are a run of them.
-  const int first = x_lo - half, columns = x_hi - x_lo + side;
-  std::vector<int> col_sum(static_cast<std::size_t>(columns), 0), col_sq(static_cast<std::size_t>(columns), 0);
-  for (int r = 0; r < side; ++r) {
-    const unsigned char* row = right.ptr<unsigned char>(y - half + r) + first;
-    for (int c = 0; c < columns; ++c) {
-      col_sum[static_cast<std::size_t>(c)] += row[c];
-      col_sq[static_cast<std::size_t>(c)] += row[c] * row[c];
-    }
-  }
-  const int positions = x_hi - x_lo + 1;
-  std::vector<double> score(static_cast<std::size_t>(positions));
-  std::int64_t sum_r = 0, sum_rr = 0;
-  for (int c = 0; c < side; ++c) sum_r += col_sum[static_cast<std::size_t>(c)], sum_rr += col_sq[static_cast<std::size_t>(c)];
-  for (int i = 0; i < positions; ++i) {
-    if (i > 0) {
-      sum_r += col_sum[static_cast<std::size_t>(i + side - 1)] - col_sum[static_cast<std::size_t>(i - 1)];
-      sum_rr += col_sq[static_cast<std::size_t>(i + side - 1)] - col_sq[static_cast<std::size_t>(i - 1)];
-    }
-    std::int64_t sum_tr = 0;
-    for (int r = 0; r < side; ++r) {
-      const unsigned char* row = right.ptr<unsigned char>(y - half + r) + first + i;
-      const int* t = patch.data() + r * side;
-      int acc = 0;
-      for (int c = 0; c < side; ++c) acc += t[c] * row[c];
-      sum_tr += acc;
-    }
-    const std::int64_t spread_r = n * sum_rr - sum_r * sum_r;
-    score[static_cast<std::size_t>(i)] =
-        spread_r > 0 ? static_cast<double>(n * sum_tr - sum_t * sum_r) /
-                           std::sqrt(static_cast<double>(spread_t) * static_cast<double>(spread_r))
-                     : 0.0;
-  }
-  const double* s = score.data();
-  int best = 0;
-  for (int i = 1; i < positions; ++i) {
-    if (s[i] > s[best]) best = i;
-  }
-  if (s[best] < min_ncc) return -1;
+  if (best < 0 || s[best] < min_ncc) return -1;
   // A second, separate peak nearly as good: repeated texture, no decision.
-  for (int i = 0; i < positions; ++i) {
-    if (std::abs(i - best) > 2 && s[i] > s[best] - 0.02) {
-      bool local_peak = (i == 0 || s[i] >= s[i - 1]) && (i + 1 == positions || s[i] >= s[i + 1]);
+  for (int i = 0; i < score.cols; ++i) {
+    if (std::abs(i - best) > 2 && std::isfinite(s[i]) && s[i] > s[best] - 0.02f) {
+      bool local_peak = (i == 0 || s[i] >= s[i - 1]) && (i + 1 == score.cols || s[i] >= s[i + 1]);
       if (local_peak) return -1;
     }
   }
