@@ -676,12 +676,10 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     // Those with their images: tracking confirms a place from them.
     if ((!others_only || map_[i].segment != segment_) && !map_[i].left.empty()) order.push_back(i);
   }
-  if (order.empty()) {
-    // Nothing left to rejoin (the kept places of before have been replaced):
-    // this segment stays on its own.
-    if (others_only) seeking_ = false;
-    return false;
-  }
+  // Nothing to confirm against (the places of before have given up their
+  // images): a keyframe of the segment may still be joined to them
+  // (close_loop).
+  if (order.empty()) return false;
   // The kept keyframes nearest to where the odometer thinks it is first;
   // the rest take turns for the other tries.
   const Eigen::Vector3d here = T_origin_now.translation();
@@ -891,6 +889,28 @@ namespace {
 
 double angle_deg(const Pose& T) { return Eigen::AngleAxisd(T.rotation()).angle() * 180.0 / M_PI; }
 
+// For each node, the first node (the smallest index) of the part of the
+// graph its edges connect it to.
+std::vector<int> gauge_of_parts(const PoseGraph& graph) {
+  std::vector<int> part(graph.T_origin_node.size());
+  for (std::size_t n = 0; n < part.size(); ++n) part[n] = static_cast<int>(n);
+  auto root = [&](int n) {
+    while (part[static_cast<std::size_t>(n)] != n) {
+      part[static_cast<std::size_t>(n)] = part[static_cast<std::size_t>(part[static_cast<std::size_t>(n)])];
+      n = part[static_cast<std::size_t>(n)];
+    }
+    return n;
+  };
+  for (const PoseGraphEdge& edge : graph.edges) {
+    const int a = root(edge.from), b = root(edge.to);
+    // The smaller index stays the root, so each part's root is its first node.
+    if (a != b) part[static_cast<std::size_t>(std::max(a, b))] = std::min(a, b);
+  }
+  std::vector<int> gauge(part.size());
+  for (std::size_t n = 0; n < part.size(); ++n) gauge[n] = root(static_cast<int>(n));
+  return gauge;
+}
+
 Matrix6 information_of(Matrix6 covariance, double floor_m, double floor_rad) {
   covariance.topLeftCorner<3, 3>().diagonal().array() += floor_m * floor_m;
   covariance.bottomRightCorner<3, 3>().diagonal().array() += floor_rad * floor_rad;
@@ -899,14 +919,20 @@ Matrix6 information_of(Matrix6 covariance, double floor_m, double floor_rad) {
 
 }  // namespace
 
-void KeyframeOdometer::close_loop(OdometryResult& result) {
+bool KeyframeOdometer::close_loop(OdometryResult& result) {
   const LoopParams& lp = params_.loop;
   const RelocalizationParams& rp = params_.relocalization;
   // The keyframe just made and kept (not one that could not be made).
-  if (!lp.enabled || !have_keyframe_ || map_.size() < 2 || map_.back().id != keyframe_.id) return;
-  if (last_closure_ != 0 && keyframe_.id < last_closure_ + static_cast<std::uint64_t>(std::max(1, lp.every))) return;
+  if (!lp.enabled || !have_keyframe_ || map_.size() < 2 || map_.back().id != keyframe_.id) return false;
+  // A segment begun after a loss and not yet joined looks for the places of
+  // the segments before it at every keyframe; a loop within a segment is
+  // closed at most once in `every` keyframes.
+  const bool joining = seeking_ && !new_segment_pending_ && map_.back().segment == segment_ && segment_ != 0;
+  if (!joining && last_closure_ != 0 &&
+      keyframe_.id < last_closure_ + static_cast<std::uint64_t>(std::max(1, lp.every)))
+    return false;
   const MapKeyframe& cur = map_.back();
-  if (cur.descriptors.rows < rp.confirm_inliers) return;
+  if (cur.descriptors.rows < rp.confirm_inliers) return false;
   const Pose& T_cur = cur.kf.T_origin_kf;
   // Kept keyframes of this segment that the rig has walked or turned away
   // from, where the drift since lets them be, looking the same way.
@@ -924,16 +950,57 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     if (view > lp.view_deg) continue;
     candidates.emplace_back(d, i);
   }
-  if (candidates.empty()) return;
   std::sort(candidates.begin(), candidates.end());
   if (static_cast<int>(candidates.size()) > lp.candidates) candidates.resize(static_cast<std::size_t>(std::max(0, lp.candidates)));
+  // The places of other segments, for a segment begun after a loss: the
+  // truth is T_held * B * S (S the segment's own motion since the loss, B
+  // the motion while blind, which must be one the rig can make: the
+  // relocalization's gate). Where the segment has walked far, its rotation
+  // while blind turns its whole path, so the place is judged by the B it
+  // would take, within the view's slack: the nearest first, the rest in
+  // turns on the keyframes after. These are the places a relocalization can
+  // no longer try, having given up their images.
+  const double blind_s = 1e-9 * static_cast<double>(segment_start_ns_ - lost_at_ns_);
+  const Pose S = T_held_.inverse(Eigen::Isometry) * T_cur;
+  const Pose S_inv = S.inverse(Eigen::Isometry);
+  auto blind_motion = [&](const Pose& T_origin_true) {
+    return Pose(T_held_.inverse(Eigen::Isometry) * T_origin_true * S_inv);
+  };
+  auto plausible = [&](const Pose& B, double slack_m, double slack_deg) {
+    return B.translation().norm() <= rp.max_speed_mps * blind_s + rp.slack_m + slack_m &&
+           angle_deg(B) <= rp.max_turn_dps * blind_s + rp.slack_deg + slack_deg;
+  };
+  std::size_t own = candidates.size();
+  if (joining) {
+    const double reach_m = lp.radius_m + lp.view_deg * M_PI / 180.0 * S.translation().norm();
+    std::vector<std::pair<double, std::size_t>> others;
+    for (std::size_t i = 0; i + 1 < map_.size(); ++i) {
+      const MapKeyframe& e = map_[i];
+      if (e.segment == cur.segment || e.descriptors.rows < rp.confirm_inliers) continue;
+      const Pose B = blind_motion(e.kf.T_origin_kf);
+      if (plausible(B, reach_m, lp.view_deg)) others.emplace_back(B.translation().norm(), i);
+    }
+    std::sort(others.begin(), others.end());
+    const int tries = std::max(1, rp.candidates_per_frame);
+    for (int j = 0; j < tries && j < static_cast<int>(others.size()); ++j) {
+      const std::size_t k = j == 0 || others.size() < 2
+                                ? 0
+                                : 1 + (join_attempts_ * static_cast<std::size_t>(tries - 1) +
+                                       static_cast<std::size_t>(j - 1)) % (others.size() - 1);
+      candidates.push_back(others[k]);
+    }
+    ++join_attempts_;
+  }
+  if (candidates.empty()) return false;
   PlaceFeatures here;
   here.descriptors = cur.descriptors;
   for (std::size_t r = 0; r < cur.observations.size(); ++r) {
     here.pixels.emplace_back(cur.observations[r].x(), cur.observations[r].y());
     here.index.push_back(static_cast<int>(r));
   }
-  for (const auto& [distance, index] : candidates) {
+  for (std::size_t tried_candidate = 0; tried_candidate < candidates.size(); ++tried_candidate) {
+    const std::size_t index = candidates[tried_candidate].second;
+    const bool join = tried_candidate >= own;
     const MapKeyframe& e = map_[index];
     // The descriptors' guess (PnP on the kept keyframe's stereo points) ...
     const PlaceMatch place = match_place(e.descriptors, e.points, here, rig_, rp);
@@ -959,8 +1026,10 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     // A place is matched by descriptors and confirmed strictly: at inlier_px.
     RobustParams matching = params_.robust.at_inlier_px();
     matching.min_inliers = rp.min_inliers;
+    // (Across segments the odometry's relative pose means nothing: PnP's alone.)
     const RobustMotionEstimate matched =
-        estimate_motion_robust(rig_, cs, {T_e_cur_odometry, place.T_kf_cur}, matching, frames_);
+        join ? estimate_motion_robust(rig_, cs, {place.T_kf_cur}, matching, frames_)
+             : estimate_motion_robust(rig_, cs, {T_e_cur_odometry, place.T_kf_cur}, matching, frames_);
     const Pose guess = matched.status == MotionStatus::ok && agrees(matched.T_ref_cur) ? matched.T_ref_cur
                                                                                       : place.T_kf_cur;
     // ... and measured by tracking the kept keyframe's features from there:
@@ -973,6 +1042,12 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     if (motion.status != MotionStatus::ok || motion.inliers < rp.confirm_inliers ||
         motion.inliers < lp.tracked_share * tried || !agrees(motion.T_ref_cur)) {
       continue;
+    }
+    if (join) {
+      // A blind walk the rig can make, or no join.
+      if (!plausible(blind_motion(e.kf.T_origin_kf * motion.T_ref_cur), 0.0, 0.0)) continue;
+      join_segment(e, motion, result);
+      return true;
     }
     // The correction it asks for is one the drift can explain.
     const Pose C = T_e_cur_odometry.inverse(Eigen::Isometry) * motion.T_ref_cur;
@@ -992,12 +1067,10 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
       entry_of.push_back(i);
     }
     const UncertaintyParams& up = params_.uncertainty;
-    graph.fixed.assign(graph.T_origin_node.size(), true);
     for (std::size_t n = 0; n < entry_of.size(); ++n) {
       const MapKeyframe& k = map_[entry_of[n]];
       const auto p = k.parent != 0 ? node.find(k.parent) : node.end();
       if (p == node.end()) continue;
-      graph.fixed[n] = false;
       const Pose& step = k.T_parent_kf;
       const double drift_m = up.drift_per_metre * step.translation().norm();
       const double drift_rad = up.drift_per_radian * Eigen::AngleAxisd(step.rotation()).angle();
@@ -1011,6 +1084,13 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
       graph.edges.push_back({from->second, to->second, c.T_from_to,
                              information_of(c.covariance, lp.floor_m, lp.floor_deg * M_PI / 180.0)});
     }
+    // The oldest keyframe of each connected part holds its gauge: the first
+    // of the segment, and of a part that lost its link when the keyframes
+    // between gave way. A segment joined after a loss is linked by its
+    // join, and moves with the rest.
+    const std::vector<int> gauge = gauge_of_parts(graph);
+    graph.fixed.assign(graph.T_origin_node.size(), false);
+    for (std::size_t n = 0; n < gauge.size(); ++n) graph.fixed[static_cast<std::size_t>(gauge[n])] = true;
     const PoseGraphReport report = optimize_pose_graph(graph, lp.iterations);
     if (!report.solved) {
       closures_.pop_back();
@@ -1029,12 +1109,11 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
       k.kf.T_origin_kf = graph.T_origin_node[n];
       k.graph_covariance.reset();
       if (!covariances) continue;
-      std::size_t root = n;
-      while (!graph.fixed[root]) root = static_cast<std::size_t>(node.at(map_[entry_of[root]].parent));
-      const MapKeyframe& gauge = map_[entry_of[root]];
+      const std::size_t root = static_cast<std::size_t>(gauge[n]);
+      const MapKeyframe& gauge_keyframe = map_[entry_of[root]];
       const Pose T_gauge_k = graph.T_origin_node[root].inverse(Eigen::Isometry) * graph.T_origin_node[n];
-      k.graph_covariance = with_drift((*covariances)[n] + covariance_carried(T_gauge_k, gauge.covariance),
-                                      params_.uncertainty, gauge.travelled_m, gauge.turned_rad);
+      k.graph_covariance = with_drift((*covariances)[n] + covariance_carried(T_gauge_k, gauge_keyframe.covariance),
+                                      params_.uncertainty, gauge_keyframe.travelled_m, gauge_keyframe.turned_rad);
     }
     for (WindowEntry& w : window_) {
       if (const auto it = node.find(w.id); it != node.end()) w.T_origin_kf = graph.T_origin_node[static_cast<std::size_t>(it->second)];
@@ -1054,8 +1133,49 @@ void KeyframeOdometer::close_loop(OdometryResult& result) {
     result.loop_keyframe = e.id;
     result.T_loop = motion.T_ref_cur;
     result.T_jump = T_before.inverse(Eigen::Isometry) * T_origin_cam_;
-    return;
+    return false;
   }
+  return false;
+}
+
+void KeyframeOdometer::join_segment(const MapKeyframe& e, const RobustMotionEstimate& motion, OdometryResult& result) {
+  // The segment moves whole into the recognised keyframe's: nothing of it
+  // relates to the other but this measurement, so the graph would put it
+  // exactly there. The measurement is kept as an edge of the graph, which
+  // joins the two for every closure after.
+  MapKeyframe& cur = map_.back();
+  const Pose T_joined = e.kf.T_origin_kf * motion.T_ref_cur * cur.kf.T_origin_kf.inverse(Eigen::Isometry);
+  const int joined_from = cur.segment;
+  const int joined_to = e.segment;
+  for (MapKeyframe& other : map_) {
+    if (other.segment != joined_from) continue;
+    other.segment = joined_to;
+    other.kf.T_origin_kf = T_joined * other.kf.T_origin_kf;
+    // Its graph's uncertainty was from the joined segment's start.
+    other.graph_covariance.reset();
+  }
+  // The window holds this segment's keyframes only (it starts again after a loss).
+  for (WindowEntry& w : window_) w.T_origin_kf = T_joined * w.T_origin_kf;
+  closures_.push_back({e.id, cur.id, motion.T_ref_cur, motion.covariance});
+  last_closure_ = cur.id;
+  keyframe_.T_origin_kf = cur.kf.T_origin_kf;
+  T_origin_cam_ = keyframe_.T_origin_kf * T_kf_last_;
+  T_held_ = T_joined * T_held_;
+  // The uncertainty is the recognised keyframe's, carried by the measurement.
+  covariance_kf_ = covariance_carried(motion.T_ref_cur, e.covariance) + motion.covariance;
+  covariance_cam_ = covariance_kf_;
+  travelled_kf_m_ = travelled_m_ = e.travelled_m;
+  turned_kf_rad_ = turned_rad_ = e.turned_rad;
+  cur.covariance = covariance_kf_;
+  cur.travelled_m = travelled_kf_m_;
+  cur.turned_rad = turned_kf_rad_;
+  joined_from_ = joined_from;
+  T_joined_ = T_joined;
+  segment_ = joined_to;
+  // A segment other than the first can still be joined to an earlier one.
+  seeking_ = segment_ != 0;
+  result.loop_keyframe = e.id;
+  result.T_loop = motion.T_ref_cur;
 }
 
 OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
@@ -1107,10 +1227,12 @@ std::optional<OdometryResult> KeyframeOdometer::finish() {
   result.keyframe = true;
   // A frame just relocalized was placed against the map already: it closes
   // no loop of its own (and reports one jump, not two).
-  if (!p.relocalized) close_loop(result);
+  // A join of its segment to the places of before is reported as a
+  // relocalization that joins (the pose continues from the true place).
+  const bool joined = !p.relocalized && close_loop(result);
   // The step from the last frame includes the closure's jump.
   if (result.loop_closed) result.T_prev_cur = p.T_before.inverse(Eigen::Isometry) * T_origin_cam_;
-  if (p.relocalized) report_relocalized(result, p.T_before);
+  if (p.relocalized || joined) report_relocalized(result, p.T_before);
   fill_result(result);
   return result;
 }
@@ -1251,7 +1373,17 @@ OdometryResult KeyframeOdometer::track(const StereoFrame& frame) {
       double rejoined_brightness[2];
       const double blind_s = 1e-9 * static_cast<double>(segment_start_ns_ - lost_at_ns_);
       const Pose T_origin_now = keyframe_.T_origin_kf * m.motion.T_ref_cur;
+      // The frame measured from its own segment's keyframe: with its
+      // measurement from the recognised one, the join's edge in the graph.
+      const std::uint64_t segment_kf = keyframe_.id;
+      const Pose T_segment_kf_cur = m.motion.T_ref_cur;
+      const Matrix6 segment_covariance = m.motion.covariance;
       if (relocalize(rectified, brightness, true, T_origin_now, blind_s, rejoined, rejoined_brightness, rejoin)) {
+        if (joined_from_ && kept(segment_kf) != nullptr) {
+          const Pose T_cur_segment_kf = T_segment_kf_cur.inverse(Eigen::Isometry);
+          closures_.push_back({keyframe_.id, segment_kf, rejoin.motion.T_ref_cur * T_cur_segment_kf,
+                               covariance_carried(T_cur_segment_kf, rejoin.motion.covariance + segment_covariance)});
+        }
         relocalized = true;
         m = std::move(rejoin);
         for (int i = 0; i < 2; ++i) {

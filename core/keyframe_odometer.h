@@ -174,8 +174,16 @@ class KeyframeOdometer final : public Odometer {
   // The newest kept keyframe recognised against the earlier ones of its
   // segment that it has walked away from: on a verified match, the pose
   // graph over the segment's keyframes is solved and the poses follow.
-  // Says the closure in `result`.
-  void close_loop(OdometryResult& result);
+  // Says the closure in `result`. In a segment begun after a loss and not
+  // yet joined, also against the kept keyframes of the segments before
+  // (those a relocalization can no longer confirm against, their images
+  // given up, too): on a verified match that the blind walk can explain,
+  // the segment is joined (join_segment) and it returns true.
+  bool close_loop(OdometryResult& result);
+  // The newest kept keyframe's segment moved whole into the segment of `e`,
+  // which `motion` (the newest keyframe measured from e) places it against;
+  // the measurement becomes an edge of the graph.
+  void join_segment(const MapKeyframe& e, const RobustMotionEstimate& motion, OdometryResult& result);
   MapKeyframe* kept(std::uint64_t id);
   // A keyframe leaving the newest (its images given up) keeps
   // RelocalizationParams::place_features of its place's rows.
@@ -279,7 +287,7 @@ class KeyframeOdometer final : public Odometer {
   int still_frames_ = 0;  // frames in a row whose step was within the noise (KeyframeSelection::still_sigmas)
   std::int64_t frame_t_ns_ = 0, last_tracked_ns_ = 0, lost_at_ns_ = 0, segment_start_ns_ = 0;
   Pose T_held_ = Pose::Identity();  // the pose when the odometer was last lost
-  std::uint64_t attempts_ = 0;
+  std::uint64_t attempts_ = 0, join_attempts_ = 0;
   // The join the last relocalization made, if it joined a segment.
   std::optional<int> joined_from_;
   Pose T_joined_ = Pose::Identity();

@@ -107,8 +107,11 @@ inline OdometryResult result_for(const StereoFrame& frame, const Pose& T_origin_
 // The poses of a run as the odometer finally holds them: each frame kept
 // relative to the keyframe it was measured from, so that whatever moved the
 // keyframe later (the window's adjustment, a loop closure, a joined segment)
-// moves the frame too. A frame without a keyframe (lost, held) follows the
-// frame before it by the motion reported between them.
+// moves the frame too. A frame without a keyframe kept (lost and held, or
+// its keyframe given way in the map) follows the frame before it by the
+// motion reported between them, or the frame after it where only that one
+// is of its segment: the frames of a segment begun after a loss go with
+// the segment when it is joined, not with the held pose before it.
 class Odometer;
 class MappedPoses {
  public:
@@ -119,6 +122,7 @@ class MappedPoses {
   struct Frame {
     std::uint64_t keyframe;
     Pose T_kf_cam, reported;
+    int segment;  // as reported at the time
   };
   std::vector<Frame> frames_;
 };

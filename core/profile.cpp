@@ -32,21 +32,45 @@ std::unique_ptr<Odometer> make_odometer(StereoCalibration calibration, const Pro
 }
 
 void MappedPoses::add(const OdometryResult& result) {
-  frames_.push_back({result.keyframe_id, result.T_kf_cam, result.T_origin_cam});
+  frames_.push_back({result.keyframe_id, result.T_kf_cam, result.T_origin_cam, result.segment});
 }
 
 std::vector<Pose> MappedPoses::poses(const Odometer& odometer) const {
-  std::vector<Pose> out;
-  out.reserve(frames_.size());
-  for (std::size_t i = 0; i < frames_.size(); ++i) {
+  const std::size_t n = frames_.size();
+  std::vector<Pose> out(n, Pose::Identity());
+  std::vector<char> anchored(n, 0);
+  for (std::size_t i = 0; i < n; ++i) {
     const Frame& f = frames_[i];
-    const auto kf = f.keyframe != 0 ? odometer.kept_keyframe(f.keyframe) : std::nullopt;
-    if (kf) {
-      out.push_back(kf->T_origin_kf * f.T_kf_cam);
+    if (const auto kf = f.keyframe != 0 ? odometer.kept_keyframe(f.keyframe) : std::nullopt) {
+      out[i] = kf->T_origin_kf * f.T_kf_cam;
+      anchored[i] = 1;
+    }
+  }
+  // The rest by the reported motion from a neighbour: the one before, unless
+  // the nearest kept frame before is of another segment and the one after of its own.
+  auto step = [&](std::size_t from, std::size_t to) {
+    return Pose(out[from] * frames_[from].reported.inverse(Eigen::Isometry) * frames_[to].reported);
+  };
+  std::vector<std::ptrdiff_t> next(n + 1, -1);
+  for (std::size_t i = n; i-- > 0;) next[i] = anchored[i] ? static_cast<std::ptrdiff_t>(i) : next[i + 1];
+  std::ptrdiff_t previous = -1;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (anchored[i]) {
+      previous = static_cast<std::ptrdiff_t>(i);
+      continue;
+    }
+    const int segment = frames_[i].segment;
+    const std::ptrdiff_t after = next[i];
+    const bool from_after = after >= 0 && frames_[static_cast<std::size_t>(after)].segment == segment &&
+                            (previous < 0 || frames_[static_cast<std::size_t>(previous)].segment != segment);
+    if (from_after) {
+      // The run up to `after`, backwards from it.
+      for (std::size_t j = static_cast<std::size_t>(after); j-- > i;) out[j] = step(j + 1, j);
+      i = static_cast<std::size_t>(after) - 1;
     } else if (i > 0) {
-      out.push_back(out.back() * frames_[i - 1].reported.inverse(Eigen::Isometry) * f.reported);
+      out[i] = step(i - 1, i);
     } else {
-      out.push_back(f.reported);
+      out[i] = frames_[i].reported;
     }
   }
   return out;

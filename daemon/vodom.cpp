@@ -93,6 +93,7 @@ int cmd_synth(const std::vector<std::string>& args) {
       "noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1, or the scenario's own)")(
       "no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
   synth::Conditions conditions;
+  std::vector<std::string> covers;
   po::options_description day("conditions of a real day (any scenario)");
   day.add_options()("visitors", po::value(&conditions.visitors), "N people crossing the view, one after another")(
       "flicker", po::value(&conditions.flicker_hz), "light flicker in Hz (100 or 120: twice the mains)")(
@@ -102,7 +103,9 @@ int cmd_synth(const std::vector<std::string>& args) {
       "blur", po::bool_switch(&conditions.blur), "motion blur over the exposure time")(
       "dim", po::bool_switch(&conditions.dim), "low light: three times the sensor noise")(
       "fast", po::bool_switch(&conditions.fast), "turns back and forth of +-45 deg at up to 120 deg/s")(
-      "exposure-ms", po::value(&conditions.exposure_ms), "exposure time in ms for flicker and blur (default 4)");
+      "exposure-ms", po::value(&conditions.exposure_ms), "exposure time in ms for flicker and blur (default 4)")(
+      "cover", po::value(&covers)->composing(),
+      "FROM-TO: the lenses covered from FROM to TO seconds after the first frame (repeatable)");
   o.add(day);
   bool scans = false;
   int scan_every = 0;
@@ -125,6 +128,13 @@ int cmd_synth(const std::vector<std::string>& args) {
   if (conditions.flicker_hz < 0) throw UsageError("--flicker must not be negative");
   if (!(conditions.exposure_ms >= 0 && conditions.exposure_ms <= 1000)) throw UsageError("--exposure-ms must be within 0..1000");
   if (conditions.rolling_shutter && conditions.flicker_hz <= 0) throw UsageError("--rolling-shutter needs --flicker HZ");
+  for (const std::string& cover : covers) {
+    double from = 0, to = 0;
+    char end = 0;
+    if (std::sscanf(cover.c_str(), "%lf-%lf%c", &from, &to, &end) != 2 || !(from >= 0) || !(to > from))
+      throw UsageError("--cover wants FROM-TO in seconds, FROM >= 0 and TO > FROM (e.g. --cover 10-12), not '" + cover + "'");
+    conditions.covered_s.emplace_back(from, to);
+  }
   synth::SynthOptions options;
   options.conditions = conditions;
   options.noise_given = vm.count("noise") > 0;

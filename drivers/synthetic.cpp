@@ -1063,6 +1063,11 @@ std::string Conditions::describe() const {
   if (blur) add("motion blur");
   if (dim) add("dim");
   if (fast) add("fast turns");
+  for (const auto& [from, to] : covered_s) {
+    char text[64];
+    std::snprintf(text, sizeof text, "covered %g-%g s", from, to);
+    add(text);
+  }
   if (flicker_hz > 0 || blur) {
     char text[32];
     std::snprintf(text, sizeof text, "exposure %g ms", exposure_ms);
@@ -1193,8 +1198,11 @@ void SyntheticSource::render_conditions(int frame, cv::Mat& left, cv::Mat& right
 
 bool SyntheticSource::covered(int frame) const {
   const double s = frames_ > 1 ? static_cast<double>(frame) / (frames_ - 1) : 0.0;
+  const double t = 1e-9 * static_cast<double>(t_ns(frame) - t_ns(0));
   return std::any_of(scenario_.covered.begin(), scenario_.covered.end(),
-                     [s](const auto& c) { return s >= c.first && s < c.second; });
+                     [s](const auto& c) { return s >= c.first && s < c.second; }) ||
+         std::any_of(conditions_.covered_s.begin(), conditions_.covered_s.end(),
+                     [t](const auto& c) { return t >= c.first && t < c.second; });
 }
 
 std::optional<StereoFrame> SyntheticSource::next() {

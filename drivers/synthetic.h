@@ -11,6 +11,7 @@
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "drivers/frame_source.h"
@@ -185,6 +186,11 @@ struct Conditions {
   bool dim = false;              // low light: three times the sensor noise at the same brightness
   bool fast = false;             // turns back and forth of ±45° at up to 120°/s on top of the path
   double exposure_ms = 4;        // the exposure time (flicker, blur)
+  // The lenses covered (a hand, a visitor right in front of them) from and
+  // to these times, in seconds from the first frame, besides any of the
+  // scenario's own.
+  std::vector<std::pair<double, double>> covered_s;
+  // Only what changes how a seen frame is rendered (a covered one is dark whatever else).
   bool any() const {
     return visitors > 0 || flicker_hz > 0 || exposure_steps || blur || dim || fast;
   }

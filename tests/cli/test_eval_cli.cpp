@@ -234,6 +234,34 @@ TEST(SynthCli, RendersTheConditionsOfARealDay) {
   EXPECT_NE(text.find("--rolling-shutter needs --flicker"), std::string::npos) << text;
   EXPECT_NE(test::run_command(vodom + " synth --scenario static --visitors -1 --out " + out + " 2>&1", &text), 0);
   EXPECT_NE(text.find("--visitors"), std::string::npos) << text;
+  // The lenses covered for a while: those frames dark, the rest as rendered.
+  const std::string covered = (dir.path() / "covered").string();
+  ASSERT_EQ(test::run_command(vodom + " synth --scenario static --frames 6 --size 160x128 --cover 0.1-0.2 --out " +
+                                  covered + " 2>&1",
+                              &text),
+            0)
+      << text;
+  EXPECT_NE(text.find("covered 0.1-0.2 s"), std::string::npos) << text;
+  const auto mean_of = [&](int frame) {
+    char name[32];
+    std::snprintf(name, sizeof name, "/left/%06d.png", frame);
+    return cv::mean(cv::imread(covered + name, cv::IMREAD_GRAYSCALE))[0];
+  };
+  // Frames at 20 fps: 2 and 3 fall in [0.1, 0.2) s.
+  for (int frame = 0; frame < 6; ++frame) {
+    if (frame == 2 || frame == 3) {
+      EXPECT_LT(mean_of(frame), 12.0) << "frame " << frame << " is covered";
+    } else {
+      EXPECT_GT(mean_of(frame), 30.0) << "frame " << frame << " sees";
+    }
+  }
+  for (const char* bad : {"10", "12-10", "a-b", "-1-2", "1-2x"}) {
+    EXPECT_NE(test::run_command(vodom + " synth --scenario static --cover " + std::string(bad) + " --out " + out + " 2>&1",
+                                &text),
+              0)
+        << bad;
+    EXPECT_NE(text.find("--cover wants FROM-TO"), std::string::npos) << bad << ": " << text;
+  }
 }
 
 }  // namespace

@@ -448,6 +448,26 @@ const std::vector<Case>& cases() {
     c.standard = scaled(bounds(35.6, 0.369, 11.7, 15.3, 0.088, 0.051), 1.0, 0.002);
     v.push_back(c);
 
+    c = named("loop3-covered");
+    // Two laps of `loop3` with the lenses covered for 2 s at 10 s (frames
+    // 200-239), turning as the rig walks a corner blind: no kept place is
+    // in view when it sees again, so a new segment starts from the held
+    // pose, turned and metres off; it is joined when it comes back to the
+    // start, where the places of before are kept without their images
+    // (Accuracy.ASegmentBegunAfterALossIsJoinedWhereItWalksAgain judges the
+    // poses as finally held). Judged here as reported, the blind and the
+    // unjoined frames included.
+    c.scenario = "loop3";
+    c.conditions.covered_s = {{10.0, 12.0}};
+    c.rendered_frames = 1201;
+    c.reference = false;
+    c.may_lose = true;
+    // default measured: 6233 mm, 67.0 deg (the new segment as reported, until
+    // joined at frame 575), ATE 1839 mm, end 6.09 mm, 0.0857 deg, turned
+    // 0.044 deg off; scale 0.7385 (the unjoined frames pull the similarity)
+    c.standard = scaled(bounds(9350, 100.6, 2758, 9.14, 0.129, 0.066), 0.7385, 0.002);
+    v.push_back(c);
+
     c = named("kitti-turn");
     c.recording = true;
     // Its ground truth's translation scale disagrees with the images by
@@ -752,6 +772,57 @@ TEST(Accuracy, ThreeLapsEachCloseWhereTheyBegan) {
   EXPECT_GT(r.held_nees_frames, 1000);
   EXPECT_LE(r.held_nees_ratio, 2.0) << "the closures' covariance is too small";
   EXPECT_GE(r.held_nees_ratio, 0.31) << "the closures' covariance is too large";
+}
+
+// A segment begun after a loss that no kept place could repair at once
+// (the rig turned a corner blind) is joined to the first when it walks
+// where the first has been, and every frame seen is then where the truth
+// is: the segment's as well as those after it, whose closures on the
+// second lap run through the join.
+TEST(Accuracy, ASegmentBegunAfterALossIsJoinedWhereItWalksAgain) {
+  const Case& c = case_named("loop3-covered");
+  const ProfileRun& r = run_case(c).standard;
+  synth::SyntheticSource source(options_of(c));
+  std::size_t first_seen = 0, joined_at = 0;
+  int relocalized = 0;
+  for (std::size_t i = 0; i < r.states.size(); ++i) {
+    if (source.covered(static_cast<int>(i))) {
+      EXPECT_EQ(r.states[i], TrackingState::lost) << "frame " << i << " is covered";
+    } else if (first_seen == 0 && i > 200) {
+      first_seen = i;
+    }
+    if (r.relocalized[i]) {
+      ++relocalized;
+      joined_at = i;
+    }
+  }
+  ASSERT_EQ(first_seen, 240u);
+  EXPECT_EQ(r.joins, 1);
+  EXPECT_EQ(relocalized, 1) << "relocalized more than once";
+  EXPECT_GT(joined_at, 500u) << "joined before the rig came back to where it started";
+  EXPECT_LT(joined_at, 650u) << "not joined on the way through the start";
+  // As reported, the new segment is far off (the held pose and the turn
+  // while blind); as finally held, it and everything after are in place.
+  const auto [reported_mm, reported_deg] = error_over(r, first_seen + 1, joined_at);
+  double held_mm = 0, held_deg = 0;
+  for (const auto& [from, to] : {std::pair<std::size_t, std::size_t>{0, 200}, {first_seen + 1, r.held.size()}}) {
+    const auto [mm, deg] = error_over(r, from, to, &r.held);
+    held_mm = std::max(held_mm, mm);
+    held_deg = std::max(held_deg, deg);
+  }
+  const auto [segment_mm, segment_deg] = error_over(r, first_seen + 1, joined_at, &r.held);
+  std::printf("[ figures  ] loop3-covered: joined at frame %zu; the new segment %.1f mm / %.3f deg off as reported, "
+              "%.2f mm / %.4f deg as finally held; every frame seen %.2f mm / %.4f deg at most\n",
+              joined_at, 1e3 * reported_mm, reported_deg, 1e3 * segment_mm, segment_deg, 1e3 * held_mm, held_deg);
+  EXPECT_GT(reported_mm, 0.5) << "the cover should leave the new segment far off until it is joined";
+  // default measured: the new segment 13.5 mm / 0.157 deg and every frame
+  // seen 13.5 mm / 0.177 deg at most as finally held (the whole run
+  // uncovered, `vodom run` on loop3: 12.4 mm over its first two laps);
+  // bounds: plus half. Unjoined, the frames after the cover stayed 6.2 m
+  // and 67 deg off; a frozen odometer, or one drifting 1 %, is far past
+  // these over the 40 m walked.
+  EXPECT_LT(held_mm, 0.0203);
+  EXPECT_LT(held_deg, 0.266);
 }
 
 TEST(Accuracy, RevisitClosesTheLoop) {
