@@ -47,7 +47,8 @@ std::vector<Pose> MappedPoses::poses(const Odometer& odometer) const {
     }
   }
   // The rest by the reported motion from a neighbour: the one before, unless
-  // the nearest kept frame before is of another segment and the one after of its own.
+  // the nearest kept frame before (or the first frame, the origin) is of
+  // another segment and the one after of its own.
   auto step = [&](std::size_t from, std::size_t to) {
     return Pose(out[from] * frames_[from].reported.inverse(Eigen::Isometry) * frames_[to].reported);
   };
@@ -61,8 +62,9 @@ std::vector<Pose> MappedPoses::poses(const Odometer& odometer) const {
     }
     const int segment = frames_[i].segment;
     const std::ptrdiff_t after = next[i];
-    const bool from_after = after >= 0 && frames_[static_cast<std::size_t>(after)].segment == segment &&
-                            (previous < 0 || frames_[static_cast<std::size_t>(previous)].segment != segment);
+    const int before = frames_[previous >= 0 ? static_cast<std::size_t>(previous) : 0].segment;
+    const bool from_after = i > 0 && after >= 0 && frames_[static_cast<std::size_t>(after)].segment == segment &&
+                            before != segment;
     if (from_after) {
       // The run up to `after`, backwards from it.
       for (std::size_t j = static_cast<std::size_t>(after); j-- > i;) out[j] = step(j + 1, j);
