@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <map>
 #include <opencv2/imgproc.hpp>
 
 #include "core/metrics.h"
@@ -433,6 +434,71 @@ TEST(KeyframeOdometer, ThePoseFirstAndTheKeyframeWorkAfterIsProcessInTwoSteps) {
   EXPECT_GE(keyframes, 3);
   EXPECT_EQ(relocalized, 1) << "the frame after the gap is relocalized and makes a keyframe";
   EXPECT_TRUE(unfinished.pose().isApprox(whole.pose(), 1e-12));
+}
+
+}  // namespace
+}  // namespace vodom
+
+namespace vodom {
+namespace {
+
+// The kept keyframes of a map, and nothing else: what MappedPoses asks an
+// odometer for.
+class KeptOnly : public Odometer {
+ public:
+  std::map<std::uint64_t, Pose> kept;
+  OdometryResult process(const StereoFrame&) override { return {}; }
+  void reset_origin() override {}
+  void start_from(const Pose&) override {}
+  const Pose& pose() const override { return pose_; }
+  const StereoCalibration& calibration() const override { return calibration_; }
+  std::optional<KeptKeyframe> kept_keyframe(std::uint64_t id) const override {
+    const auto it = kept.find(id);
+    if (it == kept.end()) return std::nullopt;
+    KeptKeyframe k;
+    k.T_origin_kf = it->second;
+    return k;
+  }
+
+ private:
+  Pose pose_ = Pose::Identity();
+  StereoCalibration calibration_;
+};
+
+// A run as reported: the rig walks 0.1 m a frame along x; frames 0-3 of
+// segment 0 measured from keyframe 1 (given way in the map), 4-5 lost and
+// held, 6-9 a new segment from the held pose, measured from keyframe 2
+// (given way) and 3 (kept, moved 1 m by a join). As finally held: the
+// first frames where they were, the held ones after them, and the new
+// segment's frames with the segment, before its kept keyframe as well as after.
+TEST(MappedPoses, FramesWhoseKeyframeGaveWayFollowTheirOwnSegment) {
+  auto at = [](double x) {
+    Pose p = Pose::Identity();
+    p.translation() = Eigen::Vector3d(x, 0, 0);
+    return p;
+  };
+  MappedPoses mapped;
+  for (int i = 0; i < 10; ++i) {
+    OdometryResult r;
+    r.index = i;
+    const bool lost = i == 4 || i == 5;
+    r.state = lost ? TrackingState::lost : TrackingState::tracking;
+    r.segment = i < 6 ? 0 : 1;
+    // Held at 0.3 while lost; the new segment goes on from there.
+    r.T_origin_cam = at(i < 4 ? 0.1 * i : i < 6 ? 0.3 : 0.3 + 0.1 * (i - 6));
+    r.keyframe_id = lost ? 0 : i < 4 ? 1 : i < 8 ? 2 : 3;
+    r.T_kf_cam = at(i < 4 ? 0.1 * i : i < 8 ? 0.1 * (i - 6) : 0.1 * (i - 8));
+    mapped.add(r);
+  }
+  KeptOnly odometer;
+  // Keyframe 3 (made at frame 8, reported at 0.5) now held 1 m further: the join.
+  odometer.kept[3] = at(1.5);
+  const std::vector<Pose> held = mapped.poses(odometer);
+  ASSERT_EQ(held.size(), 10u);
+  const double expected[] = {0.0, 0.1, 0.2, 0.3, 0.3, 0.3, 1.3, 1.4, 1.5, 1.6};
+  for (int i = 0; i < 10; ++i) {
+    EXPECT_NEAR(held[static_cast<std::size_t>(i)].translation().x(), expected[i], 1e-12) << "frame " << i;
+  }
 }
 
 }  // namespace
