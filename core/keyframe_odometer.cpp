@@ -95,6 +95,8 @@ void KeyframeOdometer::start_from(const Pose& T_origin_cam) {
   segment_ = 0;
   next_segment_ = 1;
   seeking_ = new_segment_pending_ = keep_pending_ = false;
+  held_segment_ = 0;
+  proposed_join_.reset();
   joined_from_.reset();
   closures_.clear();
   last_closure_ = 0;
@@ -515,10 +517,14 @@ std::size_t KeyframeOdometer::map_capacity() const {
 }
 
 void KeyframeOdometer::start_seeking() {
-  if (!seeking_) {
-    seeking_ = true;
+  // A new loss, not one more frame of the same blindness: its own time, and
+  // the segment it leaves (whose places the held pose relates to).
+  if (!seeking_ || !new_segment_pending_) {
     lost_at_ns_ = last_tracked_ns_;
+    held_segment_ = segment_;
   }
+  seeking_ = true;
+  proposed_join_.reset();
   // Held from here; a segment begun after an earlier loss is left, and its
   // own recognition starts over.
   T_held_ = T_origin_cam_;
@@ -674,7 +680,9 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
   std::vector<std::size_t> order;
   for (std::size_t i = 0; i < map_.size(); ++i) {
     // Those with their images: tracking confirms a place from them.
-    if ((!others_only || map_[i].segment != segment_) && !map_[i].left.empty()) order.push_back(i);
+    // Rejoining: the places of the segment the loss left, which the held pose relates to.
+    if ((!others_only || (map_[i].segment != segment_ && map_[i].segment == held_segment_)) && !map_[i].left.empty())
+      order.push_back(i);
   }
   // Nothing to confirm against (the places of before have given up their
   // images): a keyframe of the segment may still be joined to them
@@ -928,9 +936,8 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
   // the segments before it at every keyframe; a loop within a segment is
   // closed at most once in `every` keyframes.
   const bool joining = seeking_ && !new_segment_pending_ && map_.back().segment == segment_ && segment_ != 0;
-  if (!joining && last_closure_ != 0 &&
-      keyframe_.id < last_closure_ + static_cast<std::uint64_t>(std::max(1, lp.every)))
-    return false;
+  const bool spaced = last_closure_ == 0 || keyframe_.id >= last_closure_ + static_cast<std::uint64_t>(std::max(1, lp.every));
+  if (!joining && !spaced) return false;
   const MapKeyframe& cur = map_.back();
   if (cur.descriptors.rows < rp.confirm_inliers) return false;
   const Pose& T_cur = cur.kf.T_origin_kf;
@@ -952,6 +959,7 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
   }
   std::sort(candidates.begin(), candidates.end());
   if (static_cast<int>(candidates.size()) > lp.candidates) candidates.resize(static_cast<std::size_t>(std::max(0, lp.candidates)));
+  if (!spaced) candidates.clear();
   // The places of other segments, for a segment begun after a loss: the
   // truth is T_held * B * S (S the segment's own motion since the loss, B
   // the motion while blind, which must be one the rig can make: the
@@ -976,7 +984,7 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
     std::vector<std::pair<double, std::size_t>> others;
     for (std::size_t i = 0; i + 1 < map_.size(); ++i) {
       const MapKeyframe& e = map_[i];
-      if (e.segment == cur.segment || e.descriptors.rows < rp.confirm_inliers) continue;
+      if (e.segment == cur.segment || e.segment != held_segment_ || e.descriptors.rows < rp.confirm_inliers) continue;
       const Pose B = blind_motion(e.kf.T_origin_kf);
       if (plausible(B, reach_m, lp.view_deg)) others.emplace_back(B.translation().norm(), i);
     }
@@ -990,6 +998,9 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
       candidates.push_back(others[k]);
     }
     ++join_attempts_;
+    // A join proposed by a keyframe waits for a later one to agree, for
+    // three keyframes at most.
+    if (proposed_join_ && ++proposed_join_age_ > 3) proposed_join_.reset();
   }
   if (candidates.empty()) return false;
   PlaceFeatures here;
@@ -1046,8 +1057,21 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
     if (join) {
       // A blind walk the rig can make, or no join.
       if (!plausible(blind_motion(e.kf.T_origin_kf * motion.T_ref_cur), 0.0, 0.0)) continue;
-      join_segment(e, motion, result);
-      return true;
+      // The gate is wide after a long blind walk (a turn of 180° a second),
+      // and a join is not undone: two keyframes, each verified on its own,
+      // must put the segment at the same place (within the agreement a
+      // relocalization's confirmation asks of its guess).
+      const Pose T_joined = e.kf.T_origin_kf * motion.T_ref_cur * T_cur.inverse(Eigen::Isometry);
+      if (proposed_join_) {
+        const Pose D = proposed_join_->inverse(Eigen::Isometry) * T_joined;
+        if (D.translation().norm() <= rp.confirm_m && angle_deg(D) <= rp.confirm_deg) {
+          join_segment(e, motion, result);
+          return true;
+        }
+      }
+      proposed_join_ = T_joined;
+      proposed_join_age_ = 0;
+      return false;
     }
     // The correction it asks for is one the drift can explain.
     const Pose C = T_e_cur_odometry.inverse(Eigen::Isometry) * motion.T_ref_cur;
@@ -1171,6 +1195,7 @@ void KeyframeOdometer::join_segment(const MapKeyframe& e, const RobustMotionEsti
   cur.turned_rad = turned_kf_rad_;
   joined_from_ = joined_from;
   T_joined_ = T_joined;
+  proposed_join_.reset();
   segment_ = joined_to;
   // A segment other than the first can still be joined to an earlier one.
   seeking_ = segment_ != 0;

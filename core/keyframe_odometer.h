@@ -288,6 +288,10 @@ class KeyframeOdometer final : public Odometer {
   std::int64_t frame_t_ns_ = 0, last_tracked_ns_ = 0, lost_at_ns_ = 0, segment_start_ns_ = 0;
   Pose T_held_ = Pose::Identity();  // the pose when the odometer was last lost
   std::uint64_t attempts_ = 0, join_attempts_ = 0;
+  int held_segment_ = 0;  // the segment the last loss left
+  // A join one keyframe verified, waiting for another to agree (close_loop).
+  std::optional<Pose> proposed_join_;
+  int proposed_join_age_ = 0;
   // The join the last relocalization made, if it joined a segment.
   std::optional<int> joined_from_;
   Pose T_joined_ = Pose::Identity();

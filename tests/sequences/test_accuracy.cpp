@@ -463,9 +463,9 @@ const std::vector<Case>& cases() {
     c.reference = false;
     c.may_lose = true;
     // default measured: 6233 mm, 67.0 deg (the new segment as reported, until
-    // joined at frame 575), ATE 1839 mm, end 6.09 mm, 0.0857 deg, turned
-    // 0.044 deg off; scale 0.7385 (the unjoined frames pull the similarity)
-    c.standard = scaled(bounds(9350, 100.6, 2758, 9.14, 0.129, 0.066), 0.7385, 0.002);
+    // joined at frame 590), ATE 1879 mm, end 5.22 mm, 0.0276 deg, turned
+    // 0.0135 deg off; scale 0.7325 (the unjoined frames pull the similarity)
+    c.standard = scaled(bounds(9350, 100.6, 2818, 7.83, 0.0414, 0.0203), 0.7325, 0.002);
     v.push_back(c);
 
     c = named("kitti-turn");
@@ -815,14 +815,13 @@ TEST(Accuracy, ASegmentBegunAfterALossIsJoinedWhereItWalksAgain) {
               "%.2f mm / %.4f deg as finally held; every frame seen %.2f mm / %.4f deg at most\n",
               joined_at, 1e3 * reported_mm, reported_deg, 1e3 * segment_mm, segment_deg, 1e3 * held_mm, held_deg);
   EXPECT_GT(reported_mm, 0.5) << "the cover should leave the new segment far off until it is joined";
-  // default measured: the new segment 13.5 mm / 0.157 deg and every frame
-  // seen 13.5 mm / 0.177 deg at most as finally held (the whole run
-  // uncovered, `vodom run` on loop3: 12.4 mm over its first two laps);
-  // bounds: plus half. Unjoined, the frames after the cover stayed 6.2 m
-  // and 67 deg off; a frozen odometer, or one drifting 1 %, is far past
-  // these over the 40 m walked.
-  EXPECT_LT(held_mm, 0.0203);
-  EXPECT_LT(held_deg, 0.266);
+  // default measured: the new segment 13.6 mm / 0.134 deg and every frame
+  // seen 14.4 mm / 0.159 deg at most as finally held (joined at frame 590,
+  // the second keyframe to agree); bounds: plus half. Unjoined, the frames
+  // after the cover stayed 6.2 m and 67 deg off; a frozen odometer, or one
+  // drifting 1 %, is far past these over the 40 m walked.
+  EXPECT_LT(held_mm, 0.0216);
+  EXPECT_LT(held_deg, 0.239);
 }
 
 TEST(Accuracy, RevisitClosesTheLoop) {
