@@ -782,13 +782,7 @@ bool KeyframeOdometer::relocalize(const cv::Mat rectified[2], const double brigh
     if (rejoin && joined_from != joined_to) {
       joined_from_ = joined_from;
       T_joined_ = T_joined;
-      for (MapKeyframe& other : map_) {
-        if (other.segment != joined_from) continue;
-        other.segment = joined_to;
-        other.kf.T_origin_kf = T_joined * other.kf.T_origin_kf;
-        // Its graph's uncertainty was from the joined segment's start.
-        other.graph_covariance.reset();
-      }
+      move_segment(joined_from, joined_to, T_joined);
     }
     segment_ = joined_to;
     new_segment_pending_ = false;
@@ -1145,14 +1139,7 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
     MapKeyframe& closed = map_.back();
     keyframe_.T_origin_kf = closed.kf.T_origin_kf;
     T_origin_cam_ = keyframe_.T_origin_kf * T_kf_last_;
-    // The uncertainty is the recognised keyframe's, carried by the closure.
-    covariance_kf_ = covariance_carried(motion.T_ref_cur, e.covariance) + motion.covariance;
-    covariance_cam_ = covariance_kf_;
-    travelled_kf_m_ = travelled_m_ = e.travelled_m;
-    turned_kf_rad_ = turned_rad_ = e.turned_rad;
-    closed.covariance = covariance_kf_;
-    closed.travelled_m = travelled_kf_m_;
-    closed.turned_rad = turned_kf_rad_;
+    take_recognised(e, motion, closed);
     result.loop_closed = true;
     result.loop_keyframe = e.id;
     result.T_loop = motion.T_ref_cur;
@@ -1160,6 +1147,27 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
     return false;
   }
   return false;
+}
+
+void KeyframeOdometer::move_segment(int from, int to, const Pose& T_to_from) {
+  for (MapKeyframe& other : map_) {
+    if (other.segment != from) continue;
+    other.segment = to;
+    other.kf.T_origin_kf = T_to_from * other.kf.T_origin_kf;
+    // Its graph's uncertainty was from the joined segment's start.
+    other.graph_covariance.reset();
+  }
+}
+
+void KeyframeOdometer::take_recognised(const MapKeyframe& e, const RobustMotionEstimate& motion, MapKeyframe& newest) {
+  // The uncertainty is the recognised keyframe's, carried by the measurement.
+  covariance_kf_ = covariance_carried(motion.T_ref_cur, e.covariance) + motion.covariance;
+  covariance_cam_ = covariance_kf_;
+  travelled_kf_m_ = travelled_m_ = e.travelled_m;
+  turned_kf_rad_ = turned_rad_ = e.turned_rad;
+  newest.covariance = covariance_kf_;
+  newest.travelled_m = travelled_kf_m_;
+  newest.turned_rad = turned_kf_rad_;
 }
 
 void KeyframeOdometer::join_segment(const MapKeyframe& e, const RobustMotionEstimate& motion, OdometryResult& result) {
@@ -1171,13 +1179,7 @@ void KeyframeOdometer::join_segment(const MapKeyframe& e, const RobustMotionEsti
   const Pose T_joined = e.kf.T_origin_kf * motion.T_ref_cur * cur.kf.T_origin_kf.inverse(Eigen::Isometry);
   const int joined_from = cur.segment;
   const int joined_to = e.segment;
-  for (MapKeyframe& other : map_) {
-    if (other.segment != joined_from) continue;
-    other.segment = joined_to;
-    other.kf.T_origin_kf = T_joined * other.kf.T_origin_kf;
-    // Its graph's uncertainty was from the joined segment's start.
-    other.graph_covariance.reset();
-  }
+  move_segment(joined_from, joined_to, T_joined);
   // The window holds this segment's keyframes only (it starts again after a loss).
   for (WindowEntry& w : window_) w.T_origin_kf = T_joined * w.T_origin_kf;
   closures_.push_back({e.id, cur.id, motion.T_ref_cur, motion.covariance});
@@ -1185,14 +1187,7 @@ void KeyframeOdometer::join_segment(const MapKeyframe& e, const RobustMotionEsti
   keyframe_.T_origin_kf = cur.kf.T_origin_kf;
   T_origin_cam_ = keyframe_.T_origin_kf * T_kf_last_;
   T_held_ = T_joined * T_held_;
-  // The uncertainty is the recognised keyframe's, carried by the measurement.
-  covariance_kf_ = covariance_carried(motion.T_ref_cur, e.covariance) + motion.covariance;
-  covariance_cam_ = covariance_kf_;
-  travelled_kf_m_ = travelled_m_ = e.travelled_m;
-  turned_kf_rad_ = turned_rad_ = e.turned_rad;
-  cur.covariance = covariance_kf_;
-  cur.travelled_m = travelled_kf_m_;
-  cur.turned_rad = turned_kf_rad_;
+  take_recognised(e, motion, cur);
   joined_from_ = joined_from;
   T_joined_ = T_joined;
   proposed_join_.reset();

@@ -184,6 +184,11 @@ class KeyframeOdometer final : public Odometer {
   // which `motion` (the newest keyframe measured from e) places it against;
   // the measurement becomes an edge of the graph.
   void join_segment(const MapKeyframe& e, const RobustMotionEstimate& motion, OdometryResult& result);
+  // The kept keyframes of segment `from` into segment `to`, their poses moved by T_to_from.
+  void move_segment(int from, int to, const Pose& T_to_from);
+  // The newest kept keyframe measured from the kept keyframe `e` by `motion`
+  // (a closure or a join): its uncertainty and path become e's, carried.
+  void take_recognised(const MapKeyframe& e, const RobustMotionEstimate& motion, MapKeyframe& newest);
   MapKeyframe* kept(std::uint64_t id);
   // A keyframe leaving the newest (its images given up) keeps
   // RelocalizationParams::place_features of its place's rows.
