@@ -144,19 +144,33 @@ TEST(Vodomd, SigkillNeverLosesAnAcknowledgedSnapshot) {
     test::LineClient c(daemon.unix_socket());
     c.read_json();
     test::wait_for_pose(c, [](const json& p) { return p["state"] == "tracking"; }, 10);
+    // The kill falls at a random time after the round's first acknowledgement (up to 10 s for it: a slow
+    // machine, or a sanitized build, takes a while to have the still frames a snapshot at rest needs), so
+    // every round kills the daemon while it is storing, however fast the machine.
     std::atomic<bool> stop{false};
+    std::atomic<bool> first{false};
+    const int delay = delay_ms(rng);
     std::thread killer([&] {
-      std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms(rng)));
+      const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+      while (!first && std::chrono::steady_clock::now() < give_up)
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      std::this_thread::sleep_for(std::chrono::milliseconds(delay));
       daemon.kill_hard();
       stop = true;
     });
+    int round_acknowledged = 0;
     while (!stop) {
       if (!c.send_raw("{\"cmd\":\"snapshot\",\"scan\":\"r" + std::to_string(round) + "\"}\n")) break;
-      const json reply = c.read_json(2);
+      const json reply = c.read_json(12);
       if (reply.is_null()) break;
-      if (reply["ok"].get<bool>()) acknowledged.insert(reply["seq"].get<long long>());
+      if (reply["ok"].get<bool>()) {
+        acknowledged.insert(reply["seq"].get<long long>());
+        ++round_acknowledged;
+        first = true;
+      }
     }
     killer.join();
+    EXPECT_GT(round_acknowledged, 0) << "round " << round << ": no snapshot acknowledged before the kill";
     ++survived;
   }
   // A final start shows everything.
