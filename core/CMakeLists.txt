@@ -17,6 +17,7 @@ add_library(vodom_core
   precision.cpp
   profile.cpp
   remap.cpp
+  rows.cpp
   stereo_motion.cpp)
 add_library(vodom::core ALIAS vodom_core)
 # Its Eigen instantiations (the pose graph's sparse matrices among them) stay

@@ -312,6 +312,8 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
         if (!match[band].ok[i]) continue;
         const cv::Point2f& l = candidates[band][i];
         const cv::Point2f& r = match[band].points[i];
+        // A clear corner's fresh match: where its row lies in the right image.
+        if (pass == GridPass::clear) add_row_sample({l.x, l.y, r.y - l.y});
         const StereoObservation o(l.x, 0.5 * (l.y + r.y), r.x);
         Eigen::Vector3d point;
         if (rig_.triangulate(o, point)) {
@@ -341,6 +343,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   turned_kf_rad_ = turned_rad_;
   kf.initial_tracks = kf.tracks.size();
   cells_covered_ = grid_coverage(kf.tracks, kf.left.size);
+  if (std::optional<RowAgreement> rows = fit_row_agreement(row_samples_, kf.left.size, rig_.cx, rig_.cy)) rows_ = rows;
   T_kf_last_ = Pose::Identity();
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
   if (!have_keyframe_) {
@@ -1198,6 +1201,15 @@ void KeyframeOdometer::join_segment(const MapKeyframe& e, const RobustMotionEsti
   result.T_loop = motion.T_ref_cur;
 }
 
+void KeyframeOdometer::add_row_sample(const RowSample& sample) {
+  if (row_samples_.size() < kRowSamples) {
+    row_samples_.push_back(sample);
+  } else {
+    row_samples_[row_next_] = sample;
+  }
+  row_next_ = (row_next_ + 1) % kRowSamples;
+}
+
 OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {
   OdometryResult result = track(frame);
   if (std::optional<OdometryResult> finished = finish()) return std::move(*finished);
@@ -1209,6 +1221,7 @@ void KeyframeOdometer::fill_result(OdometryResult& r) const {
   r.covariance = reported_covariance();
   r.noise_sigma = noise_sigma_;
   r.cells_covered = cells_covered_;
+  r.rows = rows_;
   r.segment = segment_;
   // Tracked, or the first frame (the first keyframe itself).
   if (have_keyframe_ && (r.state == TrackingState::tracking ||

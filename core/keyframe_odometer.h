@@ -274,6 +274,13 @@ class KeyframeOdometer final : public Odometer {
   std::uint64_t next_landmark_ = 0;
   double noise_sigma_ = 0.0;    // of the last keyframe's left image, grey levels
   double cells_covered_ = 0.0;  // share of the grid's cells holding a feature of the last keyframe
+  // The rows of the newest keyframes' fresh clear stereo matches (the
+  // newest kRowSamples, a ring) and how they agree (core/rows.h).
+  static constexpr std::size_t kRowSamples = 2000;
+  std::vector<RowSample> row_samples_;
+  std::size_t row_next_ = 0;
+  std::optional<RowAgreement> rows_;
+  void add_row_sample(const RowSample& sample);
   std::deque<WindowEntry> window_;
   // Relocalization: the kept keyframes (oldest first), the keyframes made,
   // the current segment and the next one's number, whether the odometer is

@@ -18,6 +18,7 @@
 
 #include "core/calibration.h"
 #include "core/motion.h"
+#include "core/rows.h"
 #include "core/types.h"
 
 namespace vodom {
@@ -57,6 +58,10 @@ struct OdometryResult {
   // grid's cells that hold one of its features (0..1).
   double noise_sigma = 0.0;
   double cells_covered = 0.0;
+  // Keyframe method: how the two cameras' rows agree, from the newest
+  // keyframes' fresh stereo matches (core/rows.h); absent until enough
+  // matches spread over the image.
+  std::optional<RowAgreement> rows;
   bool segment_start = false;   // after a gap in the stream: a new start from the held pose
   // Keyframe method: the segment this pose belongs to, counted from 0 (the
   // first since the odometer started): a loss or a gap that relocalization

@@ -323,11 +323,27 @@ void Pipeline::publish(OdometryResult result, const Captured& c, std::int64_t ep
       if (track_.size() > 20000) track_.pop_front();
     }
   }
-  std::lock_guard lock(stats_mutex_);
+  // What the rows' measure changed, said after the lock.
+  std::string rows_warning, rows_again;
+  std::unique_lock lock(stats_mutex_);
   stats_.map_keyframes = map.keyframes;
   stats_.map_capacity = map.capacity;
   stats_.map_mb = map.mb;
-  if (again) return;  // counted, and its latency taken, when first out
+  if (result.rows) {
+    const bool was = stats_.rows_disagree;
+    stats_.rows = result.rows;
+    stats_.rows_disagree = rows_disagree(*result.rows, was);
+    if (stats_.rows_disagree && !was) rows_warning = rows_problem(*result.rows);
+    if (!stats_.rows_disagree && was) rows_again = describe_rows(*result.rows) + ": within the calibration's again";
+  }
+  if (!again) count_processed(c, done);
+  lock.unlock();
+  if (!rows_warning.empty()) log::warning(rows_warning);
+  if (!rows_again.empty()) log::info(rows_again);
+}
+
+void Pipeline::count_processed(const Captured& c, std::int64_t done) {
+  // A frame is counted, and its latency taken, when first out.
   ++stats_.frames_processed;
   processed_.add(done);
   const double latency = 1e-6 * static_cast<double>(done - c.t_monotonic_ns);

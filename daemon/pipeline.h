@@ -98,6 +98,10 @@ struct PipelineStats {
   // The odometer's map of kept keyframes (Odometer::map_keyframes, ...).
   std::size_t map_keyframes = 0, map_capacity = 0;
   double map_mb = 0;
+  // How the cameras' rows agree (core/rows.h), the newest measure; absent
+  // until the odometer has one.
+  std::optional<RowAgreement> rows;
+  bool rows_disagree = false;  // beyond the limit (core/rows.h: once beyond, until below kRowsAgainPx)
 };
 
 // What every request is answered from (pose, snapshot, watch, health): the
@@ -183,6 +187,8 @@ class Pipeline {
   // A frame's result out to `latest`, the history and the statistics;
   // `again` for the same frame's result once its keyframe work is done.
   void publish(OdometryResult result, const Captured& c, std::int64_t epoch, const MapFigures& map, bool again);
+  // Under stats_mutex_: a frame first out counted, with its latency.
+  void count_processed(const Captured& c, std::int64_t done);
   void note_error(const std::string& message);
   // After each result: when it moved kept keyframes, the snapshots on them
   // move too, and those stored since such a move are checked against it.

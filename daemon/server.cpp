@@ -598,6 +598,23 @@ json Server::journal_fields() const {
           {"revisions_waiting", revisions_waiting_.size()}};
 }
 
+namespace {
+
+// health's `stereo`: how the cameras' rows agree (core/rows.h).
+json rows_fields(const std::optional<RowAgreement>& rows, bool disagree) {
+  if (!rows) return {{"rows", nullptr}, {"problem", nullptr}};
+  return {{"rows",
+           {{"matches", rows->matches},
+            {"offset_px", rows->offset_px},
+            {"worst_px", rows->worst_px},
+            {"per_px_x", rows->per_px_x},
+            {"per_px_y", rows->per_px_y},
+            {"spread_px", rows->spread_px}}},
+          {"problem", disagree ? json(rows_problem(*rows)) : json(nullptr)}};
+}
+
+}  // namespace
+
 json Server::health_fields() const {
   const PoseReport report = pipeline_.report();
   const PipelineStats& st = report.stats;
@@ -636,6 +653,7 @@ json Server::health_fields() const {
             {"frames_processed", st.frames_processed},
             {"source_ended", st.source_ended}}},
           {"map", {{"keyframes", st.map_keyframes}, {"capacity", st.map_capacity}, {"mb", st.map_mb}}},
+          {"stereo", rows_fields(st.rows, st.rows_disagree)},
           {"features", l.features},
           {"state", to_string(report.state)},
           {"reason", report.reason.empty() ? json(nullptr) : json(report.reason)},

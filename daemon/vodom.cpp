@@ -80,6 +80,7 @@ int cmd_synth(const std::vector<std::string>& args) {
   std::uint64_t seed = 1;
   double baseline = 0.12, noise = 1.0, hfov = 79.0;
   bool no_distortion = false;
+  std::string misalign;
   po::options_description o("vodom synth options");
   std::string scenarios;
   for (const std::string& n : synth::scenario_names()) scenarios += (scenarios.empty() ? "" : ", ") + n;
@@ -91,7 +92,10 @@ int cmd_synth(const std::vector<std::string>& args) {
       "baseline", po::value(&baseline), "stereo baseline in metres (default 0.12)")(
       "hfov", po::value(&hfov), "horizontal field of view in degrees (default 79)")(
       "noise", po::value(&noise), "sensor noise, grey levels at mid-grey (default 1, or the scenario's own)")(
-      "no-distortion", po::bool_switch(&no_distortion), "render without lens distortion");
+      "no-distortion", po::bool_switch(&no_distortion), "render without lens distortion")(
+      "misalign", po::value(&misalign),
+      "X,Y,Z: the right camera turned from where the calibration puts it by this rotation vector in its own "
+      "axes, in degrees (a knocked rig)");
   synth::Conditions conditions;
   std::vector<std::string> covers;
   po::options_description day("conditions of a real day (any scenario)");
@@ -144,6 +148,14 @@ int cmd_synth(const std::vector<std::string>& args) {
   options.rig.noise_sigma = noise;
   options.rig.hfov_deg = hfov;
   options.rig.distortion = !no_distortion;
+  if (!misalign.empty()) {
+    cv::Vec3d m;
+    char end = 0;
+    if (std::sscanf(misalign.c_str(), "%lf,%lf,%lf%c", &m[0], &m[1], &m[2], &end) != 3 ||
+        !(std::abs(m[0]) <= 5 && std::abs(m[1]) <= 5 && std::abs(m[2]) <= 5))
+      throw UsageError("--misalign wants X,Y,Z in degrees, each within 5 (e.g. --misalign 0.1,0,0), not '" + misalign + "'");
+    options.rig.misalign_deg = m;
+  }
   options.frames = frames;
   options.seed = seed;
   if (frames < 0) throw UsageError("--frames must be positive");
@@ -247,10 +259,13 @@ int cmd_run(const std::vector<std::string>& args) {
     log.open(log_out);
     if (!log) throw SourceError(log_out + ": cannot write the frame log");
     log << "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-           "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,loop_closed,jump_m,jump_deg\n";
+           "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,loop_closed,jump_m,jump_deg,"
+           "row_offset_px,row_worst_px\n";
   }
   Trajectory trajectory;
   MappedPoses mapped;  // each frame relative to its keyframe, for the poses as finally held
+  std::optional<RowAgreement> rows;  // the newest measure of the cameras' rows
+  bool rows_disagree_now = false;     // as vodomd judges it (core/rows.h)
   std::map<TrackingState, int> states;
   const bool tty = !quiet && isatty(STDERR_FILENO);
   const std::size_t total = source->size();
@@ -271,7 +286,13 @@ int cmd_run(const std::vector<std::string>& args) {
           << result.noise_sigma << ',' << result.cells_covered << ',' << result.segment << ','
           << (result.relocalized ? 1 : 0) << ',' << (result.loop_closed ? 1 : 0) << ','
           << result.T_jump.translation().norm() << ','
-          << Eigen::AngleAxisd(result.T_jump.rotation()).angle() * 180.0 / M_PI << '\n';
+          << Eigen::AngleAxisd(result.T_jump.rotation()).angle() * 180.0 / M_PI << ',';
+      if (result.rows) log << result.rows->offset_px << ',' << result.rows->worst_px;
+      log << (result.rows ? "" : ",") << '\n';
+    }
+    if (result.rows) {
+      rows = result.rows;
+      rows_disagree_now = rows_disagree(*result.rows, rows_disagree_now);
     }
     if (tty) {
       std::fprintf(stderr, "\rframe %zu/%zu  %-12s features %4d  tracked %4d  inliers %4d", trajectory.size(),
@@ -295,6 +316,8 @@ int cmd_run(const std::vector<std::string>& args) {
   std::printf("%s\nprofile %s: %zu frames, %d tracking, %d lost, %.1f ms per frame (odometry only)\n",
               source->describe().c_str(), profile.c_str(), trajectory.size(), states[TrackingState::tracking],
               states[TrackingState::lost], 1e3 * odometry_seconds / static_cast<double>(trajectory.size()));
+  if (rows && rows_disagree_now) std::printf("warning: %s\n", rows_problem(*rows).c_str());
+  if (rows && !rows_disagree_now) std::printf("%s\n", describe_rows(*rows).c_str());
   if (!trajectory_out.empty()) {
     save_trajectory(trajectory_out, trajectory, fmt);
     std::printf("trajectory written to %s (%s)\n", trajectory_out.c_str(), format.c_str());

@@ -735,7 +735,12 @@ Renderer::Renderer(Scene scene, RigOptions rig, std::uint64_t seed)
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) R_e(r, c) = R(r, c);
   T_left_right_ = Pose::Identity();
-  T_left_right_.linear() = R_e.transpose();
+  cv::Matx33d turned;
+  cv::Rodrigues(rig_.misalign_deg * (kPi / 180.0), turned);
+  Eigen::Matrix3d turned_e;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) turned_e(r, c) = turned(r, c);
+  T_left_right_.linear() = R_e.transpose() * turned_e;
   T_left_right_.translation() = Eigen::Vector3d(rig_.baseline_m, 0, 0);
 
   rays_left_ = ray_table(K_left, D_left, rig_.size);

@@ -66,6 +66,10 @@ struct RigOptions {
   bool distortion = true;
   double noise_sigma = 1.0;          // grey levels, at mid-grey
   double exposure_variation = 0.03;  // relative, slow
+  // The right camera turned by this rotation vector (degrees, in its own
+  // axes) from where the calibration puts it, as a knock or a loose mount
+  // leaves a rig: the images show it, the calibration does not know.
+  cv::Vec3d misalign_deg{0, 0, 0};
 };
 
 struct Scenario {

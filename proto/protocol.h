@@ -16,7 +16,7 @@
 namespace vodom::proto {
 
 constexpr int kProtocolMajor = 1;
-constexpr int kProtocolMinor = 7;
+constexpr int kProtocolMinor = 8;
 
 enum class Command { pose, snapshot, snapshots, reset, health, watch, version, help, view, set_origin, correct };
 

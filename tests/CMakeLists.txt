@@ -36,7 +36,8 @@ vodom_test(test_core unit
   core/test_metrics.cpp
   core/test_motion.cpp
   core/test_odometer.cpp
-  core/test_pose_graph.cpp)
+  core/test_pose_graph.cpp
+  core/test_rows.cpp)
 vodom_test(test_drivers unit
   drivers/test_recorded.cpp
   drivers/test_stereo_pairing.cpp

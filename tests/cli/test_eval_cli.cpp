@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -95,13 +96,23 @@ TEST(RunCli, SynthRunEvalChain) {
   ASSERT_TRUE(std::getline(log, header));
   EXPECT_EQ(header,
             "frame,t_s,state,motion,features,tracked,inliers,residual_px,residual_rms_m,sigma_m,keyframe,"
-            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,loop_closed,jump_m,jump_deg");
-  int lines = 0, tracking = 0, keyframes = 0;
+            "segment_start,quality,noise_sigma,cells_covered,segment,relocalized,loop_closed,jump_m,jump_deg,"
+            "row_offset_px,row_worst_px");
+  int lines = 0, tracking = 0, keyframes = 0, rows = 0;
   while (std::getline(log, line)) {
     std::vector<std::string> cells;
     std::istringstream in(line);
     for (std::string cell; std::getline(in, cell, ',');) cells.push_back(cell);
-    ASSERT_EQ(cells.size(), 20u) << line;
+    if (line.back() == ',') cells.emplace_back();  // the last field empty
+    ASSERT_EQ(cells.size(), 22u) << line;
+    // The rows of a rendered rig agree (measured within 0.1 px at the
+    // corners, bound 0.2), once enough matches spread over the image.
+    if (!cells[21].empty()) {
+      ++rows;
+      EXPECT_LT(std::abs(std::stod(cells[20])), 0.2) << line;
+      EXPECT_LT(std::stod(cells[21]), 0.2) << line;
+      EXPECT_GE(std::stod(cells[21]), std::abs(std::stod(cells[20]))) << "the corners' largest, then the centre's";
+    }
     EXPECT_EQ(cells[15], "0") << line;  // one segment: nothing was lost
     EXPECT_EQ(cells[16], "0") << line;
     EXPECT_EQ(std::stoi(cells[0]), lines) << line;
@@ -124,6 +135,27 @@ TEST(RunCli, SynthRunEvalChain) {
   EXPECT_EQ(lines, 40);
   EXPECT_EQ(tracking, 39);  // all but the first
   EXPECT_GT(keyframes, 1);
+  EXPECT_GT(rows, 30) << "the rows measured from the first keyframe's matches on";
+  EXPECT_NE(out.find("the cameras' rows differ by"), std::string::npos) << out;
+  EXPECT_EQ(out.find("warning:"), std::string::npos) << out;
+  {
+    // The thesis' method measures no rows: the two fields are there, empty.
+    std::string seed_out;
+    ASSERT_EQ(test::run_command(vodom + " run -q --no-eval --profile seed --sequence " + seq + " --log " + seq +
+                                    "/seed.csv 2>&1",
+                                &seed_out),
+              0)
+        << seed_out;
+    EXPECT_EQ(seed_out.find("the cameras' rows"), std::string::npos) << seed_out;
+    std::ifstream seed_log(seq + "/seed.csv");
+    int seed_lines = 0;
+    for (std::string row; std::getline(seed_log, row);) {
+      if (seed_lines++ == 0) continue;  // the header
+      EXPECT_EQ(std::count(row.begin(), row.end(), ','), 21) << row;
+      EXPECT_EQ(row.substr(row.size() - 2), ",,") << row;
+    }
+    EXPECT_EQ(seed_lines, 41);
+  }
   ASSERT_EQ(
       test::run_command(vodom + " eval --sequence " + seq + " --trajectory " + seq + "/est.txt --json", &out),
       0)
@@ -261,6 +293,33 @@ TEST(SynthCli, RendersTheConditionsOfARealDay) {
               0)
         << bad;
     EXPECT_NE(text.find("--cover wants FROM-TO"), std::string::npos) << bad << ": " << text;
+  }
+  // A knocked rig: the right camera turned, the left one and the calibration as before.
+  const std::string knocked = (dir.path() / "knocked").string();
+  ASSERT_EQ(test::run_command(vodom + " synth --scenario static --frames 1 --size 160x128 --misalign 1,0,0 --out " +
+                                  knocked + " 2>&1",
+                              &text),
+            0)
+      << text;
+  const std::string straight = (dir.path() / "straight").string();
+  ASSERT_EQ(test::run_command(vodom + " synth --scenario static --frames 1 --size 160x128 --out " + straight + " 2>&1",
+                              &text),
+            0)
+      << text;
+  const auto image = [](const std::string& seq, const char* side) {
+    return cv::imread(seq + "/" + side + "/000000.png", cv::IMREAD_GRAYSCALE);
+  };
+  EXPECT_EQ(cv::norm(image(knocked, "left"), image(straight, "left"), cv::NORM_INF), 0.0);
+  EXPECT_GT(cv::norm(image(knocked, "right"), image(straight, "right"), cv::NORM_L1) / (160.0 * 128.0), 1.0);
+  std::ifstream a(knocked + "/stereoCalibration.yml"), b(straight + "/stereoCalibration.yml");
+  EXPECT_EQ(std::string(std::istreambuf_iterator<char>(a), {}), std::string(std::istreambuf_iterator<char>(b), {}));
+  for (const char* bad : {"1,0", "a,b,c", "6,0,0", "0,0,0x"}) {
+    EXPECT_NE(test::run_command(vodom + " synth --scenario static --misalign " + std::string(bad) + " --out " + out +
+                                    " 2>&1",
+                                &text),
+              0)
+        << bad;
+    EXPECT_NE(text.find("--misalign wants X,Y,Z"), std::string::npos) << bad << ": " << text;
   }
 }
 

@@ -377,6 +377,54 @@ TEST(KeyframeOdometer, ADarkOrBrightCoverOverPartOfTheViewIsNoChangeOfLight) {
 }
 
 
+// A rig knocked after its calibration: the right camera turned by a tenth
+// of a degree and a half. A turn about its x axis shifts its rows by f times
+// the angle, about its optical axis tilts them across the image; a turn
+// about its vertical axis shifts the matches along the rows and leaves the
+// rows as they were. The odometer measures the rows from its keyframes'
+// stereo matches.
+TEST(KeyframeOdometer, TheRowsOfAKnockedRigAreMeasured) {
+  struct Knock {
+    const char* name;
+    cv::Vec3d deg;
+  };
+  for (const Knock& k : {Knock{"none", {0, 0, 0}}, Knock{"about x", {0.15, 0, 0}}, Knock{"about z", {0, 0, 0.15}},
+                         Knock{"about y", {0, 0.15, 0}}}) {
+    synth::SynthOptions o = test::small_options("line", 12);
+    o.rig.misalign_deg = k.deg;
+    synth::SyntheticSource source(o);
+    const double f = source.calibration().focal_px();
+    const double turn = 0.15 * M_PI / 180.0;
+    KeyframeOdometer odometer(source.calibration(), KeyframeParams{});
+    std::optional<RowAgreement> rows;
+    while (auto frame = source.next()) {
+      const OdometryResult r = odometer.process(*frame);
+      ASSERT_TRUE(r.rows) << k.name << ", frame " << frame->index << ": from the first keyframe on";
+      rows = r.rows;
+    }
+    std::printf("[ figures  ] knocked %s: %s; offset %.3f px, per px %.5f across, %.5f down, spread %.3f px\n",
+                k.name, describe_rows(*rows).c_str(), rows->offset_px, rows->per_px_x, rows->per_px_y,
+                rows->spread_px);
+    // Measured: none 0.02 px at the corners; about x 0.507 px (f times the
+    // angle: 0.508), 0.62 at the corners; about z 0.00286 px per px across
+    // (the angle: 0.00262), 0.018 px at the centre; about y 0.06 px at the
+    // corners. Bounds: the measured plus 0.03-0.05 px, or the geometry's
+    // figure within 0.05 px or 0.0005 px per px.
+    const std::string name = k.name;
+    if (name == "none" || name == "about y") {
+      EXPECT_LT(rows->worst_px, name == "none" ? 0.05 : 0.1) << name;
+      EXPECT_FALSE(rows_disagree(*rows)) << name;
+    } else if (name == "about x") {
+      EXPECT_NEAR(rows->offset_px, f * turn, 0.05);
+      EXPECT_TRUE(rows_disagree(*rows));
+    } else {
+      EXPECT_NEAR(std::abs(rows->per_px_x), turn, 0.0005);
+      EXPECT_LT(std::abs(rows->offset_px), 0.05);
+    }
+    EXPECT_GT(rows->matches, 1000) << name;
+  }
+}
+
 // vodomd answers with a frame's pose as soon as it is tracked and does the
 // keyframe's own work after (Odometer::track, finish): the odometer ends up
 // exactly where `process` takes it, and the result `finish` gives is the

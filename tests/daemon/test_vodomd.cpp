@@ -188,6 +188,38 @@ TEST(Vodomd, SigkillNeverLosesAnAcknowledgedSnapshot) {
   ::testing::Test::RecordProperty("kills_survived", survived);
 }
 
+// A rig knocked after its calibration (the right camera turned 0.2 degrees
+// about its x axis): health says so, with what to do, and the log once.
+TEST(Vodomd, HealthSaysWhenTheCamerasRowsNoLongerAgree) {
+  test::TempDir dir;
+  const std::string seq = (dir.path() / "knocked").string();
+  synth::SynthOptions o = test::small_options("line", 30);
+  o.rig.misalign_deg = cv::Vec3d(0.2, 0, 0);
+  synth::SyntheticSource source(o);
+  synth::write_sequence(source, seq);
+  test::Daemon daemon((dir.path() / "state").string(), {"--source", seq});
+  ASSERT_TRUE(daemon.ready()) << daemon.log_text();
+  test::LineClient c(daemon.unix_socket());
+  c.read_json();
+  json health;
+  ASSERT_TRUE(test::wait_until([&] { return (health = c.request("health"))["pipeline"]["source_ended"] == true; }, 60))
+      << health.dump();
+  const json& stereo = health["stereo"];
+  ASSERT_TRUE(stereo["rows"].is_object()) << stereo.dump();
+  // f * 0.2 degrees at this size: 194 px * 0.00349 = 0.68 px, all over the image.
+  EXPECT_NEAR(std::abs(stereo["rows"]["offset_px"].get<double>()), 0.68, 0.1) << stereo.dump();
+  EXPECT_GT(stereo["rows"]["matches"].get<int>(), 100) << stereo.dump();
+  ASSERT_TRUE(stereo["problem"].is_string()) << stereo.dump();
+  EXPECT_NE(stereo["problem"].get<std::string>().find("calibrate again"), std::string::npos) << stereo.dump();
+  EXPECT_EQ(health["state"], "tracking") << "the odometer goes on";
+  std::printf("[ figures  ] knocked 0.2 deg about x: health says %s\n", stereo["problem"].get<std::string>().c_str());
+  const std::string log = daemon.log_text();
+  const std::size_t said = log.find("the cameras' rows differ by");
+  EXPECT_NE(said, std::string::npos) << log;
+  EXPECT_EQ(log.find("the cameras' rows differ by", said + 1), std::string::npos) << "said once:\n" << log;
+  EXPECT_EQ(daemon.stop(), 0);
+}
+
 TEST(Vodomd, HostileClientsNeitherCrashNorDisturbOthers) {
   test::TempDir dir;
   test::Daemon daemon((dir.path() / "state").string(),
@@ -813,6 +845,11 @@ TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
   EXPECT_LT(map["mb"].get<double>(), 11.0) << map.dump();
   std::printf("[ figures  ] revisit replayed: the map holds %d keyframes, %.1f MB\n", map["keyframes"].get<int>(),
               map["mb"].get<double>());
+  // A rendered rig's rows agree (KeyframeOdometer.TheRowsOfAKnockedRigAreMeasured).
+  const json stereo = replay.client->request("health")["stereo"];
+  ASSERT_TRUE(stereo["rows"].is_object()) << stereo.dump();
+  EXPECT_LT(stereo["rows"]["worst_px"].get<double>(), 0.2) << stereo.dump();
+  EXPECT_TRUE(stereo["problem"].is_null()) << stereo.dump();
   std::printf("[ figures  ] revisit replayed: loop closed at frame %d, the pose moved %.1f mm; the first station again "
               "%.1f mm from the truth\n",
               closed[0]["frame"].get<int>(), closed[0]["jump_mm"].get<double>(), mm);
