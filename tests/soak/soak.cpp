@@ -534,7 +534,12 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
   // The odometer's map of keyframes grows by design until it holds its
   // capacity (a replay going round adds keyframes; how fast depends on the
   // frame rate the machine reaches): its own memory is set aside, and held
-  // to its capacity instead.
+  // to its capacity instead. Where resident memory stood is the median of
+  // the first three rows after the warm-up: one row alone can be a low
+  // point (a run on a loaded machine: 5.3 MB under the row before and
+  // 7.0 MB under the next, where the rest stayed within 1.3 MB), and a
+  // leak still shows in the rows after (1 MB a minute fails it at t=540 s
+  // of the suite's ten minutes).
   const Row* base = nullptr;
   for (const Row& r : rows) {
     if (r.map_keyframes > r.map_capacity) {
@@ -543,21 +548,31 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
       break;
     }
   }
+  std::vector<const Row*> judged;
   for (const Row& r : rows) {
     if (r.t_s < o.warmup_s || (!base && !r.cameras_ok)) continue;
-    if (!base) {
-      base = &r;
-      continue;
-    }
-    const double grown = (r.p.rss_mb - r.map_mb) - (base->p.rss_mb - base->map_mb);
-    if (grown > 5.0) {
-      char text[240];
-      std::snprintf(text, sizeof text,
-                    "resident memory beside the map grew by %.1f MB: %.1f MB (map %.1f MB) at t=%.0f s, %.1f MB "
-                    "(map %.1f MB) at t=%.0f s",
-                    grown, base->p.rss_mb, base->map_mb, base->t_s, r.p.rss_mb, r.map_mb, r.t_s);
-      failed.push_back(text);
-      break;
+    if (!base) base = &r;
+    judged.push_back(&r);
+  }
+  const auto beside_map = [](const Row* r) { return r->p.rss_mb - r->map_mb; };
+  const std::size_t first = std::min<std::size_t>(3, judged.size());
+  if (first > 0) {
+    std::vector<double> levels;
+    for (std::size_t i = 0; i < first; ++i) levels.push_back(beside_map(judged[i]));
+    std::sort(levels.begin(), levels.end());
+    const double level = levels[levels.size() / 2];
+    for (std::size_t i = first; i < judged.size(); ++i) {
+      const double grown = beside_map(judged[i]) - level;
+      if (grown > 5.0) {
+        char text[300];
+        std::snprintf(text, sizeof text,
+                      "resident memory beside the map grew by %.1f MB: %.1f MB beside the map (the median of the "
+                      "rows at t=%.0f-%.0f s), %.1f MB (%.1f MB, map %.1f MB) at t=%.0f s",
+                      grown, level, judged.front()->t_s, judged[first - 1]->t_s, beside_map(judged[i]),
+                      judged[i]->p.rss_mb, judged[i]->map_mb, judged[i]->t_s);
+        failed.push_back(text);
+        break;
+      }
     }
   }
   // Full, the map holds its memory too (a keyframe giving way for each one
