@@ -470,8 +470,10 @@ const std::vector<Case>& cases() {
 
     c = named("kitti-turn");
     c.recording = true;
-    // Its ground truth's translation scale disagrees with the images by
-    // about 12 % (../shared/data/README.md): position bounds catch a broken
+    // Its right images do not fit its calibration: their disparities are
+    // pixels off what it says, which makes the steps about 10 % long
+    // (docs/product.md, "The cameras' rows"; ../shared/data/README.md calls
+    // it a scale disagreement of about 12 %): position bounds catch a broken
     // odometer, rotation and the angle turned measure this one, and the scale
     // is held where it is measured, not at 1.
     // default measured: 4323 mm, 1.38 deg, ATE 1450 mm, end 4323 mm, 1.38 deg, turned 0.822 deg off; scale
