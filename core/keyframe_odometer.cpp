@@ -343,7 +343,10 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   turned_kf_rad_ = turned_rad_;
   kf.initial_tracks = kf.tracks.size();
   cells_covered_ = grid_coverage(kf.tracks, kf.left.size);
-  if (std::optional<RowAgreement> rows = fit_row_agreement(row_samples_, kf.left.size, rig_.cx, rig_.cy)) rows_ = rows;
+  if (rows_sampled_) {
+    if (std::optional<RowAgreement> rows = fit_row_agreement(row_samples_, kf.left.size, rig_.cx, rig_.cy)) rows_ = rows;
+    rows_sampled_ = false;
+  }
   T_kf_last_ = Pose::Identity();
   have_keyframe_ = static_cast<int>(kf.tracks.size()) >= params_.robust.min_inliers;
   if (!have_keyframe_) {
@@ -943,7 +946,7 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
   auto allowed_m = [&](const MapKeyframe& e) { return lp.radius_m + lp.drift_share * (cur.path_m - e.path_m); };
   auto allowed_deg = [&](const MapKeyframe& e) { return lp.slack_deg + lp.drift_deg_per_m * (cur.path_m - e.path_m); };
   std::vector<std::pair<double, std::size_t>> candidates;
-  for (std::size_t i = 0; i + 1 < map_.size(); ++i) {
+  for (std::size_t i = 0; spaced && i + 1 < map_.size(); ++i) {
     const MapKeyframe& e = map_[i];
     if (e.segment != cur.segment || e.descriptors.rows < rp.confirm_inliers) continue;
     if (cur.path_m - e.path_m < lp.min_path_m) continue;
@@ -956,7 +959,6 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
   }
   std::sort(candidates.begin(), candidates.end());
   if (static_cast<int>(candidates.size()) > lp.candidates) candidates.resize(static_cast<std::size_t>(std::max(0, lp.candidates)));
-  if (!spaced) candidates.clear();
   // The places of other segments, for a segment begun after a loss: the
   // truth is T_held * B * S (S the segment's own motion since the loss, B
   // the motion while blind, which must be one the rig can make: the
@@ -1208,6 +1210,7 @@ void KeyframeOdometer::add_row_sample(const RowSample& sample) {
     row_samples_[row_next_] = sample;
   }
   row_next_ = (row_next_ + 1) % kRowSamples;
+  rows_sampled_ = true;
 }
 
 OdometryResult KeyframeOdometer::process(const StereoFrame& frame) {

@@ -279,6 +279,7 @@ class KeyframeOdometer final : public Odometer {
   static constexpr std::size_t kRowSamples = 2000;
   std::vector<RowSample> row_samples_;
   std::size_t row_next_ = 0;
+  bool rows_sampled_ = false;  // samples added since the last fit
   std::optional<RowAgreement> rows_;
   void add_row_sample(const RowSample& sample);
   std::deque<WindowEntry> window_;

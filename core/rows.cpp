@@ -3,7 +3,6 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
 
 namespace vodom {
 
@@ -54,22 +53,6 @@ std::optional<RowAgreement> fit_row_agreement(const std::vector<RowSample>& samp
     for (const double y : {0.0, size.height - 1.0})
       r.worst_px = std::max(r.worst_px, std::abs(plane(0) + plane(1) * (x - cx) + plane(2) * (y - cy)));
   return r;
-}
-
-std::string describe_rows(const RowAgreement& r) {
-  char text[200];
-  std::snprintf(text, sizeof text,
-                "the cameras' rows differ by %.2f px at the image centre and up to %.2f px at its corners (%d matches)",
-                std::abs(r.offset_px), r.worst_px, r.matches);
-  return text;
-}
-
-std::string rows_problem(const RowAgreement& r) {
-  char limit[16];
-  std::snprintf(limit, sizeof limit, "%.1f", kRowsAgreePx);
-  return describe_rows(r) + ", beyond the " + limit +
-         " px a calibrated rig keeps: the cameras have moved since the calibration (a knock, a loose mount), "
-         "which biases depths and poses; calibrate again (vodom calibrate)";
 }
 
 }  // namespace vodom

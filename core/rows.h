@@ -12,7 +12,6 @@
 
 #include <opencv2/core.hpp>
 #include <optional>
-#include <string>
 #include <vector>
 
 namespace vodom {
@@ -52,9 +51,19 @@ constexpr double kRowsAgainPx = 0.4;
 inline bool rows_disagree(const RowAgreement& r, bool disagreed_before = false) {
   return r.worst_px > (disagreed_before ? kRowsAgainPx : kRowsAgreePx);
 }
-// "the cameras' rows differ by 0.04 px at the image centre and up to 0.09 px at its corners (1830 matches)"
-std::string describe_rows(const RowAgreement& r);
-// What a user is told where the rows disagree.
-std::string rows_problem(const RowAgreement& r);
+
+// The newest measure, and whether the rows disagree, judged measure after
+// measure as rows_disagree does (vodomd's health and log, `vodom run`).
+struct RowsJudgement {
+  std::optional<RowAgreement> rows;
+  bool disagree = false;
+  // Takes a newer measure; true where the judgement changed with it.
+  bool take(const RowAgreement& r) {
+    const bool was = disagree;
+    rows = r;
+    disagree = rows_disagree(r, was);
+    return disagree != was;
+  }
+};
 
 }  // namespace vodom

@@ -28,7 +28,7 @@ add_custom_command(
 add_library(vodom_daemon STATIC config.cpp history.cpp http.cpp journal.cpp log.cpp notify.cpp pipeline.cpp server.cpp state.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/www_assets.cpp)
 target_link_libraries(vodom_daemon
-  PUBLIC vodom_core vodom_drivers vodom_proto Boost::boost Threads::Threads opencv_imgcodecs
+  PUBLIC vodom_core vodom_drivers vodom_proto vodom_report Boost::boost Threads::Threads opencv_imgcodecs
   PRIVATE vodom_warnings)
 
 # The service as a function (vodomd.h), for its main and the soak test.

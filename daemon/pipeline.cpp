@@ -11,6 +11,7 @@
 
 #include "core/metrics.h"
 #include "daemon/log.h"
+#include "daemon/report.h"
 
 namespace vodom {
 
@@ -323,23 +324,17 @@ void Pipeline::publish(OdometryResult result, const Captured& c, std::int64_t ep
       if (track_.size() > 20000) track_.pop_front();
     }
   }
-  // What the rows' measure changed, said after the lock.
-  std::string rows_warning, rows_again;
   std::unique_lock lock(stats_mutex_);
   stats_.map_keyframes = map.keyframes;
   stats_.map_capacity = map.capacity;
   stats_.map_mb = map.mb;
-  if (result.rows) {
-    const bool was = stats_.rows_disagree;
-    stats_.rows = result.rows;
-    stats_.rows_disagree = rows_disagree(*result.rows, was);
-    if (stats_.rows_disagree && !was) rows_warning = rows_problem(*result.rows);
-    if (!stats_.rows_disagree && was) rows_again = describe_rows(*result.rows) + ": within the calibration's again";
-  }
+  // Where the rows' judgement changed, it is said once, after the lock.
+  const bool rows_changed = result.rows && stats_.rows.take(*result.rows);
+  const bool rows_disagree_now = stats_.rows.disagree;
   if (!again) count_processed(c, done);
   lock.unlock();
-  if (!rows_warning.empty()) log::warning(rows_warning);
-  if (!rows_again.empty()) log::info(rows_again);
+  if (rows_changed && rows_disagree_now) log::warning(rows_problem(*result.rows));
+  if (rows_changed && !rows_disagree_now) log::info(describe_rows(*result.rows) + ": within the calibration's again");
 }
 
 void Pipeline::count_processed(const Captured& c, std::int64_t done) {

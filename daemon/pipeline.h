@@ -98,10 +98,9 @@ struct PipelineStats {
   // The odometer's map of kept keyframes (Odometer::map_keyframes, ...).
   std::size_t map_keyframes = 0, map_capacity = 0;
   double map_mb = 0;
-  // How the cameras' rows agree (core/rows.h), the newest measure; absent
-  // until the odometer has one.
-  std::optional<RowAgreement> rows;
-  bool rows_disagree = false;  // beyond the limit (core/rows.h: once beyond, until below kRowsAgainPx)
+  // How the cameras' rows agree (core/rows.h): the newest measure (absent
+  // until the odometer has one) and the judgement of it.
+  RowsJudgement rows;
 };
 
 // What every request is answered from (pose, snapshot, watch, health): the

@@ -1,6 +1,7 @@
 // Evaluation tables for the terminal and for scripts.
 #include "daemon/report.h"
 
+#include <cmath>
 #include <cstdio>
 
 namespace vodom {
@@ -56,6 +57,22 @@ void print_evaluation(std::ostream& out, const Evaluation& ev) {
                 ev.ate_rmse_m, ev.rpe_translation_rmse_m, ev.rpe_rotation_rmse_deg, ev.end_error_m,
                 ev.end_error_pct, ev.end_rotation_deg, ev.max_drift_m);
   out << line;
+}
+
+std::string describe_rows(const RowAgreement& r) {
+  char text[200];
+  std::snprintf(text, sizeof text,
+                "the cameras' rows differ by %.2f px at the image centre and up to %.2f px at its corners (%d matches)",
+                std::abs(r.offset_px), r.worst_px, r.matches);
+  return text;
+}
+
+std::string rows_problem(const RowAgreement& r) {
+  char limit[16];
+  std::snprintf(limit, sizeof limit, "%.1f", kRowsAgreePx);
+  return describe_rows(r) + ", beyond the " + limit +
+         " px a calibrated rig keeps: the cameras have moved since the calibration (a knock, a loose mount), "
+         "which biases depths and poses; calibrate again (vodom calibrate)";
 }
 
 }  // namespace vodom

@@ -22,6 +22,7 @@
 
 #include "core/metrics.h"
 #include "daemon/log.h"
+#include "daemon/report.h"
 #include "proto/base64.h"
 #include "proto/protocol.h"
 
@@ -601,7 +602,8 @@ json Server::journal_fields() const {
 namespace {
 
 // health's `stereo`: how the cameras' rows agree (core/rows.h).
-json rows_fields(const std::optional<RowAgreement>& rows, bool disagree) {
+json rows_fields(const RowsJudgement& judged) {
+  const std::optional<RowAgreement>& rows = judged.rows;
   if (!rows) return {{"rows", nullptr}, {"problem", nullptr}};
   return {{"rows",
            {{"matches", rows->matches},
@@ -610,7 +612,7 @@ json rows_fields(const std::optional<RowAgreement>& rows, bool disagree) {
             {"per_px_x", rows->per_px_x},
             {"per_px_y", rows->per_px_y},
             {"spread_px", rows->spread_px}}},
-          {"problem", disagree ? json(rows_problem(*rows)) : json(nullptr)}};
+          {"problem", judged.disagree ? json(rows_problem(*rows)) : json(nullptr)}};
 }
 
 }  // namespace
@@ -653,7 +655,7 @@ json Server::health_fields() const {
             {"frames_processed", st.frames_processed},
             {"source_ended", st.source_ended}}},
           {"map", {{"keyframes", st.map_keyframes}, {"capacity", st.map_capacity}, {"mb", st.map_mb}}},
-          {"stereo", rows_fields(st.rows, st.rows_disagree)},
+          {"stereo", rows_fields(st.rows)},
           {"features", l.features},
           {"state", to_string(report.state)},
           {"reason", report.reason.empty() ? json(nullptr) : json(report.reason)},

@@ -264,8 +264,7 @@ int cmd_run(const std::vector<std::string>& args) {
   }
   Trajectory trajectory;
   MappedPoses mapped;  // each frame relative to its keyframe, for the poses as finally held
-  std::optional<RowAgreement> rows;  // the newest measure of the cameras' rows
-  bool rows_disagree_now = false;     // as vodomd judges it (core/rows.h)
+  RowsJudgement rows;  // the cameras' rows, judged as vodomd does
   std::map<TrackingState, int> states;
   const bool tty = !quiet && isatty(STDERR_FILENO);
   const std::size_t total = source->size();
@@ -287,13 +286,13 @@ int cmd_run(const std::vector<std::string>& args) {
           << (result.relocalized ? 1 : 0) << ',' << (result.loop_closed ? 1 : 0) << ','
           << result.T_jump.translation().norm() << ','
           << Eigen::AngleAxisd(result.T_jump.rotation()).angle() * 180.0 / M_PI << ',';
-      if (result.rows) log << result.rows->offset_px << ',' << result.rows->worst_px;
-      log << (result.rows ? "" : ",") << '\n';
+      if (result.rows) {
+        log << result.rows->offset_px << ',' << result.rows->worst_px << '\n';
+      } else {
+        log << ",\n";
+      }
     }
-    if (result.rows) {
-      rows = result.rows;
-      rows_disagree_now = rows_disagree(*result.rows, rows_disagree_now);
-    }
+    if (result.rows) rows.take(*result.rows);
     if (tty) {
       std::fprintf(stderr, "\rframe %zu/%zu  %-12s features %4d  tracked %4d  inliers %4d", trajectory.size(),
                    total, to_string(result.state), result.features, result.tracked, result.inliers);
@@ -316,8 +315,8 @@ int cmd_run(const std::vector<std::string>& args) {
   std::printf("%s\nprofile %s: %zu frames, %d tracking, %d lost, %.1f ms per frame (odometry only)\n",
               source->describe().c_str(), profile.c_str(), trajectory.size(), states[TrackingState::tracking],
               states[TrackingState::lost], 1e3 * odometry_seconds / static_cast<double>(trajectory.size()));
-  if (rows && rows_disagree_now) std::printf("warning: %s\n", rows_problem(*rows).c_str());
-  if (rows && !rows_disagree_now) std::printf("%s\n", describe_rows(*rows).c_str());
+  if (rows.rows && rows.disagree) std::printf("warning: %s\n", rows_problem(*rows.rows).c_str());
+  if (rows.rows && !rows.disagree) std::printf("%s\n", describe_rows(*rows.rows).c_str());
   if (!trajectory_out.empty()) {
     save_trajectory(trajectory_out, trajectory, fmt);
     std::printf("trajectory written to %s (%s)\n", trajectory_out.c_str(), format.c_str());

@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <opencv2/calib3d.hpp>
+#include <opencv2/core/eigen.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <random>
 #include <stdexcept>
@@ -731,16 +732,13 @@ Renderer::Renderer(Scene scene, RigOptions rig, std::uint64_t seed)
   const cv::Vec3d T = -(R * centre_right);
   calibration_ = calibration_from_raw(K_left, D_left, K_right, D_right, R, T, rig_.size);
 
-  Eigen::Matrix3d R_e;
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) R_e(r, c) = R(r, c);
-  T_left_right_ = Pose::Identity();
+  // The right camera in the left one's frame, turned by the misalignment in its own axes.
   cv::Matx33d turned;
   cv::Rodrigues(rig_.misalign_deg * (kPi / 180.0), turned);
-  Eigen::Matrix3d turned_e;
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) turned_e(r, c) = turned(r, c);
-  T_left_right_.linear() = R_e.transpose() * turned_e;
+  Eigen::Matrix3d R_left_right;
+  cv::cv2eigen(cv::Matx33d(R.t() * turned), R_left_right);
+  T_left_right_ = Pose::Identity();
+  T_left_right_.linear() = R_left_right;
   T_left_right_.translation() = Eigen::Vector3d(rig_.baseline_m, 0, 0);
 
   rays_left_ = ray_table(K_left, D_left, rig_.size);

@@ -52,7 +52,7 @@ target_link_libraries(test_cli PRIVATE nlohmann_json::nlohmann_json)
 
 vodom_test(test_daemon unit daemon/daemon_harness.cpp daemon/test_vodomd.cpp daemon/test_journal.cpp daemon/test_packaging.cpp
   daemon/test_time_and_site.cpp daemon/test_status_page.cpp
-  daemon/test_camera_pipeline.cpp daemon/test_disk_trouble.cpp)
+  daemon/test_camera_pipeline.cpp daemon/test_disk_trouble.cpp daemon/test_report.cpp)
 target_compile_definitions(test_daemon PRIVATE VODOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
   VODOM_TEST_OUTPUT_DIR="${CMAKE_BINARY_DIR}/Testing")
 add_dependencies(test_daemon vodomd vodom)

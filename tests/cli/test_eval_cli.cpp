@@ -105,12 +105,14 @@ TEST(RunCli, SynthRunEvalChain) {
     for (std::string cell; std::getline(in, cell, ',');) cells.push_back(cell);
     if (line.back() == ',') cells.emplace_back();  // the last field empty
     ASSERT_EQ(cells.size(), 22u) << line;
-    // The rows of a rendered rig agree (measured within 0.1 px at the
-    // corners, bound 0.2), once enough matches spread over the image.
+    // The rows of a rendered rig agree, once enough matches spread over
+    // the image: measured at most 0.027 px at the centre and 0.081 px at
+    // the corners on any frame (the first keyframes' fewer matches); bounds
+    // those plus half.
     if (!cells[21].empty()) {
       ++rows;
-      EXPECT_LT(std::abs(std::stod(cells[20])), 0.2) << line;
-      EXPECT_LT(std::stod(cells[21]), 0.2) << line;
+      EXPECT_LT(std::abs(std::stod(cells[20])), 0.04) << line;
+      EXPECT_LT(std::stod(cells[21]), 0.12) << line;
       EXPECT_GE(std::stod(cells[21]), std::abs(std::stod(cells[20]))) << "the corners' largest, then the centre's";
     }
     EXPECT_EQ(cells[15], "0") << line;  // one segment: nothing was lost

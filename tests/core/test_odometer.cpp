@@ -402,8 +402,9 @@ TEST(KeyframeOdometer, TheRowsOfAKnockedRigAreMeasured) {
       ASSERT_TRUE(r.rows) << k.name << ", frame " << frame->index << ": from the first keyframe on";
       rows = r.rows;
     }
-    std::printf("[ figures  ] knocked %s: %s; offset %.3f px, per px %.5f across, %.5f down, spread %.3f px\n",
-                k.name, describe_rows(*rows).c_str(), rows->offset_px, rows->per_px_x, rows->per_px_y,
+    std::printf("[ figures  ] knocked %s: %d matches; offset %.3f px, up to %.3f px at the corners, per px %.5f "
+                "across, %.5f down, spread %.3f px\n",
+                k.name, rows->matches, rows->offset_px, rows->worst_px, rows->per_px_x, rows->per_px_y,
                 rows->spread_px);
     // Measured: none 0.02 px at the corners; about x 0.507 px (f times the
     // angle: 0.508), 0.62 at the corners; about z 0.00286 px per px across

@@ -41,8 +41,6 @@ TEST(RowAgreement, AnOffsetATiltAndAScaleAreFoundThroughMismatches) {
   EXPECT_GT(r->matches, 500);  // the mismatches left out
   EXPECT_LT(r->matches, 560);
   EXPECT_TRUE(rows_disagree(*r));
-  EXPECT_NE(rows_problem(*r).find("calibrate again"), std::string::npos) << rows_problem(*r);
-  EXPECT_NE(rows_problem(*r).find("up to 0.7"), std::string::npos) << rows_problem(*r);
 }
 
 TEST(RowAgreement, ARigNearTheLimitIsNotToldOneThingAndTheOther) {
@@ -54,6 +52,16 @@ TEST(RowAgreement, ARigNearTheLimitIsNotToldOneThingAndTheOther) {
   EXPECT_TRUE(rows_disagree(r));
   r.worst_px = 0.39;
   EXPECT_FALSE(rows_disagree(r, true));
+  // Measure after measure: a change of judgement is told once.
+  RowsJudgement judged;
+  std::vector<bool> changed;
+  for (const double worst : {0.3, 0.55, 0.45, 0.52, 0.41, 0.38, 0.45}) {
+    r.worst_px = worst;
+    changed.push_back(judged.take(r));
+  }
+  EXPECT_EQ(changed, (std::vector<bool>{false, true, false, false, false, true, false}));
+  EXPECT_FALSE(judged.disagree);
+  EXPECT_EQ(judged.rows->worst_px, 0.45);
 }
 
 TEST(RowAgreement, AgreeingRowsAreNoProblem) {
@@ -61,7 +69,6 @@ TEST(RowAgreement, AgreeingRowsAreNoProblem) {
   ASSERT_TRUE(r);
   EXPECT_LT(r->worst_px, 0.03);
   EXPECT_FALSE(rows_disagree(*r));
-  EXPECT_NE(describe_rows(*r).find("the cameras' rows differ by 0.0"), std::string::npos) << describe_rows(*r);
 }
 
 TEST(RowAgreement, TooFewOrOneSidedSamplesTellNothing) {

@@ -8,6 +8,8 @@
 
 #include <filesystem>
 #include <fstream>
+#include <condition_variable>
+#include <mutex>
 #include <random>
 #include <set>
 #include <sstream>
@@ -148,12 +150,15 @@ TEST(Vodomd, SigkillNeverLosesAnAcknowledgedSnapshot) {
     // machine, or a sanitized build, takes a while to have the still frames a snapshot at rest needs), so
     // every round kills the daemon while it is storing, however fast the machine.
     std::atomic<bool> stop{false};
-    std::atomic<bool> first{false};
+    std::mutex first_mutex;
+    std::condition_variable first_told;
+    bool first = false;
     const int delay = delay_ms(rng);
     std::thread killer([&] {
-      const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(10);
-      while (!first && std::chrono::steady_clock::now() < give_up)
-        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      {
+        std::unique_lock lock(first_mutex);
+        first_told.wait_for(lock, std::chrono::seconds(10), [&] { return first; });
+      }
       std::this_thread::sleep_for(std::chrono::milliseconds(delay));
       daemon.kill_hard();
       stop = true;
@@ -165,8 +170,11 @@ TEST(Vodomd, SigkillNeverLosesAnAcknowledgedSnapshot) {
       if (reply.is_null()) break;
       if (reply["ok"].get<bool>()) {
         acknowledged.insert(reply["seq"].get<long long>());
-        ++round_acknowledged;
-        first = true;
+        if (++round_acknowledged == 1) {
+          std::lock_guard lock(first_mutex);
+          first = true;
+          first_told.notify_one();
+        }
       }
     }
     killer.join();
@@ -845,11 +853,15 @@ TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
   EXPECT_LT(map["mb"].get<double>(), 11.0) << map.dump();
   std::printf("[ figures  ] revisit replayed: the map holds %d keyframes, %.1f MB\n", map["keyframes"].get<int>(),
               map["mb"].get<double>());
-  // A rendered rig's rows agree (KeyframeOdometer.TheRowsOfAKnockedRigAreMeasured).
+  // A rendered rig's rows agree (KeyframeOdometer.TheRowsOfAKnockedRigAreMeasured):
+  // `vodom run` on these frames measured at most 0.053 px at the corners on
+  // any frame, 0.006 px on the last; bound the largest plus half.
   const json stereo = replay.client->request("health")["stereo"];
   ASSERT_TRUE(stereo["rows"].is_object()) << stereo.dump();
-  EXPECT_LT(stereo["rows"]["worst_px"].get<double>(), 0.2) << stereo.dump();
+  EXPECT_LT(stereo["rows"]["worst_px"].get<double>(), 0.08) << stereo.dump();
   EXPECT_TRUE(stereo["problem"].is_null()) << stereo.dump();
+  std::printf("[ figures  ] revisit replayed: the rows differ by %.3f px at the centre, up to %.3f px at the corners\n",
+              stereo["rows"]["offset_px"].get<double>(), stereo["rows"]["worst_px"].get<double>());
   std::printf("[ figures  ] revisit replayed: loop closed at frame %d, the pose moved %.1f mm; the first station again "
               "%.1f mm from the truth\n",
               closed[0]["frame"].get<int>(), closed[0]["jump_mm"].get<double>(), mm);
