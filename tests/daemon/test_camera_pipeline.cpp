@@ -59,6 +59,12 @@ struct FakeRig {
 TEST(CameraPipeline, UnplugIsNoCameraAndReplugResumesWithoutAJumpOrALeak) {
   FakeRig rig;
   test::FakeV4l2& fake = rig.fake;
+  // Paced on the monotonic clock, as real cameras are: the camera plugged back
+  // in stamps its frames on the same time line as the one that kept
+  // streaming, however long the capture thread took to open it. (Unpaced, the
+  // other camera runs ahead by as many frames as it delivered meanwhile, and
+  // the two would never pair again.)
+  fake.set_paced(true);
   {
     PipelineOptions options;
     options.live = true;
@@ -113,6 +119,7 @@ TEST(CameraPipeline, SnapshotAfterUnplugIsRefusedAndNothingIsStored) {
   Config config;
   config.listen = {"127.0.0.1:" + std::to_string(test::free_port())};
   config.unix_socket.clear();
+  config.state_dir = dir.str();  // the held pose goes beside the journal, not to the system's folder
   PipelineOptions options;
   options.live = true;
   Pipeline pipeline(rig.source(), profile_named("default"), {}, options, journal.last_epoch() + 1);

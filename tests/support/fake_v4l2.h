@@ -52,7 +52,10 @@ class FakeV4l2 final : public SysIo, public CameraDirectory {
   // Paced: each camera delivers at its frame rate on the monotonic clock and
   // stamps frames with it, as real ones do; a reader that falls behind finds
   // the frames it missed dropped (the sequence jumps). Unpaced (the default):
-  // a frame at once on every DQBUF, stamped on a clock of its own.
+  // a frame at once on every DQBUF, stamped on a clock of its own. Unpaced,
+  // a camera's clock advances with its reads, so a camera plugged in while
+  // another streams lines up with it only if the test controls the reads;
+  // where a capture thread reads, pace the cameras.
   void set_paced(bool paced);
 
   int open_descriptors() const;
