@@ -160,8 +160,11 @@ struct Hit {
   Eigen::Vector3d texture_origin = Eigen::Vector3d::Zero();  // the box's
 };
 
-// Nearest hit of the ray o + t d (|d| = 1) with the scene.
-bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector3d& d, Hit& hit) {
+// Nearest hit of the ray o + t d (|d| = 1) with the scene: its room and the
+// solids listed (indices into scene.solids, in their order), or every solid
+// when there is no list.
+bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector3d& d, Hit& hit,
+               const std::vector<int>* solids = nullptr) {
   // Room interior: the ray leaves through the nearest far plane.
   {
     double t_best = std::numeric_limits<double>::infinity();
@@ -186,7 +189,9 @@ bool intersect(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector
     hit.normal_towards_viewer = Eigen::Vector3d::Zero();
     hit.normal_towards_viewer[axis_best] = positive ? -1.0 : 1.0;
   }
-  for (const Box& box : scene.solids) {
+  const std::size_t count = solids ? solids->size() : scene.solids.size();
+  for (std::size_t k = 0; k < count; ++k) {
+    const Box& box = scene.solids[solids ? static_cast<std::size_t>((*solids)[k]) : k];
     double t_near = -std::numeric_limits<double>::infinity();
     double t_far = std::numeric_limits<double>::infinity();
     int axis_near = 0;
@@ -251,6 +256,58 @@ cv::Mat shade_rays(const cv::Mat& rays, const Shade& shade) {
     }
   });
   return image;
+}
+
+// The ray table cut into squares of 16 pixels, each with the cone that
+// holds its rays.
+std::vector<RayTile> ray_tiles(const cv::Mat& rays) {
+  constexpr int kTile = 16;
+  std::vector<RayTile> tiles;
+  for (int y0 = 0; y0 < rays.rows; y0 += kTile) {
+    for (int x0 = 0; x0 < rays.cols; x0 += kTile) {
+      RayTile tile;
+      tile.pixels = cv::Rect(x0, y0, std::min(kTile, rays.cols - x0), std::min(kTile, rays.rows - y0));
+      Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+      for (int y = tile.pixels.y; y < tile.pixels.br().y; ++y)
+        for (int x = tile.pixels.x; x < tile.pixels.br().x; ++x) {
+          const cv::Vec3f& r = rays.at<cv::Vec3f>(y, x);
+          sum += Eigen::Vector3d(r[0], r[1], r[2]).normalized();
+        }
+      tile.axis = sum.normalized();
+      double widest = 0;
+      for (int y = tile.pixels.y; y < tile.pixels.br().y; ++y)
+        for (int x = tile.pixels.x; x < tile.pixels.br().x; ++x) {
+          const cv::Vec3f& r = rays.at<cv::Vec3f>(y, x);
+          const double c = std::clamp(Eigen::Vector3d(r[0], r[1], r[2]).normalized().dot(tile.axis), -1.0, 1.0);
+          widest = std::max(widest, std::acos(c));
+        }
+      // A ray table that is not finite everywhere: the tile tries every solid.
+      tile.half_angle = std::isfinite(widest) && tile.axis.allFinite() ? widest : kPi;
+      tiles.push_back(tile);
+    }
+  }
+  return tiles;
+}
+
+// The solids (indices in scene order) that a ray from `o` within `angle` of
+// `axis` (unit) can meet: those whose bounding sphere reaches into the cone.
+// Generous by a micro-radian and a micrometre, far beyond the rounding of the
+// slab test, so that no solid a ray of the tile hits is ever left out.
+void solids_in_cone(const Scene& scene, const Eigen::Vector3d& o, const Eigen::Vector3d& axis, double angle,
+                    std::vector<int>& out) {
+  out.clear();
+  for (std::size_t k = 0; k < scene.solids.size(); ++k) {
+    const Box& box = scene.solids[k];
+    const Eigen::Vector3d to_centre = 0.5 * (box.min + box.max) - o;
+    const double radius = 0.5 * (box.max - box.min).norm() + 1e-6;
+    const double distance = to_centre.norm();
+    bool seen = distance <= radius || angle >= kPi;
+    if (!seen) {
+      const double off_axis = std::acos(std::clamp(to_centre.dot(axis) / distance, -1.0, 1.0));
+      seen = off_axis <= angle + std::asin(radius / distance) + 1e-6;
+    }
+    if (seen) out.push_back(static_cast<int>(k));
+  }
 }
 
 cv::Mat ray_table(const cv::Matx33d& K, const cv::Mat& dist, cv::Size size) {
@@ -743,6 +800,8 @@ Renderer::Renderer(Scene scene, RigOptions rig, std::uint64_t seed)
 
   rays_left_ = ray_table(K_left, D_left, rig_.size);
   rays_right_ = ray_table(K_right, D_right, rig_.size);
+  tiles_left_ = ray_tiles(rays_left_);
+  tiles_right_ = ray_tiles(rays_right_);
   pixel_angle_left_ = 1.0 / K_left(0, 0);
   pixel_angle_right_ = 1.0 / K_right(0, 0);
 }
@@ -763,12 +822,13 @@ cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, doubl
   const Scene& seen = scene ? *scene : scene_;
   const cv::Mat& rays = right_camera ? rays_right_ : rays_left_;
   const double pixel_angle = right_camera ? pixel_angle_right_ : pixel_angle_left_;
+  const std::vector<RayTile>& tiles = right_camera ? tiles_right_ : tiles_left_;
   const Eigen::Matrix3d R = T_world_cam.linear();
   const Eigen::Vector3d o = T_world_cam.translation();
-  return shade_rays(rays, [&](const Eigen::Vector3d& ray_cam) {
+  const auto shade = [&](const Eigen::Vector3d& ray_cam, const std::vector<int>& solids) {
     const Eigen::Vector3d d = R * ray_cam;
     Hit hit;
-    if (!intersect(seen, o, d, hit)) return 0.0;
+    if (!intersect(seen, o, d, hit, &solids)) return 0.0;
     const Eigen::Vector3d p = o + hit.t * d;
     double u = 0, v = 0;
     face_uv(p - hit.texture_origin, hit.axis, u, v);
@@ -785,7 +845,26 @@ cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, doubl
       value += m.gloss * std::pow(std::max(0.0, c), 400.0);
     }
     return 255.0 * gain * value;
+  };
+  // Tile by tile, each ray tried only against the solids in its tile's cone
+  // (the image is the same as with every solid tried: the nearest hit is
+  // among them, and they keep their order).
+  cv::Mat image(rays.size(), CV_32F);
+  cv::parallel_for_(cv::Range(0, static_cast<int>(tiles.size())), [&](const cv::Range& range) {
+    std::vector<int> solids;
+    for (int i = range.start; i < range.end; ++i) {
+      const RayTile& tile = tiles[static_cast<std::size_t>(i)];
+      solids_in_cone(seen, o, R * tile.axis, tile.half_angle, solids);
+      for (int y = tile.pixels.y; y < tile.pixels.br().y; ++y) {
+        const auto* ray = rays.ptr<cv::Vec3f>(y);
+        auto* out = image.ptr<float>(y);
+        for (int x = tile.pixels.x; x < tile.pixels.br().x; ++x) {
+          out[x] = static_cast<float>(shade(Eigen::Vector3d(ray[x][0], ray[x][1], ray[x][2]), solids));
+        }
+      }
+    }
   });
+  return image;
 }
 
 cv::Mat Renderer::expose(cv::Mat image, std::uint64_t noise_seed, double noise_sigma) const {

@@ -120,6 +120,15 @@ struct ScanPoint {
 // turned 4 degrees about its own axis.
 Pose scanner_mount();
 
+// A square of pixels of a ray table and the narrowest cone about `axis`
+// (camera frame) that holds every ray through it: a solid outside the cone
+// is not seen there, so the tile's rays are not tried against it.
+struct RayTile {
+  cv::Rect pixels;
+  Eigen::Vector3d axis = Eigen::Vector3d::UnitZ();
+  double half_angle = 0;  // radians
+};
+
 // A stereo rig and its images of a scene.
 class Renderer {
  public:
@@ -171,6 +180,7 @@ class Renderer {
   StereoCalibration calibration_;
   Pose T_left_right_;
   cv::Mat rays_left_, rays_right_;  // CV_32FC3 unit ray per raw pixel, camera frame
+  std::vector<RayTile> tiles_left_, tiles_right_;
   double pixel_angle_left_ = 0, pixel_angle_right_ = 0;
 };
 
