@@ -819,7 +819,32 @@ cv::Mat Renderer::render_camera(const Pose& T_world_cam, bool right_camera, doub
 }
 
 cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, double gain, const Scene* scene) const {
-  const Scene& seen = scene ? *scene : scene_;
+  // A rig standing still sees its own scene again (`static`, every station):
+  // the light of each pixel is kept from the camera's last view, and only
+  // the gain is new.
+  cv::Mat light;
+  if (!scene) {
+    std::lock_guard lock(last_view_->mutex);
+    const auto& last = last_view_->camera[right_camera ? 1 : 0];
+    if (last && last->first.matrix() == T_world_cam.matrix()) light = last->second;
+  }
+  if (light.empty()) {
+    light = shade_light(T_world_cam, right_camera, scene ? *scene : scene_);
+    if (!scene) {
+      std::lock_guard lock(last_view_->mutex);
+      last_view_->camera[right_camera ? 1 : 0] = std::make_pair(T_world_cam, light);
+    }
+  }
+  cv::Mat image(light.size(), CV_32F);
+  for (int y = 0; y < light.rows; ++y) {
+    const auto* in = light.ptr<double>(y);
+    auto* out = image.ptr<float>(y);
+    for (int x = 0; x < light.cols; ++x) out[x] = static_cast<float>(255.0 * gain * in[x]);
+  }
+  return image;
+}
+
+cv::Mat Renderer::shade_light(const Pose& T_world_cam, bool right_camera, const Scene& seen) const {
   const cv::Mat& rays = right_camera ? rays_right_ : rays_left_;
   const double pixel_angle = right_camera ? pixel_angle_right_ : pixel_angle_left_;
   const std::vector<RayTile>& tiles = right_camera ? tiles_right_ : tiles_left_;
@@ -844,12 +869,12 @@ cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, doubl
       const double c = reflected.dot(seen.light_dir);
       value += m.gloss * std::pow(std::max(0.0, c), 400.0);
     }
-    return 255.0 * gain * value;
+    return value;
   };
   // Tile by tile, each ray tried only against the solids in its tile's cone
   // (the image is the same as with every solid tried: the nearest hit is
   // among them, and they keep their order).
-  cv::Mat image(rays.size(), CV_32F);
+  cv::Mat light(rays.size(), CV_64F);
   cv::parallel_for_(cv::Range(0, static_cast<int>(tiles.size())), [&](const cv::Range& range) {
     std::vector<int> solids;
     for (int i = range.start; i < range.end; ++i) {
@@ -857,14 +882,14 @@ cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, doubl
       solids_in_cone(seen, o, R * tile.axis, tile.half_angle, solids);
       for (int y = tile.pixels.y; y < tile.pixels.br().y; ++y) {
         const auto* ray = rays.ptr<cv::Vec3f>(y);
-        auto* out = image.ptr<float>(y);
+        auto* out = light.ptr<double>(y);
         for (int x = tile.pixels.x; x < tile.pixels.br().x; ++x) {
-          out[x] = static_cast<float>(shade(Eigen::Vector3d(ray[x][0], ray[x][1], ray[x][2]), solids));
+          out[x] = shade(Eigen::Vector3d(ray[x][0], ray[x][1], ray[x][2]), solids);
         }
       }
     }
   });
-  return image;
+  return light;
 }
 
 cv::Mat Renderer::expose(cv::Mat image, std::uint64_t noise_seed, double noise_sigma) const {

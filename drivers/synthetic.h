@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <mutex>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -181,6 +182,15 @@ class Renderer {
   Pose T_left_right_;
   cv::Mat rays_left_, rays_right_;  // CV_32FC3 unit ray per raw pixel, camera frame
   std::vector<RayTile> tiles_left_, tiles_right_;
+  // The light each pixel of the scene sends (before the gain and the
+  // conversion to grey levels), CV_64F.
+  cv::Mat shade_light(const Pose& T_world_cam, bool right_camera, const Scene& seen) const;
+  // Each camera's last view of the renderer's own scene: its pose and light.
+  struct LastView {
+    std::mutex mutex;
+    std::array<std::optional<std::pair<Pose, cv::Mat>>, 2> camera;
+  };
+  std::shared_ptr<LastView> last_view_ = std::make_shared<LastView>();
   double pixel_angle_left_ = 0, pixel_angle_right_ = 0;
 };
 
