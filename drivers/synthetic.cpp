@@ -274,15 +274,16 @@ std::vector<RayTile> ray_tiles(const cv::Mat& rays) {
           sum += Eigen::Vector3d(r[0], r[1], r[2]).normalized();
         }
       tile.axis = sum.normalized();
-      double widest = 0;
+      // The widest ray is the one of the smallest cosine.
+      double cosine = 1.0;
       for (int y = tile.pixels.y; y < tile.pixels.br().y; ++y)
         for (int x = tile.pixels.x; x < tile.pixels.br().x; ++x) {
           const cv::Vec3f& r = rays.at<cv::Vec3f>(y, x);
-          const double c = std::clamp(Eigen::Vector3d(r[0], r[1], r[2]).normalized().dot(tile.axis), -1.0, 1.0);
-          widest = std::max(widest, std::acos(c));
+          cosine = std::min(cosine, Eigen::Vector3d(r[0], r[1], r[2]).normalized().dot(tile.axis));
         }
       // A ray table that is not finite everywhere: the tile tries every solid.
-      tile.half_angle = std::isfinite(widest) && tile.axis.allFinite() ? widest : kPi;
+      tile.half_angle =
+          std::isfinite(cosine) && tile.axis.allFinite() ? std::acos(std::clamp(cosine, -1.0, 1.0)) : kPi;
       tiles.push_back(tile);
     }
   }
@@ -835,12 +836,8 @@ cv::Mat Renderer::shade_camera(const Pose& T_world_cam, bool right_camera, doubl
       last_view_->camera[right_camera ? 1 : 0] = std::make_pair(T_world_cam, light);
     }
   }
-  cv::Mat image(light.size(), CV_32F);
-  for (int y = 0; y < light.rows; ++y) {
-    const auto* in = light.ptr<double>(y);
-    auto* out = image.ptr<float>(y);
-    for (int x = 0; x < light.cols; ++x) out[x] = static_cast<float>(255.0 * gain * in[x]);
-  }
+  cv::Mat image;
+  light.convertTo(image, CV_32F, 255.0 * gain);
   return image;
 }
 

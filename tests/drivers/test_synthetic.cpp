@@ -2,6 +2,8 @@
 // with the calibration it writes.
 #include <gtest/gtest.h>
 
+#include <cstring>
+
 #include <Eigen/Geometry>
 
 #include <filesystem>
@@ -336,6 +338,32 @@ TEST(Conditions, VisitorsCrossTheViewAndBlurSmearsAFastTurn) {
   };
   const auto sharp = frames_of(fast, 30), smeared = frames_of(blurred, 30);
   EXPECT_LT(detail(smeared[29].left), 0.8 * detail(sharp[29].left));
+}
+
+// Each camera keeps the light of its last view: a view seen again, at
+// another gain, is what a fresh renderer shades there, to the bit, and so
+// is the other camera's and the next pose's; a scene given explicitly is
+// shaded as the renderer's own.
+TEST(Synthetic, AViewSeenAgainIsShadedAsAFreshRendererShadesIt) {
+  synth::RigOptions rig;
+  rig.size = {160, 128};
+  const synth::Scene scene = synth::make_scenario("stations").scene;
+  const auto fresh = [&] { return synth::Renderer(scene, rig, 3); };
+  const auto same = [](const cv::Mat& a, const cv::Mat& b) {
+    return a.size() == b.size() && a.type() == b.type() && std::memcmp(a.data, b.data, a.total() * a.elemSize()) == 0;
+  };
+  Pose here = Pose::Identity();
+  here.translation() = Eigen::Vector3d(0.3, -0.1, 0.2);
+  Pose there = here;
+  there.translation().x() += 0.05;
+  const synth::Renderer kept = fresh();
+  const cv::Mat first = kept.shade_camera(here, false, 1.0);
+  const cv::Mat again = kept.shade_camera(here, false, 1.3);
+  EXPECT_TRUE(same(again, fresh().shade_camera(here, false, 1.3)));
+  EXPECT_FALSE(same(again, first));
+  EXPECT_TRUE(same(kept.shade_camera(here, true, 1.3), fresh().shade_camera(here, true, 1.3)));
+  EXPECT_TRUE(same(kept.shade_camera(there, false, 1.0), fresh().shade_camera(there, false, 1.0)));
+  EXPECT_TRUE(same(kept.shade_camera(here, false, 1.0, &scene), first));
 }
 
 // The laser scanner on the rig: every ray of the turn and the elevations
