@@ -79,8 +79,31 @@ std::vector<double> default_segment_lengths(double path_length_m) {
   return lengths;
 }
 
+Stillness stillness_at(double fps) {
+  Stillness s;
+  s.step_m = 1e-3;
+  s.step_deg = 0.1;
+  s.min_frames = static_cast<std::size_t>(std::max(2.0, std::round(fps))) + 1;
+  return s;
+}
+
+std::vector<StationSpan> find_stations(const std::vector<Pose>& groundtruth, const Stillness& still) {
+  std::vector<StationSpan> stations;
+  for (std::size_t i = 1; i < groundtruth.size(); ++i) {
+    const Pose step = groundtruth[i - 1].inverse(Eigen::Isometry) * groundtruth[i];
+    if (step.translation().norm() > still.step_m || rotation_angle_deg(step.rotation()) > still.step_deg) continue;
+    if (!stations.empty() && stations.back().last == i - 1) {
+      stations.back().last = i;
+    } else {
+      stations.push_back({i - 1, i});
+    }
+  }
+  std::erase_if(stations, [&](const StationSpan& s) { return s.last - s.first + 1 < still.min_frames; });
+  return stations;
+}
+
 Evaluation evaluate(const std::vector<Pose>& groundtruth_in, const std::vector<Pose>& estimate_in,
-                    std::vector<double> lengths) {
+                    std::vector<double> lengths, const Stillness& still) {
   Evaluation ev;
   const std::size_t n = std::min(groundtruth_in.size(), estimate_in.size());
   ev.poses = static_cast<int>(n);
@@ -116,6 +139,23 @@ Evaluation evaluate(const std::vector<Pose>& groundtruth_in, const std::vector<P
     ev.max_drift_m = std::max(ev.max_drift_m, (est[i].translation() - gt[i].translation()).norm());
   }
   ev.ate_rmse_m = std::sqrt(ate / static_cast<double>(n));
+
+  for (const StationSpan& s : find_stations(gt, still)) {
+    StationError e;
+    e.first = s.first;
+    e.last = s.last;
+    for (std::size_t i = s.first; i <= s.last; ++i) {
+      e.position_m = std::max(e.position_m, (est[i].translation() - gt[i].translation()).norm());
+      e.rotation_deg = std::max(e.rotation_deg, rotation_angle_deg(gt[i].rotation().transpose() * est[i].rotation()));
+    }
+    if (!ev.stations.empty()) {
+      const std::size_t a = ev.stations.back().last;
+      e.walk_m = (gt[s.last].translation() - gt[a].translation()).norm();
+      const double walked = (est[s.last].translation() - est[a].translation()).norm();
+      if (e.walk_m >= 1e-3) e.walk_error_pct = 100.0 * (walked / e.walk_m - 1.0);
+    }
+    ev.stations.push_back(e);
+  }
 
   // RPE, one frame apart.
   if (n >= 2) {

@@ -91,7 +91,7 @@ void fit_equal(Panel& p, const std::vector<cv::Point2d>& a, const std::vector<cv
 
 void plot_trajectories(const std::string& png_path, const std::vector<Pose>& groundtruth,
                        const std::vector<Pose>& estimate, const std::string& title, const std::vector<bool>& lost,
-                       double fps) {
+                       const std::vector<StationError>& stations) {
   const std::size_t n = std::min(groundtruth.size(), estimate.size());
   cv::Mat img(760, 1000, CV_8UC3, cv::Scalar(255, 255, 255));
   std::vector<cv::Point2d> top_gt, top_est, h_gt, h_est;
@@ -122,17 +122,12 @@ void plot_trajectories(const std::string& png_path, const std::vector<Pose>& gro
   draw_curve(img, top, top_est, {40, 40, 220});
   draw_curve(img, height, h_gt, {40, 160, 40});
   draw_curve(img, height, h_est, {40, 40, 220});
-  // Stations: runs of at least a second of truth moving under a millimetre a frame.
-  const auto still_frames = static_cast<std::size_t>(std::max(2.0, std::round(fps)));
-  int stations = 0;
-  for (std::size_t i = 1, run = 0; i < n; ++i) {
-    const double step = (groundtruth[i - 1].inverse() * groundtruth[i]).translation().norm();
-    run = step < 1e-3 ? run + 1 : 0;
-    if (run == still_frames) {
-      cv::rectangle(img, cv::Rect(top.map(top_gt[i].x, top_gt[i].y) - cv::Point(6, 6), cv::Size(13, 13)),
-                    {200, 90, 20}, 2);
-      ++stations;
-    }
+  int stations_drawn = 0;
+  for (const StationError& s : stations) {
+    if (s.last >= n) continue;
+    cv::rectangle(img, cv::Rect(top.map(top_gt[s.last].x, top_gt[s.last].y) - cv::Point(6, 6), cv::Size(13, 13)),
+                  {200, 90, 20}, 2);
+    ++stations_drawn;
   }
   int lost_count = 0;
   for (std::size_t i = 0; i < std::min(n, lost.size()); ++i) {
@@ -143,7 +138,7 @@ void plot_trajectories(const std::string& png_path, const std::vector<Pose>& gro
   }
   char text[160];
   std::snprintf(text, sizeof text, "%s  (%zu poses, %.2f m, %d stations [], %d lost x)",
-                title.c_str(), n, distance, stations, lost_count);
+                title.c_str(), n, distance, stations_drawn, lost_count);
   cv::putText(img, text, {80, 25}, cv::FONT_HERSHEY_SIMPLEX, 0.6, {0, 0, 0}, 1, cv::LINE_AA);
   if (!cv::imwrite(png_path, img)) throw std::runtime_error(png_path + ": cannot write the plot");
 }

@@ -14,6 +14,15 @@ nlohmann::json to_json(const Evaluation& ev) {
                         {"translation_pct", s.translation_pct},
                         {"rotation_deg_per_m", s.rotation_deg_per_m}});
   }
+  nlohmann::json stations = nlohmann::json::array();
+  for (const StationError& s : ev.stations) {
+    stations.push_back({{"first", s.first},
+                        {"last", s.last},
+                        {"position_m", s.position_m},
+                        {"rotation_deg", s.rotation_deg},
+                        {"walk_m", s.walk_m},
+                        {"walk_error_pct", s.walk_error_pct}});
+  }
   return {{"poses", ev.poses},
           {"path_length_m", ev.path_length_m},
           {"translation_error_pct", ev.segments.empty() ? nlohmann::json() : nlohmann::json(ev.translation_error_pct)},
@@ -25,7 +34,8 @@ nlohmann::json to_json(const Evaluation& ev) {
           {"end_error_m", ev.end_error_m},
           {"end_error_pct", ev.end_error_pct},
           {"end_rotation_deg", ev.end_rotation_deg},
-          {"max_drift_m", ev.max_drift_m}};
+          {"max_drift_m", ev.max_drift_m},
+          {"stations", stations}};
 }
 
 void print_evaluation(std::ostream& out, const Evaluation& ev) {
@@ -57,6 +67,24 @@ void print_evaluation(std::ostream& out, const Evaluation& ev) {
                 ev.ate_rmse_m, ev.rpe_translation_rmse_m, ev.rpe_rotation_rmse_deg, ev.end_error_m,
                 ev.end_error_pct, ev.end_rotation_deg, ev.max_drift_m);
   out << line;
+  if (ev.stations.empty()) return;
+  // Where the truth stands still: the scans' stations.
+  std::snprintf(line, sizeof line,
+                "stations              %zu (where the truth stands still)\n"
+                "  poses           largest error           walk from the one before\n",
+                ev.stations.size());
+  out << line;
+  for (const StationError& s : ev.stations) {
+    char poses[32];
+    std::snprintf(poses, sizeof poses, "%zu-%zu", s.first, s.last);
+    std::snprintf(line, sizeof line, "  %-14s  %8.2f mm %8.4f deg", poses, 1e3 * s.position_m, s.rotation_deg);
+    out << line;
+    if (s.walk_m > 0) {
+      std::snprintf(line, sizeof line, "   %7.3f m, %+.3f %% long", s.walk_m, s.walk_error_pct);
+      out << line;
+    }
+    out << '\n';
+  }
 }
 
 std::string describe_rows(const RowAgreement& r) {

@@ -24,11 +24,11 @@ std::string rows_problem(const RowAgreement& r);
 // Top view and height profile of the estimated and true trajectories
 // (index-aligned, both relative to their first pose). `lost` (empty, or one
 // flag per pose) marks the frames the odometer lost, as black crosses on the
-// estimate; the stations of the truth (where it stands still for a second
-// or more) are marked as blue squares. Throws std::runtime_error when the
-// file cannot be written.
+// estimate; `stations` (Evaluation::stations, where the truth stands still)
+// are marked as blue squares. Throws std::runtime_error when the file
+// cannot be written.
 void plot_trajectories(const std::string& png_path, const std::vector<Pose>& groundtruth,
                        const std::vector<Pose>& estimate, const std::string& title,
-                       const std::vector<bool>& lost = {}, double fps = 20.0);
+                       const std::vector<bool>& lost = {}, const std::vector<StationError>& stations = {});
 
 }  // namespace vodom

@@ -197,6 +197,16 @@ int cmd_synth(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Standing still as a recorded truth at the poses' own rate (the median of
+// their intervals; 20 a second where they tell none) says it.
+Stillness stillness_of(const Association& a) {
+  std::vector<double> intervals;
+  for (std::size_t i = 1; i < a.t_ns.size(); ++i)
+    if (a.t_ns[i] > a.t_ns[i - 1]) intervals.push_back(1e-9 * static_cast<double>(a.t_ns[i] - a.t_ns[i - 1]));
+  const double interval = percentile(intervals, 0.5);
+  return stillness_at(interval > 0 ? 1.0 / interval : 20.0);
+}
+
 Association associate(const Trajectory& gt, const Trajectory& est, bool by_index, double max_gap_ms) {
   return by_index ? associate_by_index(gt, est)
                   : associate_by_time(gt, est, static_cast<std::int64_t>(max_gap_ms * 1e6));
@@ -338,7 +348,7 @@ int cmd_run(const std::vector<std::string>& args) {
   if (gt && !no_eval) {
     const Association a = associate_by_time(*gt, trajectory, 100'000'000);
     if (a.dropped > 0) std::printf("%d frames have no ground truth within 100 ms\n", a.dropped);
-    print_evaluation(std::cout, evaluate(a.groundtruth, a.estimate));
+    print_evaluation(std::cout, evaluate(a.groundtruth, a.estimate, {}, stillness_of(a)));
   }
   return 0;
 }
@@ -404,7 +414,7 @@ int cmd_eval(const std::vector<std::string>& args) {
   if (a.groundtruth.size() < 2) {
     throw TrajectoryError("fewer than 2 poses of the trajectory have ground truth (time stamps disagree?)");
   }
-  const Evaluation ev = evaluate(a.groundtruth, a.estimate, parse_lengths(lengths_text));
+  const Evaluation ev = evaluate(a.groundtruth, a.estimate, parse_lengths(lengths_text), stillness_of(a));
   if (json) {
     nlohmann::json j = to_json(ev);
     j["unmatched"] = a.dropped;
@@ -425,7 +435,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       }
     }
     plot_trajectories(plot, a.groundtruth, a.estimate,
-                      std::filesystem::path(trajectory_path).filename().string(), lost);
+                      std::filesystem::path(trajectory_path).filename().string(), lost, ev.stations);
     if (!json) std::printf("plot written to %s\n", plot.c_str());
   }
   return 0;

@@ -56,6 +56,7 @@ TEST(EvalCli, GivesTheNumbersOfAnIndependentComputation) {
   }
   EXPECT_NEAR(j["translation_error_pct"].get<double>(), sum / count, 1e-4);
   EXPECT_EQ(j["segments"].size(), 2u);
+  EXPECT_TRUE(j["stations"].empty());  // the truth never stands still
   EXPECT_EQ(j["unmatched"].get<int>(), 0);
   EXPECT_GT(std::filesystem::file_size(dir.path() / "plot.png"), 1000u);
 }

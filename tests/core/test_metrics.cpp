@@ -73,6 +73,85 @@ TEST(Evaluate, IsRelativeToTheFirstPoseOfEach) {
   EXPECT_LT(ev.translation_error_pct, 1e-7);
 }
 
+// Stands (10 poses), walks 2 m along z, stands (10), walks 3 m, stands (10).
+std::vector<Pose> stations_walk() {
+  std::vector<double> z(10, 0.0);
+  for (int i = 1; i <= 20; ++i) z.push_back(0.1 * i);
+  for (int i = 0; i < 9; ++i) z.push_back(2.0);
+  for (int i = 1; i <= 30; ++i) z.push_back(2.0 + 0.1 * i);
+  for (int i = 0; i < 9; ++i) z.push_back(5.0);
+  std::vector<Pose> poses;
+  for (double v : z) poses.push_back(test::make_pose({0, 0, 0}, {0, 0, v}));
+  return poses;
+}
+
+TEST(Evaluate, StationsGiveTheirErrorAndTheWalkFromTheOneBefore) {
+  const std::vector<Pose> gt = stations_walk();
+  // The first walk 1 % long, the second 2 % short; the last station turned by 0.5 deg.
+  std::vector<Pose> est;
+  for (std::size_t i = 0; i < gt.size(); ++i) {
+    const double z = gt[i].translation().z();
+    const double v = z <= 2.0 ? 1.01 * z : 2.02 + 0.98 * (z - 2.0);
+    est.push_back(test::make_pose({0, i >= 68 ? 0.5 * M_PI / 180 : 0.0, 0}, {0, 0, v}));
+  }
+  const Evaluation ev = evaluate(gt, est);
+  ASSERT_EQ(ev.stations.size(), 3u);
+  const std::size_t spans[3][2] = {{0, 9}, {29, 38}, {68, 77}};
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_EQ(ev.stations[k].first, spans[k][0]) << k;
+    EXPECT_EQ(ev.stations[k].last, spans[k][1]) << k;
+  }
+  EXPECT_NEAR(ev.stations[0].position_m, 0.0, 1e-12);
+  EXPECT_NEAR(ev.stations[0].walk_m, 0.0, 1e-12);
+  EXPECT_NEAR(ev.stations[0].walk_error_pct, 0.0, 1e-12);
+  EXPECT_NEAR(ev.stations[1].position_m, 0.02, 1e-9);
+  EXPECT_NEAR(ev.stations[1].rotation_deg, 0.0, 1e-9);
+  EXPECT_NEAR(ev.stations[1].walk_m, 2.0, 1e-9);
+  EXPECT_NEAR(ev.stations[1].walk_error_pct, 1.0, 1e-7);
+  EXPECT_NEAR(ev.stations[2].position_m, 0.04, 1e-9);
+  EXPECT_NEAR(ev.stations[2].rotation_deg, 0.5, 1e-9);
+  EXPECT_NEAR(ev.stations[2].walk_m, 3.0, 1e-9);
+  EXPECT_NEAR(ev.stations[2].walk_error_pct, -2.0, 1e-7);
+
+  // A frozen estimate: each station as far off as the truth has walked, no walk at all.
+  const Evaluation frozen = evaluate(gt, std::vector<Pose>(gt.size(), Pose::Identity()));
+  ASSERT_EQ(frozen.stations.size(), 3u);
+  EXPECT_NEAR(frozen.stations[2].position_m, 5.0, 1e-9);
+  EXPECT_NEAR(frozen.stations[1].walk_error_pct, -100.0, 1e-9);
+  EXPECT_NEAR(frozen.stations[2].walk_error_pct, -100.0, 1e-9);
+}
+
+TEST(FindStations, APauseShorterThanTheLeastIsNone) {
+  // Four poses in one place are a pause, five a station; turning on the spot is moving.
+  std::vector<Pose> poses;
+  for (int i = 0; i < 4; ++i) poses.push_back(test::make_pose({0, 0, 0}, {0, 0, 0}));
+  for (int i = 1; i <= 5; ++i) poses.push_back(test::make_pose({0, 0, 0}, {0, 0, 0.1 * i}));
+  for (int i = 0; i < 3; ++i) poses.push_back(test::make_pose({0, 0, 0}, {0, 0, 0.5}));
+  for (int i = 1; i <= 5; ++i) poses.push_back(test::make_pose({0, 0.01 * i, 0}, {0, 0, 0.5}));
+  const std::vector<StationSpan> none = find_stations(poses);
+  EXPECT_TRUE(none.empty()) << none.size() << " found, the first at " << (none.empty() ? 0 : none[0].first);
+  Stillness four;
+  four.min_frames = 4;
+  const std::vector<StationSpan> short_ones = find_stations(poses, four);
+  ASSERT_EQ(short_ones.size(), 2u);
+  EXPECT_EQ(short_ones[0].first, 0u);
+  EXPECT_EQ(short_ones[0].last, 3u);
+  // The walk's last pose is the pause's first.
+  EXPECT_EQ(short_ones[1].first, 8u);
+  EXPECT_EQ(short_ones[1].last, 11u);
+  // A recorded truth at 4 frames a second: steps of 0.4 mm are still, and a
+  // second is four steps, five poses; both runs of six poses are stations.
+  std::vector<Pose> noisy;
+  for (int i = 0; i < 12; ++i) noisy.push_back(test::make_pose({0, 0, 0}, {0.0004 * (i % 2), 0, i < 6 ? 0.0 : 1.0}));
+  const std::vector<StationSpan> recorded = find_stations(noisy, stillness_at(4.0));
+  ASSERT_EQ(recorded.size(), 2u);
+  EXPECT_EQ(recorded[0].first, 0u);
+  EXPECT_EQ(recorded[0].last, 5u);
+  EXPECT_EQ(recorded[1].first, 6u);
+  EXPECT_EQ(recorded[1].last, 11u);
+  EXPECT_TRUE(find_stations(noisy).empty()) << "a rendered truth's stillness is exact";
+}
+
 TEST(SegmentLengths, FollowKittiOrAShorterLadder) {
   EXPECT_EQ(default_segment_lengths(1000).front(), 100);
   EXPECT_EQ(default_segment_lengths(1000).back(), 800);

@@ -65,17 +65,7 @@ PathErrors path_errors(const std::vector<Pose>& truth, const std::vector<Pose>& 
   e.turned_estimate_deg = turned_deg(est, axis);
 
   // Stations: [first, last] runs where the truth does not move.
-  std::vector<std::pair<std::size_t, std::size_t>> stations;
-  for (std::size_t i = 1; i < gt.size(); ++i) {
-    const Pose step = gt[i - 1].inverse(Eigen::Isometry) * gt[i];
-    if (step.translation().norm() > 1e-9 || rotation_angle_deg(step.rotation()) > 1e-6) continue;
-    if (!stations.empty() && stations.back().second == i - 1) {
-      stations.back().second = i;
-    } else {
-      stations.emplace_back(i - 1, i);
-    }
-  }
-  std::erase_if(stations, [](const auto& s) { return s.second - s.first + 1 < 5; });
+  const std::vector<StationSpan> stations = find_stations(gt);
   e.stations = static_cast<int>(stations.size());
   for (std::size_t k = 0; k < stations.size(); ++k) {
     const auto [first, last] = stations[k];
@@ -85,7 +75,7 @@ PathErrors path_errors(const std::vector<Pose>& truth, const std::vector<Pose>& 
       e.hold_rotation_deg = std::max(e.hold_rotation_deg, rotation_angle_deg(moved.rotation()));
     }
     if (k == 0) continue;
-    const std::size_t a = stations[k - 1].second, c = last;
+    const std::size_t a = stations[k - 1].last, c = last;
     const Pose est_step = est[a].inverse(Eigen::Isometry) * est[c];
     const Pose gt_step = gt[a].inverse(Eigen::Isometry) * gt[c];
     e.station_position_m = std::max(e.station_position_m, (est_step.translation() - gt_step.translation()).norm());
