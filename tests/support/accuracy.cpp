@@ -64,11 +64,12 @@ PathErrors path_errors(const std::vector<Pose>& truth, const std::vector<Pose>& 
   e.turned_truth_deg = turned_deg(gt, axis);
   e.turned_estimate_deg = turned_deg(est, axis);
 
-  // Stations: [first, last] runs where the truth does not move.
-  const std::vector<StationSpan> stations = find_stations(gt);
+  // Stations: [first, last] runs where the truth does not move, as the
+  // evaluation found them (a rendered truth's stillness).
+  const std::vector<StationError>& stations = evaluation.stations;
   e.stations = static_cast<int>(stations.size());
   for (std::size_t k = 0; k < stations.size(); ++k) {
-    const auto [first, last] = stations[k];
+    const std::size_t first = stations[k].first, last = stations[k].last;
     for (std::size_t i = first; i <= last; ++i) {
       const Pose moved = est[first].inverse(Eigen::Isometry) * est[i];
       e.hold_position_m = std::max(e.hold_position_m, moved.translation().norm());
