@@ -77,6 +77,7 @@ class KeyframeOdometer final : public Odometer {
   OdometryResult process(const StereoFrame& frame) override;
   OdometryResult track(const StereoFrame& frame) override;
   std::optional<OdometryResult> finish() override;
+  bool work_pending() const override { return pending_.has_value(); }
   void reset_origin() override;
   void start_from(const Pose& T_origin_cam) override;
   const Pose& pose() const override { return T_origin_cam_; }

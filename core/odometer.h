@@ -154,6 +154,8 @@ class Odometer {
   // origin, without a result; a new start (start_from) drops it.
   virtual OdometryResult track(const StereoFrame& frame) { return process(frame); }
   virtual std::optional<OdometryResult> finish() { return std::nullopt; }
+  // Whether `finish` has work left (the last frame tracked makes a keyframe).
+  virtual bool work_pending() const { return false; }
 
   // The current pose becomes the new origin; tracking continues.
   virtual void reset_origin() = 0;

@@ -236,6 +236,7 @@ void Pipeline::worker_loop() {
       std::optional<OdometryResult> result;
       std::int64_t epoch = 0;
       MapFigures map;
+      bool pending = false;
       {
         std::lock_guard lock(odometer_mutex_);
         try {
@@ -246,11 +247,12 @@ void Pipeline::worker_loop() {
         }
         if (!result) return false;
         epoch = epoch_;
+        pending = !again && odometer_->work_pending();
         revise_followed(*result, epoch);
         map = {odometer_->map_keyframes(), odometer_->map_capacity(),
                static_cast<double>(odometer_->map_bytes()) / (1024.0 * 1024.0)};
       }
-      publish(std::move(*result), *c, epoch, map, again);
+      publish(std::move(*result), *c, epoch, map, again, !pending);
       return true;
     };
     if (step(false)) step(true);
@@ -258,7 +260,7 @@ void Pipeline::worker_loop() {
 }
 
 void Pipeline::publish(OdometryResult result, const Captured& c, std::int64_t epoch, const MapFigures& map,
-                       bool again) {
+                       bool again, bool settled) {
   const std::int64_t done = monotonic_ns();
   // The correction is read and the result published under one lock, so
   // that a `correct` between the two cannot be undone by this frame.
@@ -289,6 +291,7 @@ void Pipeline::publish(OdometryResult result, const Captured& c, std::int64_t ep
   // Camera to pose: when the frame's pose was first out.
   l.latency_ms = again && latest_.frame == result.index ? latest_.latency_ms
                                                          : 1e-6 * static_cast<double>(done - c.t_monotonic_ns);
+  l.settled = settled;
   l.feature_views = std::move(result.feature_views);
   l.image = result.rectified_left;
   const PoseSample sample{l.frame,

@@ -67,6 +67,9 @@ struct Latest {
   Pose T_kf_cam = Pose::Identity();
   std::optional<Matrix6> covariance_kf_cam;  // OdometryResult's
   double latency_ms = 0;  // capture to result
+  // The frame's pose as its keyframe work leaves it: false while that work
+  // (Odometer::finish) is still to republish the frame, its pose adjusted.
+  bool settled = true;
   std::vector<FeatureView> feature_views;
   cv::Mat image;  // rectified left
 };
@@ -185,7 +188,8 @@ class Pipeline {
   };
   // A frame's result out to `latest`, the history and the statistics;
   // `again` for the same frame's result once its keyframe work is done.
-  void publish(OdometryResult result, const Captured& c, std::int64_t epoch, const MapFigures& map, bool again);
+  void publish(OdometryResult result, const Captured& c, std::int64_t epoch, const MapFigures& map, bool again,
+               bool settled);
   // Under stats_mutex_: a frame first out counted, with its latency.
   void count_processed(const Captured& c, std::int64_t done);
   void note_error(const std::string& message);

@@ -991,7 +991,7 @@ proto::Error not_rigid(const std::string& name, const json& id) {
 
 }  // namespace
 
-void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& r) {
+void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& r, std::int64_t asked_ns) {
   const std::optional<Pose> given = rigid_pose(*r.T_site_scanner);
   if (!given) {
     reply_and_resume(session, proto::error_reply(not_rigid("T_site_scanner", r.id)));
@@ -999,6 +999,19 @@ void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto
   }
   const Pose T_site_scanner = *given;
   const PoseReport report = pipeline_.report();
+  // A frame that makes a keyframe is out once as tracked and once more as
+  // its keyframe's work adjusts it: the site is tied to the second, the pose
+  // that frame keeps. That work takes a few tens of milliseconds; past half
+  // a second (an odometer that failed at it) the first is taken.
+  if (asked_ns == 0) asked_ns = monotonic_ns();
+  if (report.state == PublicState::tracking && !report.latest.settled && monotonic_ns() - asked_ns < 500'000'000) {
+    auto timer = std::make_shared<asio::steady_timer>(io_, std::chrono::milliseconds(2));
+    timer->async_wait([this, session, r, asked_ns, timer](const boost::system::error_code& ec) {
+      if (ec || stopped_) return;
+      set_origin(session, r, asked_ns);
+    });
+    return;
+  }
   if (report.state != PublicState::tracking) {
     proto::Error refusal{"not_tracking",
                          std::string("state ") + to_string(report.state) + ": " + report.reason +

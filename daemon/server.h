@@ -92,7 +92,10 @@ class Server {
   void snapshot_now(const proto::Request& request, Reply done);
   void snapshot_at_rest(const proto::Request& request, std::int64_t asked_ns, Reply done);
   void store_snapshot(Snapshot snapshot, const nlohmann::ordered_json& id, Reply done);
-  void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
+  // set_origin: ties the site to the newest frame's pose once that frame's
+  // keyframe work has settled it (polling each few milliseconds, to a limit).
+  void set_origin(const std::shared_ptr<SessionBase>& session, const proto::Request& request,
+                  std::int64_t asked_ns = 0);
   void correct(const std::shared_ptr<SessionBase>& session, const proto::Request& request);
   void save_held_pose_soon();
   // Stores the pipeline's revisions of snapshots (their keyframes moved) and
