@@ -682,7 +682,8 @@ TEST(Accuracy, BlackoutsAreRelocalized) {
               "station C %.2f mm / %.4f deg\n",
               1e3 * before_mm, before_deg, 1e3 * after_mm, after_deg, 1e3 * c_mm, c_deg);
   // default measured: B 3.72 mm / 0.0264 deg before, 3.76 mm / 0.0262 deg
-  // after; C 8.15 mm / 0.0281 deg (at B the cover added 0.04 mm; C is 4 m
+  // after; C 8.67 mm / 0.0297 deg (8.15 mm / 0.0281 deg when its bound
+  // was set, 1.5 times that; at B the cover added 0.04 mm; C is 4 m
   // further, and the walk to it drifts like any other). Held instead of
   // relocalized, C would be 1.2 m off.
   EXPECT_LE(after_mm, before_mm + 0.0005);
