@@ -227,7 +227,7 @@ double stereo_gain(const cv::Mat& left, const cv::Mat& right, const Sightings& c
 }  // namespace
 
 void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
-                             const std::vector<Sighting>& carried, bool connected) {
+                             const std::vector<Sighting>& carried, bool connected, bool fresh) {
   Keyframe& kf = keyframe_;
   // The map's edge to this keyframe: from the one it was measured from.
   made_parent_ = connected ? kf.id : 0;
@@ -260,7 +260,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   std::vector<cv::Point2f> existing;
   existing.reserve(carried.size());
   // The window gains this frame as its newest keyframe, with the landmarks it carries.
-  if (!connected) window_.clear();
+  if (!connected || fresh) window_.clear();
   WindowEntry entry{T_origin_cam_, {}, keyframes_made_ + 1};
   entry.sightings.reserve(carried.size());
   for (const Sighting& s : carried) {
@@ -1259,7 +1259,18 @@ std::optional<OdometryResult> KeyframeOdometer::finish() {
   PendingKeyframe p = std::move(*pending_);
   pending_.reset();
   OdometryResult result = std::move(p.result);
-  make_keyframe(std::move(p.left), std::move(p.right), p.brightness, p.seen, true);
+  // A relocalized frame was measured from a kept keyframe across the blind
+  // walk, often a metre or more away, by tracks that crossed that whole
+  // change of view: the keyframe it makes starts from its own stereo
+  // matches alone, and the window from it, so that the relocalization
+  // stays one measured step (the map's edge from the recognised keyframe,
+  // with its uncertainty) and no landmark or adjustment carries its error
+  // on (docs/architecture.md, "Relocalization").
+  if (p.relocalized) {
+    make_keyframe(std::move(p.left), std::move(p.right), p.brightness, {}, true, true);
+  } else {
+    make_keyframe(std::move(p.left), std::move(p.right), p.brightness, p.seen, true);
+  }
   result.keyframe = true;
   // A frame just relocalized was placed against the map already: it closes
   // no loop of its own (and reports one jump, not two).

@@ -207,9 +207,11 @@ class KeyframeOdometer final : public Odometer {
 
   // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
   // (observed in this frame) and adding grid detections in the empty cells;
-  // `connected` says whether it shares landmarks with the keyframes before.
+  // `connected` says whether it was measured from the keyframe before (the
+  // map's edge from it), `fresh` that its window begins with it even so
+  // (it carries nothing: a relocalized frame's).
   void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
-                     const std::vector<Sighting>& carried, bool connected);
+                     const std::vector<Sighting>& carried, bool connected, bool fresh = false);
   // The bundle adjustment of the window, computed (adjust_window, which
   // changes nothing) and then taken: the window's keyframes and the current
   // keyframe's points are refined, and the current pose moves with the

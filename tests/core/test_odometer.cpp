@@ -277,10 +277,13 @@ TEST(KeyframeOdometer, AfterAGapTheKeptPlaceIsRecognised) {
   std::printf("[ figures  ] 4 m of line at 320x256: largest error %.2f mm, %.3f deg seen throughout; %.2f mm, %.3f deg "
               "with 1.1 m unseen\n",
               1e3 * seen_m, seen_deg, 1e3 * gap_m, gap_deg);
-  // Measured: 11.2 mm, 0.072 deg without the gap; 16.4 mm, 0.062 deg with
-  // it (the relocalized frame is measured against a keyframe 1.1 m behind;
-  // held instead, the pose would be 1.1 m off).
-  EXPECT_LT(gap_m, 0.025);
+  // Measured: 11.2 mm, 0.072 deg without the gap; 10.4 mm, 0.096 deg with
+  // it (the relocalized frame is measured against a keyframe 1.1 m behind,
+  // and the keyframe it makes starts from its own stereo matches; carrying
+  // the landmarks tracked across the gap it was 16.4 mm, 0.062 deg; held
+  // instead, the pose would be 1.1 m off). Bounds: a half more, in degrees
+  // on top of the walk seen throughout.
+  EXPECT_LT(gap_m, 0.0156);
   EXPECT_LT(gap_deg, seen_deg + 0.05);
 }
 

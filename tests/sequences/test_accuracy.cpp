@@ -400,10 +400,10 @@ const std::vector<Case>& cases() {
     c.expect_lost = true;
     c.reference = false;
     // default measured: 1189 mm, 6.36 deg (the held pose at the end of the
-    // blind walk), ATE 156 mm, end 8.12 mm, 0.0276 deg; scale 1.00665 (the
-    // held frames pull the similarity); station to station 10.5 mm, 0.0417
+    // blind walk), ATE 156 mm, end 4.71 mm, 0.0355 deg; scale 1.00585 (the
+    // held frames pull the similarity); station to station 6.22 mm, 0.0350
     // deg; standing 0.153 mm, 0.0022 deg (the cover at station B included)
-    c.standard = scaled(stations(bounds(1783, 9.55, 234, 12.2, 0.0414), 15.7, 0.0626, 0.23, 0.0033), 1.00665,
+    c.standard = scaled(stations(bounds(1783, 9.55, 234, 7.06, 0.0533), 9.33, 0.0525, 0.23, 0.0033), 1.00585,
                         0.002);
     v.push_back(c);
 
@@ -682,14 +682,16 @@ TEST(Accuracy, BlackoutsAreRelocalized) {
               "station C %.2f mm / %.4f deg\n",
               1e3 * before_mm, before_deg, 1e3 * after_mm, after_deg, 1e3 * c_mm, c_deg);
   // default measured: B 3.72 mm / 0.0264 deg before, 3.76 mm / 0.0262 deg
-  // after; C 8.67 mm / 0.0297 deg (8.15 mm / 0.0281 deg when its bound
-  // was set, 1.5 times that; at B the cover added 0.04 mm; C is 4 m
-  // further, and the walk to it drifts like any other). Held instead of
-  // relocalized, C would be 1.2 m off.
+  // after; C 4.75 mm / 0.0364 deg (at B the cover added 0.04 mm; C is 4 m
+  // further, and the walk to it drifts like any other; 8.67 mm while the
+  // keyframe made at the relocalized frame carried the landmarks tracked
+  // across the blind walk). Held instead of relocalized, C would be 1.2 m
+  // off. The product's targets (docs/product.md): 5 mm and 0.1 deg after
+  // each cover.
   EXPECT_LE(after_mm, before_mm + 0.0005);
   EXPECT_LE(after_mm, 0.005);
   EXPECT_LE(after_deg, 0.1);
-  EXPECT_LE(c_mm, 0.0122);
+  EXPECT_LE(c_mm, 0.005);  // the target, 5 % above the 4.75 mm measured
   EXPECT_LE(c_deg, 0.1);
 }
 
