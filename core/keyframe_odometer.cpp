@@ -227,7 +227,10 @@ double stereo_gain(const cv::Mat& left, const cv::Mat& right, const Sightings& c
 }  // namespace
 
 void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
-                             const std::vector<Sighting>& carried, bool connected, bool fresh) {
+                             const std::vector<Sighting>& seen, bool connected, bool fresh) {
+  // The landmarks it keeps; all it saw measure the stereo gain below.
+  const std::vector<Sighting> none;
+  const std::vector<Sighting>& carried = fresh ? none : seen;
   Keyframe& kf = keyframe_;
   // The map's edge to this keyframe: from the one it was measured from.
   made_parent_ = connected ? kf.id : 0;
@@ -247,7 +250,7 @@ void KeyframeOdometer::make_keyframe(Pyramid left, Pyramid right, const double b
   // measurably better (on the KITTI recording the rotation moved by tenths of
   // a degree either way), while flicker and exposure steps reach 10-100 %.
   constexpr double kStereoGainTolerance = 0.015;
-  if (const double g = stereo_gain(left.image(0), right.image(0), carried);
+  if (const double g = stereo_gain(left.image(0), right.image(0), seen);
       std::abs(g - 1.0) > kStereoGainTolerance) {
     cv::Mat matched;
     right.image(0).convertTo(matched, CV_8U, g);
@@ -1266,11 +1269,7 @@ std::optional<OdometryResult> KeyframeOdometer::finish() {
   // stays one measured step (the map's edge from the recognised keyframe,
   // with its uncertainty) and no landmark or adjustment carries its error
   // on (docs/architecture.md, "Relocalization").
-  if (p.relocalized) {
-    make_keyframe(std::move(p.left), std::move(p.right), p.brightness, {}, true, true);
-  } else {
-    make_keyframe(std::move(p.left), std::move(p.right), p.brightness, p.seen, true);
-  }
+  make_keyframe(std::move(p.left), std::move(p.right), p.brightness, p.seen, true, p.relocalized);
   result.keyframe = true;
   // A frame just relocalized was placed against the map already: it closes
   // no loop of its own (and reports one jump, not two).

@@ -205,13 +205,14 @@ class KeyframeOdometer final : public Odometer {
   // holds as inliers (RelocalizationParams::tracked_share); 0 if none.
   double share_held(const Keyframe& kf, const Measurement& m, cv::Size size) const;
 
-  // The current frame becomes the keyframe at T_origin_cam_, keeping `carried`
-  // (observed in this frame) and adding grid detections in the empty cells;
-  // `connected` says whether it was measured from the keyframe before (the
-  // map's edge from it), `fresh` that its window begins with it even so
-  // (it carries nothing: a relocalized frame's).
+  // The current frame becomes the keyframe at T_origin_cam_, keeping the
+  // landmarks `seen` in this frame and adding grid detections in the empty
+  // cells; `connected` says whether it was measured from the keyframe
+  // before (the map's edge from it). `fresh` (a relocalized frame's): it
+  // keeps none of them (they still measure the two cameras' gain), and its
+  // window begins with it.
   void make_keyframe(Pyramid left, Pyramid right, const double brightness[2],
-                     const std::vector<Sighting>& carried, bool connected, bool fresh = false);
+                     const std::vector<Sighting>& seen, bool connected, bool fresh = false);
   // The bundle adjustment of the window, computed (adjust_window, which
   // changes nothing) and then taken: the window's keyframes and the current
   // keyframe's points are refined, and the current pose moves with the
