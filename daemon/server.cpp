@@ -1012,6 +1012,10 @@ void Server::set_origin(const std::shared_ptr<SessionBase>& session, const proto
     });
     return;
   }
+  if (report.state == PublicState::tracking && !report.latest.settled) {
+    log::warning("set_origin: frame " + std::to_string(report.latest.frame) +
+              "'s keyframe work did not end within 0.5 s; the site is tied to its pose as tracked");
+  }
   if (report.state != PublicState::tracking) {
     proto::Error refusal{"not_tracking",
                          std::string("state ") + to_string(report.state) + ": " + report.reason +

@@ -731,9 +731,9 @@ TEST(Vodomd, AfterABlackoutThePoseIsRelocalizedAndWatchersAreTold) {
   EXPECT_EQ(at_c["segment"], 0);
   const Pose truth = source.T_world_rect(0).inverse() * source.T_world_rect(at_c["frame"].get<double>());
   const double c_mm = 1e3 * (pose_of(at_c["T"]).translation() - truth.translation()).norm();
-  // Measured 8.7 mm at 320x256 (the walk's own drift; 28.2 mm when the
-  // bound was set, half again above that); held, it would be 1.2 m.
-  EXPECT_LT(c_mm, 42.0) << at_c.dump();
+  // Measured 8.7 mm at 320x256, in the normal and the sanitized build alike
+  // (the walk's own drift; bound: half again); held, it would be 1.2 m.
+  EXPECT_LT(c_mm, 13.0) << at_c.dump();
   reach(360);
   std::string told;
   for (const json& e : events) told += e.dump() + "\n";
