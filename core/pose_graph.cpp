@@ -2,13 +2,15 @@
 // the normal equations; the Jacobians are numeric (central differences of
 // right increments), which for six-by-six blocks costs less code than the
 // analytic ones and nothing that matters in time (a day's graph of 5 000
-// keyframes takes milliseconds). Ceres would do the same but would bring a
+// keyframes takes milliseconds). The poses' covariances are the blocks of
+// the inverse's entries on the factor's pattern (SparseInverse). Ceres would do the same but would bring a
 // heavy library into the daemon for one small problem.
 #include "core/pose_graph.h"
 
 #include <Eigen/SparseCholesky>
 #include <Eigen/SparseCore>
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <cmath>
 #include <optional>
 
@@ -131,6 +133,56 @@ PoseGraphReport optimize_pose_graph(PoseGraph& g, int max_iterations) {
   return report;
 }
 
+bool SparseInverse::compute(const Eigen::SparseMatrix<double>& L, const Eigen::VectorXd& D) {
+  const int n = static_cast<int>(L.cols());
+  start_.assign(static_cast<std::size_t>(n) + 1, 0);
+  rows_.clear();
+  lvalues_.clear();
+  std::vector<std::pair<int, double>> col;
+  for (int j = 0; j < n; ++j) {
+    col.clear();
+    for (Eigen::SparseMatrix<double>::InnerIterator it(L, j); it; ++it)
+      if (it.row() > j) col.emplace_back(static_cast<int>(it.row()), it.value());
+    std::sort(col.begin(), col.end());
+    for (const auto& [r, v] : col) {
+      rows_.push_back(r);
+      lvalues_.push_back(v);
+    }
+    start_[static_cast<std::size_t>(j) + 1] = rows_.size();
+  }
+  z_.assign(rows_.size(), 0.0);
+  diagonal_.assign(static_cast<std::size_t>(n), 0.0);
+  std::vector<double> column;
+  for (int j = n - 1; j >= 0; --j) {
+    const std::size_t b = start_[static_cast<std::size_t>(j)], e = start_[static_cast<std::size_t>(j) + 1];
+    column.assign(e - b, 0.0);
+    for (std::size_t a = b; a < e; ++a) {
+      double sum = 0;
+      for (std::size_t k = b; k < e; ++k) {
+        const std::optional<double> v = at(rows_[a], rows_[k]);
+        if (!v) return false;
+        sum += lvalues_[k] * *v;
+      }
+      column[a - b] = -sum;
+    }
+    double d = 1.0 / D(j);
+    for (std::size_t k = b; k < e; ++k) d -= lvalues_[k] * column[k - b];
+    std::copy(column.begin(), column.end(), z_.begin() + static_cast<std::ptrdiff_t>(b));
+    diagonal_[static_cast<std::size_t>(j)] = d;
+  }
+  return true;
+}
+
+std::optional<double> SparseInverse::at(int r, int c) const {
+  if (r == c) return diagonal_[static_cast<std::size_t>(r)];
+  if (r < c) std::swap(r, c);
+  const auto b = rows_.begin() + static_cast<std::ptrdiff_t>(start_[static_cast<std::size_t>(c)]);
+  const auto e = rows_.begin() + static_cast<std::ptrdiff_t>(start_[static_cast<std::size_t>(c) + 1]);
+  const auto it = std::lower_bound(b, e, r);
+  if (it == e || *it != r) return std::nullopt;
+  return z_[static_cast<std::size_t>(it - rows_.begin())];
+}
+
 std::optional<std::vector<Matrix6>> pose_graph_covariances(const PoseGraph& g) {
   Normal eq = columns_of(g);
   std::vector<Matrix6> out(g.T_origin_node.size(), Matrix6::Zero());
@@ -141,17 +193,23 @@ std::optional<std::vector<Matrix6>> pose_graph_covariances(const PoseGraph& g) {
   // A part of the graph with nothing fixed leaves pivots at rounding level.
   const Eigen::VectorXd pivots = solver.vectorD();
   if (!(pivots.minCoeff() > 1e-12 * pivots.cwiseAbs().maxCoeff())) return std::nullopt;
-  // Each free pose's block of H^-1: six solves per pose, against the unit
-  // vectors of its own rows.
-  Eigen::MatrixXd unit = Eigen::MatrixXd::Zero(6 * eq.free, 6);
+  // Each free pose's block of H^-1, from the entries of the permuted
+  // factor's inverse (P H P^-1 = L D L^T): row a of H is row P(a) there.
+  SparseInverse inverse;
+  const Eigen::SparseMatrix<double> L = solver.matrixL();
+  if (!inverse.compute(L, pivots)) return std::nullopt;
+  const auto& p = solver.permutationP().indices();
   for (std::size_t i = 0; i < out.size(); ++i) {
     const int c = eq.column[i];
     if (c < 0) continue;
-    unit.middleRows<6>(c).setIdentity();
-    const Eigen::MatrixXd x = solver.solve(unit);
-    unit.middleRows<6>(c).setZero();
-    if (solver.info() != Eigen::Success || !x.allFinite()) return std::nullopt;
-    const Matrix6 block = x.middleRows<6>(c);
+    Matrix6 block;
+    for (int r = 0; r < 6; ++r)
+      for (int k = 0; k < 6; ++k) {
+        const std::optional<double> v = inverse.at(p(c + r), p(c + k));
+        if (!v) return std::nullopt;
+        block(r, k) = *v;
+      }
+    if (!block.allFinite()) return std::nullopt;
     out[i] = 0.5 * (block + block.transpose());
   }
   return out;

@@ -4,11 +4,17 @@
 // pose comes nearer the truth, the fixed one does not move, and a graph
 // whose edges already agree is left as it is. The poses' covariances: along
 // an open chain, each step's uncertainty added to the last one's carried
-// along; closed, they shrink, most at the far end of the loop.
+// along; closed, they shrink, most at the far end of the loop. They come
+// from the inverse's entries on the factor's pattern alone, which are the
+// dense inverse's.
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <Eigen/SparseCholesky>
 #include <cmath>
+#include <cstdint>
+#include <optional>
+#include <vector>
 
 #include "core/metrics.h"
 #include "core/pose_graph.h"
@@ -146,6 +152,68 @@ TEST(PoseGraph, CovariancesAreTheChainsOpenAndShrinkWhenTheLoopCloses) {
   // Nothing to know of a graph without a fixed pose.
   g.fixed.assign(truth.size(), false);
   EXPECT_FALSE(pose_graph_covariances(g));
+}
+
+
+// The inverse's entries on a factor's pattern, against the dense inverse:
+// a matrix of the shape a pose graph's normal equations have (a chain of
+// 6x6 blocks, and blocks far apart joined by loops), permuted by the
+// factorisation's own ordering.
+TEST(SparseInverse, IsTheDenseInverseOnTheFactorsPattern) {
+  constexpr int kBlocks = 40, kN = 6 * kBlocks;
+  std::vector<Eigen::Triplet<double>> triplets;
+  std::uint32_t state = 12345;
+  auto uniform = [&] {
+    state = state * 1664525u + 1013904223u;
+    return static_cast<double>(state >> 8) / static_cast<double>(1u << 24) - 0.5;
+  };
+  // Each coupling adds J^T J for a random J across two blocks: symmetric,
+  // positive semi-definite; the diagonal makes it definite.
+  auto couple = [&](int a, int b) {
+    Eigen::Matrix<double, 6, 12> J;
+    for (int r = 0; r < 6; ++r)
+      for (int c = 0; c < 12; ++c) J(r, c) = uniform();
+    const Eigen::Matrix<double, 12, 12> H = J.transpose() * J;
+    const int at[2] = {6 * a, 6 * b};
+    for (int i = 0; i < 12; ++i)
+      for (int k = 0; k < 12; ++k) triplets.emplace_back(at[i / 6] + i % 6, at[k / 6] + k % 6, H(i, k));
+  };
+  for (int b = 0; b + 1 < kBlocks; ++b) couple(b, b + 1);
+  couple(0, kBlocks - 1);
+  couple(5, 30);
+  couple(12, 20);
+  for (int i = 0; i < kN; ++i) triplets.emplace_back(i, i, 0.5);
+  Eigen::SparseMatrix<double> A(kN, kN);
+  A.setFromTriplets(triplets.begin(), triplets.end());
+  const Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(A);
+  ASSERT_EQ(ldlt.info(), Eigen::Success);
+  SparseInverse inverse;
+  const Eigen::SparseMatrix<double> L = ldlt.matrixL();
+  ASSERT_TRUE(inverse.compute(L, ldlt.vectorD()));
+  const Eigen::MatrixXd dense = Eigen::MatrixXd(A).inverse();
+  const auto& p = ldlt.permutationP().indices();
+  double worst = 0;
+  int compared = 0;
+  // Every entry of A's pattern (each coupled block whole) and the diagonal.
+  for (int c = 0; c < kN; ++c) {
+    for (Eigen::SparseMatrix<double>::InnerIterator it(A, c); it; ++it) {
+      const std::optional<double> z = inverse.at(p(static_cast<int>(it.row())), p(c));
+      ASSERT_TRUE(z) << it.row() << ", " << c;
+      worst = std::max(worst, std::abs(*z - dense(it.row(), c)));
+      ++compared;
+    }
+  }
+  const double scale = dense.cwiseAbs().maxCoeff();
+  EXPECT_GT(compared, 36 * (3 * kBlocks));
+  EXPECT_LT(worst, 1e-9 * scale) << worst << " against entries up to " << scale;
+  // The factor of a matrix that is not symmetric positive definite would
+  // not do; a lower factor whose pattern is not closed cannot be inverted
+  // on it, and says so.
+  Eigen::SparseMatrix<double> open(3, 3);
+  open.insert(1, 0) = 0.5;
+  open.insert(2, 0) = 0.5;  // (2, 1) would be filled in by elimination
+  for (int i = 0; i < 3; ++i) open.insert(i, i) = 1.0;
+  EXPECT_FALSE(inverse.compute(open, Eigen::Vector3d::Ones()));
 }
 
 }  // namespace
