@@ -402,6 +402,7 @@ void KeyframeOdometer::keep_keyframe() {
     oldest.right.release();
     std::vector<Track>().swap(oldest.kf.tracks);
     trim_place(oldest);
+    merge_place(map_.size() - with_images);
   }
   if (static_cast<int>(map_.size()) >= rp.map_keyframes) {
     // The oldest gives way, and the closures that reached it with it: the
@@ -414,6 +415,7 @@ void KeyframeOdometer::keep_keyframe() {
                     closures_.end());
   }
   const MapKeyframe* parent = made_parent_ != 0 ? kept(made_parent_) : nullptr;
+  m.recognised = parent && !map_.empty() && parent != &map_.back();
   m.id = keyframes_made_;
   m.parent = parent ? made_parent_ : 0;
   m.segment = segment_;
@@ -433,6 +435,8 @@ void KeyframeOdometer::keep_keyframe() {
     // changes.
     m.T_parent_kf = parent->kf.T_origin_kf.inverse(Eigen::Isometry) * m.kf.T_origin_kf;
     m.path_m = parent->path_m + m.T_parent_kf.translation().norm();
+    m.step_m = m.T_parent_kf.translation().norm();
+    m.step_rad = Eigen::AngleAxisd(m.T_parent_kf.rotation()).angle();
   } else if (!map_.empty()) {
     m.path_m = map_.back().path_m;
   }
@@ -496,6 +500,123 @@ void KeyframeOdometer::trim_place(MapKeyframe& m) const {
   m.points = std::move(points);
 }
 
+namespace {
+
+double angle_deg(const Pose& T) { return Eigen::AngleAxisd(T.rotation()).angle() * 180.0 / M_PI; }
+
+// The median depth of a kept keyframe's place features, metres (0: none).
+double median_depth(const std::vector<Eigen::Vector3f>& points) {
+  std::vector<float> z;
+  z.reserve(points.size());
+  for (const Eigen::Vector3f& p : points) z.push_back(p.z());
+  if (z.empty()) return 0.0;
+  std::nth_element(z.begin(), z.begin() + static_cast<std::ptrdiff_t>(z.size() / 2), z.end());
+  return z[z.size() / 2];
+}
+
+}  // namespace
+
+bool KeyframeOdometer::merge_place(std::size_t index) {
+  const RelocalizationParams& rp = params_.relocalization;
+  const LoopParams& lp = params_.loop;
+  const KeyframeSelection& ks = params_.selection;
+  if (!rp.merge_places || !lp.enabled || index >= map_.size()) return false;
+  const MapKeyframe& x = map_[index];
+  // Held by the frame path still, or holding a segment's gauge (no parent).
+  if (x.parent == 0 || x.id == keyframe_.id || x.id == made_parent_) return false;
+  for (const WindowEntry& w : window_)
+    if (w.id == x.id) return false;
+  MapKeyframe* parent = kept(x.parent);
+  if (!parent || parent->segment != x.segment) return false;
+  // Its one child, which is measured from its parent instead.
+  MapKeyframe* child = nullptr;
+  for (std::size_t i = index + 1; i < map_.size(); ++i) {
+    if (map_[i].parent != x.id) continue;
+    if (child) return false;
+    child = &map_[i];
+  }
+  if (!child || child->segment != x.segment) return false;
+  // Recognised: the map's poses there have been brought to the earlier
+  // visit's by a closure near it, or measured from it by a relocalization.
+  const std::uint64_t near = static_cast<std::uint64_t>(std::max(1, lp.every));
+  auto close_to = [&](std::uint64_t id) { return id + near >= x.id && id <= x.id + near; };
+  bool recognised = std::any_of(closures_.begin(), closures_.end(), [&](const Closure& c) { return close_to(c.to); });
+  for (std::size_t i = index >= near ? index - near : 0; !recognised && i < map_.size() && i <= index + near; ++i)
+    recognised = map_[i].recognised && close_to(map_[i].id);
+  if (!recognised) return false;
+  // Its own walk there: the keyframes it was measured from, back along the
+  // parents for LoopParams::min_path_m.
+  std::vector<std::uint64_t> own;
+  double walked = 0;
+  for (const MapKeyframe* k = &x; k && k->parent != 0 && walked < lp.min_path_m; k = kept(k->parent)) {
+    walked += k->T_parent_kf.translation().norm();
+    own.push_back(k->parent);
+  }
+  // A kept keyframe of another visit (not of its own walk there: one it
+  // walked away from and came back to, or of a walk it was relocalized
+  // from) that sees the same view: within half of what makes a new
+  // keyframe.
+  const MapKeyframe* into = nullptr;
+  double best = 0;
+  for (std::size_t i = 0; i < index; ++i) {
+    const MapKeyframe& e = map_[i];
+    if (e.segment != x.segment || std::find(own.begin(), own.end(), e.id) != own.end()) continue;
+    if (e.descriptors.rows < rp.confirm_inliers || 2 * e.descriptors.rows < x.descriptors.rows) continue;
+    const Pose D = e.kf.T_origin_kf.inverse(Eigen::Isometry) * x.kf.T_origin_kf;
+    const double reach_m = 0.5 * ks.max_translation_ratio * median_depth(e.points);
+    const double reach_deg = 0.5 * ks.max_rotation_deg;
+    const double moved = D.translation().norm(), turned = angle_deg(D);
+    if (moved > reach_m || turned > reach_deg) continue;
+    const double score = moved / reach_m + turned / reach_deg;
+    if (!into || score < best) into = &e, best = score;
+  }
+  if (!into) return false;
+  // Its closures reach its child (those to it) or its parent (those from
+  // it), their measurement carried by its step; the step's noise then
+  // counts twice (in the child's edge too), a little overconfident where
+  // the exact elimination of the pose would join the three. Each step
+  // carries all the graph would have given its edge (the drift model's
+  // share and the floors), so a stretch of merged steps bends as the steps
+  // did.
+  const Pose T_x_child = child->T_parent_kf;
+  const Pose& T_parent_x = x.T_parent_kf;
+  const Matrix6 x_step = x.step_covariance + edge_noise(x.step_m, x.step_rad);
+  const Matrix6 child_step = child->step_covariance + edge_noise(child->step_m, child->step_rad);
+  for (Closure& c : closures_) {
+    if (c.to == x.id) {
+      c.covariance = covariance_carried(T_x_child, c.covariance) + child_step;
+      c.T_from_to = c.T_from_to * T_x_child;
+      c.to = child->id;
+    } else if (c.from == x.id) {
+      c.covariance = covariance_carried(c.T_from_to, x_step) + c.covariance;
+      c.T_from_to = T_parent_x * c.T_from_to;
+      c.from = parent->id;
+    }
+  }
+  closures_.erase(std::remove_if(closures_.begin(), closures_.end(), [](const Closure& c) { return c.from == c.to; }),
+                  closures_.end());
+  child->step_covariance = covariance_carried(T_x_child, x_step) + child->step_covariance;
+  child->T_parent_kf = T_parent_x * T_x_child;
+  child->parent = parent->id;
+  // Where it is now from the kept keyframe of its place, as the map holds
+  // the two: what is measured from it follows that place as the map moves it.
+  merged_.push_back({x.id, into->id, into->kf.T_origin_kf.inverse(Eigen::Isometry) * x.kf.T_origin_kf,
+                     x_step});
+  if (static_cast<int>(merged_.size()) > rp.map_keyframes) merged_.pop_front();
+  map_.erase(map_.begin() + static_cast<std::ptrdiff_t>(index));
+  return true;
+}
+
+Matrix6 KeyframeOdometer::edge_noise(double step_m, double step_rad) const {
+  const UncertaintyParams& up = params_.uncertainty;
+  const LoopParams& lp = params_.loop;
+  const double m = std::hypot(up.drift_per_metre * step_m, lp.floor_m);
+  const double rad = std::hypot(up.drift_per_radian * step_rad, lp.floor_deg * M_PI / 180.0);
+  Matrix6 e = Matrix6::Zero();
+  e.diagonal() << Eigen::Vector3d::Constant(m * m), Eigen::Vector3d::Constant(rad * rad);
+  return e;
+}
+
 KeyframeOdometer::MapKeyframe* KeyframeOdometer::kept(std::uint64_t id) {
   const auto it = std::lower_bound(map_.begin(), map_.end(), id,
                                    [](const MapKeyframe& m, std::uint64_t v) { return m.id < v; });
@@ -503,9 +624,29 @@ KeyframeOdometer::MapKeyframe* KeyframeOdometer::kept(std::uint64_t id) {
 }
 
 std::optional<Odometer::KeptKeyframe> KeyframeOdometer::kept_keyframe(std::uint64_t id) const {
-  const MapKeyframe* m = const_cast<KeyframeOdometer*>(this)->kept(id);
-  if (!m) return std::nullopt;
-  return KeptKeyframe{m->kf.T_origin_kf, m->segment, m->graph_covariance};
+  // A merged keyframe is where it was from the one it was merged into
+  // (which had left the newest before it, so is not merged itself; the
+  // loop follows a chain all the same, each link to an older id, should
+  // the rule change).
+  Pose T_kept_id = Pose::Identity();
+  std::vector<const Merged*> chain;
+  const MapKeyframe* m = nullptr;
+  while (!(m = const_cast<KeyframeOdometer*>(this)->kept(id))) {
+    const auto it = std::lower_bound(merged_.begin(), merged_.end(), id,
+                                     [](const Merged& g, std::uint64_t v) { return g.id < v; });
+    if (it == merged_.end() || it->id != id) return std::nullopt;
+    T_kept_id = it->T_into_id * T_kept_id;
+    chain.push_back(&*it);
+    id = it->into;
+  }
+  KeptKeyframe k{m->kf.T_origin_kf * T_kept_id, m->segment, m->graph_covariance};
+  if (k.covariance) {
+    // Carried from the kept one along the chain.
+    for (auto g = chain.rbegin(); g != chain.rend(); ++g) {
+      k.covariance = covariance_carried((*g)->T_into_id, *k.covariance) + (*g)->step_covariance;
+    }
+  }
+  return k;
 }
 
 std::size_t KeyframeOdometer::MapKeyframe::bytes() const {
@@ -515,7 +656,7 @@ std::size_t KeyframeOdometer::MapKeyframe::bytes() const {
 }
 
 std::size_t KeyframeOdometer::map_bytes() const {
-  std::size_t bytes = closures_.capacity() * sizeof(Closure);
+  std::size_t bytes = closures_.capacity() * sizeof(Closure) + merged_.size() * sizeof(Merged);
   for (const MapKeyframe& m : map_) bytes += m.bytes();
   return bytes;
 }
@@ -898,8 +1039,6 @@ RobustMotionEstimate KeyframeOdometer::refine_closure(const MapKeyframe& e, cons
 
 namespace {
 
-double angle_deg(const Pose& T) { return Eigen::AngleAxisd(T.rotation()).angle() * 180.0 / M_PI; }
-
 // For each node, the first node (the smallest index) of the part of the
 // graph its edges connect it to.
 std::vector<int> gauge_of_parts(const PoseGraph& graph) {
@@ -1092,17 +1231,12 @@ bool KeyframeOdometer::close_loop(OdometryResult& result) {
       graph.T_origin_node.push_back(map_[i].kf.T_origin_kf);
       entry_of.push_back(i);
     }
-    const UncertaintyParams& up = params_.uncertainty;
     for (std::size_t n = 0; n < entry_of.size(); ++n) {
       const MapKeyframe& k = map_[entry_of[n]];
       const auto p = k.parent != 0 ? node.find(k.parent) : node.end();
       if (p == node.end()) continue;
-      const Pose& step = k.T_parent_kf;
-      const double drift_m = up.drift_per_metre * step.translation().norm();
-      const double drift_rad = up.drift_per_radian * Eigen::AngleAxisd(step.rotation()).angle();
-      graph.edges.push_back({p->second, static_cast<int>(n), step,
-                             information_of(k.step_covariance, std::hypot(drift_m, lp.floor_m),
-                                            std::hypot(drift_rad, lp.floor_deg * M_PI / 180.0))});
+      graph.edges.push_back({p->second, static_cast<int>(n), k.T_parent_kf,
+                             information_of(k.step_covariance + edge_noise(k.step_m, k.step_rad), 0.0, 0.0)});
     }
     for (const Closure& c : closures_) {
       const auto from = node.find(c.from), to = node.find(c.to);

@@ -137,6 +137,13 @@ class KeyframeOdometer final : public Odometer {
     // (Odometer::KeptKeyframe::covariance); none until a closure covers it.
     std::optional<Matrix6> graph_covariance;
     Pose T_parent_kf = Pose::Identity();        // that pose, as measured
+    // The step's own length and turn as first measured (the drift model's
+    // share of its edge in a closure's graph); a merge (merge_place) folds
+    // the merged step's share into step_covariance instead.
+    double step_m = 0, step_rad = 0;
+    // Measured from a kept keyframe other than the newest: its place was
+    // recognised (a relocalization), as a closure recognises one.
+    bool recognised = false;
     double travelled_m = 0, turned_rad = 0;
     double path_m = 0;  // walked since the start, along the parents
     std::int64_t t_ns = 0;
@@ -191,6 +198,15 @@ class KeyframeOdometer final : public Odometer {
   // (a closure or a join): its uncertainty and path become e's, carried.
   void take_recognised(const MapKeyframe& e, const RobustMotionEstimate& motion, MapKeyframe& newest);
   MapKeyframe* kept(std::uint64_t id);
+  // What a closure's graph adds to an edge of the odometry's, beyond the
+  // step's own covariance: the drift model's share of a step of this length
+  // and turn, and the floors (LoopParams), on the diagonal.
+  Matrix6 edge_noise(double step_m, double step_rad) const;
+  // The kept keyframe at `index`, giving up its images, merged into the
+  // map where it adds nothing (RelocalizationParams::merge_places): its
+  // one child is measured from its parent instead, its closures reach its
+  // child or its parent, and its id stays known (merged_). Says whether.
+  bool merge_place(std::size_t index);
   // A keyframe leaving the newest (its images given up) keeps
   // RelocalizationParams::place_features of its place's rows.
   void trim_place(MapKeyframe& m) const;
@@ -298,6 +314,16 @@ class KeyframeOdometer final : public Odometer {
   std::uint64_t made_parent_ = 0;   // the keyframe it was measured from, if connected
   Matrix6 made_step_covariance_ = Matrix6::Zero();
   std::vector<Closure> closures_;
+  // A keyframe merged into the map (merge_place): where it is from the
+  // kept keyframe `into` (its parent then, as the map held the two), and
+  // the uncertainty of that step, so the snapshots and frames measured
+  // from it follow the map still (the newest map_keyframes, by id).
+  struct Merged {
+    std::uint64_t id = 0, into = 0;
+    Pose T_into_id = Pose::Identity();
+    Matrix6 step_covariance = Matrix6::Zero();
+  };
+  std::deque<Merged> merged_;
   std::uint64_t last_closure_ = 0;  // the keyframe that closed the last loop
   int segment_ = 0, next_segment_ = 1;
   bool seeking_ = false, new_segment_pending_ = false;

@@ -191,11 +191,17 @@ struct RelocalizationParams {
   int keyframes = 16;           // the newest kept with their two rectified images (for relocalization)
   // Every keyframe is kept in the map, compactly (its pose and, of up to
   // `place_features` of its features, descriptors, stereo observations and
-  // patches: about 47 kB), up to this many, the oldest giving way. A day's
-  // 5 000 would fit in 230 MB, but a replay going round (vodomd's soak)
-  // still grows the map until it is full: 150 until a place walked again
-  // is merged with the keyframes already there.
-  int map_keyframes = 150;
+  // patches: about 47 kB), up to this many, the oldest giving way: a day's
+  // 5 000 in some 230 MB.
+  int map_keyframes = 5000;
+  // A keyframe where the map already holds its place is merged into it
+  // when it gives up its images: recognised (a loop closed within
+  // LoopParams::every keyframes of it), and seen from a kept keyframe of
+  // before within half the motion that makes a new keyframe
+  // (KeyframeSelection: a tenth of that one's median depth, 5 deg), which
+  // holds as many place features or half as many at least. A walk that goes
+  // round the same rooms then keeps them once.
+  bool merge_places = true;
   int place_features = 300;
   int features = 1000;          // corners of the current view described
   int levels = 4;               // of the current view's pyramid (a place seen nearer again)

@@ -1,10 +1,11 @@
 // Pose graph optimisation (core/pose_graph.h). Eigen's sparse LDLT solves
 // the normal equations; the Jacobians are numeric (central differences of
 // right increments), which for six-by-six blocks costs less code than the
-// analytic ones and nothing that matters in time (a day's graph of 5 000
-// keyframes takes milliseconds). The poses' covariances are the blocks of
-// the inverse's entries on the factor's pattern (SparseInverse). Ceres would do the same but would bring a
-// heavy library into the daemon for one small problem.
+// analytic ones and little in time (a day-like graph of 5 000 keyframes
+// takes 200 ms, docs/architecture.md "Loop closure"). The poses'
+// covariances are blocks of the inverse's entries on the factor's pattern
+// (SparseInverse), which Eigen does not offer. Ceres would do the solve but
+// would bring a heavy library into the daemon for one small problem.
 #include "core/pose_graph.h"
 
 #include <Eigen/SparseCholesky>

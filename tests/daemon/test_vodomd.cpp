@@ -846,7 +846,7 @@ TEST(Vodomd, BackAtTheFirstStationTheLoopIsClosedAndTheSnapshotsFollow) {
   // 16 with their images); bounds: half and twice that (a replay in real
   // time can skip frames, and with them keyframes).
   const json map = replay.client->request("health")["map"];
-  EXPECT_EQ(map["capacity"], 150) << map.dump();
+  EXPECT_EQ(map["capacity"], 5000) << map.dump();
   EXPECT_GE(map["keyframes"].get<int>(), 24) << map.dump();
   EXPECT_LE(map["keyframes"].get<int>(), 94) << map.dump();
   EXPECT_GT(map["mb"].get<double>(), 2.7) << map.dump();

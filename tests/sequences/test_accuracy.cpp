@@ -43,6 +43,8 @@ struct ProfileRun {
   };
   std::vector<Loop> loops;
   std::vector<double> quality;
+  std::vector<std::size_t> map_keyframes;  // after each frame (Odometer::map_keyframes)
+  int keyframes_made = 0;
   int lost = 0;
   bool all_finite = true;
   PathErrors errors;
@@ -138,10 +140,18 @@ ProfileRun run_profile(const std::vector<StereoFrame>& frames, const StereoCalib
     mapped.add(result);
     r.joins += result.joined_segment.has_value();
     r.quality.push_back(result.quality);
+    r.map_keyframes.push_back(odometer->map_keyframes());
+    r.keyframes_made += result.keyframe;
     r.all_finite &= result.T_origin_cam.matrix().allFinite();
     trajectory.push_back({result.t_ns, result.T_origin_cam});
   }
   r.held = mapped.poses(*odometer);
+  // Every keyframe a frame was measured from is known to the map at the
+  // end (kept, or merged into a kept one): none of the suite's runs fills
+  // the map.
+  std::size_t unknown = 0;
+  for (const Measured& m : measured) unknown += m.keyframe != 0 && !odometer->kept_keyframe(m.keyframe);
+  EXPECT_EQ(unknown, 0u) << c.name << " " << profile << ": frames whose keyframe the map no longer knows";
   // Interpolated between ground truth samples up to 60 ms apart: EuRoC's
   // re-processed ground truth comes at 20 Hz, beside the images' stamps.
   const Association a = associate_by_time(truth, trajectory, 60'000'000);
@@ -443,9 +453,9 @@ const std::vector<Case>& cases() {
     // default profile only; judged as reported here, and lap by lap as the
     // map finally holds the poses in Accuracy.ThreeLapsEachCloseWhereTheyBegan.
     c.reference = false;
-    // default measured: 23.7 mm, 0.246 deg, ATE 7.79 mm, end 10.2 mm, 0.0587 deg, turned 0.034 deg off; scale
-    // 1.00023; 23 closures, each within 3.5 mm and 0.03 deg of the truth
-    c.standard = scaled(bounds(35.6, 0.369, 11.7, 15.3, 0.088, 0.051), 1.0, 0.002);
+    // default measured: 23.7 mm, 0.246 deg, ATE 7.51 mm, end 6.79 mm, 0.0343 deg, turned 0.037 deg off; scale
+    // 1.00014; 23 closures, each within 3.5 mm and 0.03 deg of the truth
+    c.standard = scaled(bounds(35.6, 0.369, 11.3, 10.2, 0.0515, 0.056), 1.0, 0.002);
     v.push_back(c);
 
     c = named("loop3-covered");
@@ -463,9 +473,10 @@ const std::vector<Case>& cases() {
     c.reference = false;
     c.may_lose = true;
     // default measured: 6233 mm, 67.0 deg (the new segment as reported, until
-    // joined at frame 590), ATE 1879 mm, end 5.22 mm, 0.0276 deg, turned
-    // 0.0135 deg off; scale 0.7325 (the unjoined frames pull the similarity)
-    c.standard = scaled(bounds(9350, 100.6, 2818, 7.83, 0.0414, 0.0203), 0.7325, 0.002);
+    // joined at frame 590), ATE 1879 mm, end 5.17 mm, 0.0391 deg, turned
+    // 0.0257 deg off (0.0135 with every keyframe kept, unmerged); scale
+    // 0.7324 (the unjoined frames pull the similarity)
+    c.standard = scaled(bounds(9350, 100.6, 2818, 7.83, 0.0587, 0.0385), 0.7324, 0.002);
     v.push_back(c);
 
     c = named("kitti-turn");
@@ -764,12 +775,23 @@ TEST(Accuracy, ThreeLapsEachCloseWhereTheyBegan) {
                 "held (%.4f %% of %.1f m)\n",
                 lap, 1e3 * reported_mm, reported_deg, 1e3 * held_mm, held_deg, 100 * held_mm / walked, walked);
     EXPECT_LT(held_mm, 0.0005 * walked) << "lap " << lap;
-    // Measured as finally held: 5.89 mm / 0.0453 deg, 7.29 mm / 0.0558 deg, 10.2 mm / 0.0587 deg (0.030,
-    // 0.018 and 0.017 % of the path); bounds: plus half.
-    static const double bound_mm[] = {8.8, 10.9, 15.3}, bound_deg[] = {0.068, 0.084, 0.088};
+    // Measured as finally held: 3.71 mm / 0.0228 deg, 3.09 mm / 0.0313 deg, 6.79 mm / 0.0343 deg (0.019,
+    // 0.008 and 0.011 % of the path; with every keyframe kept, unmerged, 5.89, 7.29 and 10.2 mm); bounds:
+    // plus half.
+    static const double bound_mm[] = {5.6, 4.6, 10.2}, bound_deg[] = {0.034, 0.047, 0.0515};
     EXPECT_LT(1e3 * held_mm, bound_mm[lap - 1]) << "lap " << lap;
     EXPECT_LT(held_deg, bound_deg[lap - 1]) << "lap " << lap;
   }
+  // The room is mapped on the first lap: the laps after it walk the same
+  // places, and the keyframes they make there are merged into the map.
+  // Measured: 56 keyframes after the first lap, 72 and 76 after the next
+  // two, of 168 made; kept, every one, the map would hold three times
+  // the first lap's.
+  const std::size_t first_lap = r.map_keyframes[600], laps = r.map_keyframes.back();
+  std::printf("[ figures  ] loop3: the map holds %zu keyframes after the first lap, %zu after the second, %zu after "
+              "the third, of %d made\n",
+              first_lap, r.map_keyframes[1200], laps, r.keyframes_made);
+  EXPECT_LT(laps, first_lap + first_lap / 2);
   // The poses as finally held against the closures' covariance: measured
   // mean NEES 0.47 over 1 567 frames, on the pessimistic side (the graph
   // gives every step at least 0.5 mm and 0.02 deg); never too small, and
@@ -820,13 +842,14 @@ TEST(Accuracy, ASegmentBegunAfterALossIsJoinedWhereItWalksAgain) {
               "%.2f mm / %.4f deg as finally held; every frame seen %.2f mm / %.4f deg at most\n",
               joined_at, 1e3 * reported_mm, reported_deg, 1e3 * segment_mm, segment_deg, 1e3 * held_mm, held_deg);
   EXPECT_GT(reported_mm, 0.5) << "the cover should leave the new segment far off until it is joined";
-  // default measured: the new segment 13.6 mm / 0.134 deg and every frame
-  // seen 14.4 mm / 0.159 deg at most as finally held (joined at frame 590,
-  // the second keyframe to agree); bounds: plus half. Unjoined, the frames
-  // after the cover stayed 6.2 m and 67 deg off; a frozen odometer, or one
-  // drifting 1 %, is far past these over the 40 m walked.
-  EXPECT_LT(held_mm, 0.0216);
-  EXPECT_LT(held_deg, 0.239);
+  // default measured: the new segment 13.75 mm / 0.166 deg and every frame
+  // seen 15.75 mm / 0.188 deg at most as finally held (joined at frame 590,
+  // the second keyframe to agree; with every keyframe kept, unmerged, 13.6
+  // mm / 0.134 deg and 14.4 mm / 0.159 deg); bounds: plus half. Unjoined,
+  // the frames after the cover stayed 6.2 m and 67 deg off; a frozen
+  // odometer, or one drifting 1 %, is far past these over the 40 m walked.
+  EXPECT_LT(held_mm, 0.0236);
+  EXPECT_LT(held_deg, 0.281);
 }
 
 TEST(Accuracy, RevisitClosesTheLoop) {
