@@ -5,6 +5,7 @@
 
 #include <unistd.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -302,7 +303,15 @@ TEST(Vodomd, PoseAtATimeIsTheTruthBetweenFrames) {
         const json q = at(clock, ta + alpha * (tb - ta));
         ASSERT_TRUE(q["ok"].get<bool>()) << q.dump();
         EXPECT_EQ(q["interpolated"]["from"]["frame"], k) << clock;
-        worst_clock_mm = std::max(worst_clock_mm, 1e3 * (pose_of(q["T"]).translation() - pose_of(p["T"]).translation()).norm());
+        // Beyond what the clock's seconds as a double resolve over this
+        // interval: t_wall's 0.24 us is 1/140 of a frame at 30 Hz, but a
+        // replay catching up after a stall of the machine captures two
+        // frames a few milliseconds apart.
+        const double resolution = 2 * (std::nextafter(tb, 2 * tb) - tb);  // two ulps, of t and of the frame
+        const double step_mm = 1e3 * (pose_of(b["T"]).translation() - pose_of(a["T"]).translation()).norm();
+        const double resolved_mm = step_mm * resolution / (tb - ta);
+        const double apart_mm = 1e3 * (pose_of(q["T"]).translation() - pose_of(p["T"]).translation()).norm();
+        worst_clock_mm = std::max(worst_clock_mm, apart_mm - resolved_mm);
       }
       ++checked;
     }
@@ -321,11 +330,12 @@ TEST(Vodomd, PoseAtATimeIsTheTruthBetweenFrames) {
   EXPECT_LT(sigma_mm(5), sigma_mm(85));
   RecordProperty("interpolation_error_mm", std::to_string(worst_mm));
   std::printf("[ figures ] pose at a time, %d instants at 30 Hz: %.4f mm from the interpolated truth beyond the "
-              "frames' own error; capture clocks agree to %.4f mm; the rendered path strays %.2f mm from the chord\n",
+              "frames' own error; capture clocks agree to %.4f mm beyond their resolution; the rendered path strays %.2f mm from the chord\n",
               checked, worst_mm, worst_clock_mm, path_mm);
   // A wrong frame would be 6.7 m/s / 30 Hz = 0.22 m here, a fraction off by 0.01 2 mm.
   EXPECT_LT(worst_mm, 0.1);
-  // Measured 0.002 mm: t_wall in seconds as a double resolves 0.24 us, 0.0016 mm at 6.7 m/s.
+  // Measured below zero: nothing beyond the clocks' resolution. A fraction
+  // off by 0.0001 would be 0.02 mm here.
   EXPECT_LT(worst_clock_mm, 0.01);
 
   EXPECT_EQ(at("t_source", -1.0)["error"]["code"], "out_of_history");
