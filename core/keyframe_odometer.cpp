@@ -563,10 +563,12 @@ bool KeyframeOdometer::merge_place(std::size_t index) {
     if (e.segment != x.segment || std::find(own.begin(), own.end(), e.id) != own.end()) continue;
     if (e.descriptors.rows < rp.confirm_inliers || 2 * e.descriptors.rows < x.descriptors.rows) continue;
     const Pose D = e.kf.T_origin_kf.inverse(Eigen::Isometry) * x.kf.T_origin_kf;
-    const double reach_m = 0.5 * ks.max_translation_ratio * median_depth(e.points);
     const double reach_deg = 0.5 * ks.max_rotation_deg;
-    const double moved = D.translation().norm(), turned = angle_deg(D);
-    if (moved > reach_m || turned > reach_deg) continue;
+    const double turned = angle_deg(D);
+    if (turned > reach_deg) continue;  // most of a day's map, before its depths are sorted
+    const double reach_m = 0.5 * ks.max_translation_ratio * median_depth(e.points);
+    const double moved = D.translation().norm();
+    if (moved > reach_m) continue;
     const double score = moved / reach_m + turned / reach_deg;
     if (!into || score < best) into = &e, best = score;
   }
@@ -582,15 +584,35 @@ bool KeyframeOdometer::merge_place(std::size_t index) {
   const Pose& T_parent_x = x.T_parent_kf;
   const Matrix6 x_step = x.step_covariance + edge_noise(x.step_m, x.step_rad);
   const Matrix6 child_step = child->step_covariance + edge_noise(child->step_m, child->step_rad);
-  for (Closure& c : closures_) {
+  std::vector<std::size_t> moved;
+  for (std::size_t i = 0; i < closures_.size(); ++i) {
+    Closure& c = closures_[i];
     if (c.to == x.id) {
       c.covariance = covariance_carried(T_x_child, c.covariance) + child_step;
       c.T_from_to = c.T_from_to * T_x_child;
       c.to = child->id;
+      moved.push_back(i);
     } else if (c.from == x.id) {
       c.covariance = covariance_carried(c.T_from_to, x_step) + c.covariance;
       c.T_from_to = T_parent_x * c.T_from_to;
       c.from = parent->id;
+      moved.push_back(i);
+    }
+  }
+  // Two closures now on the same pair of keyframes: the more certain one
+  // stays. Kept as one, not fused: passes over a place see the same views,
+  // so their errors are not independent, and a place walked over and over
+  // (a closure every few keyframes) would otherwise pile them up for as
+  // long as the odometer runs.
+  auto certainty = [](const Closure& c) { return c.covariance.topLeftCorner<3, 3>().trace(); };
+  for (const std::size_t i : moved) {
+    Closure& c = closures_[i];
+    if (c.from == c.to) continue;
+    for (Closure& other : closures_) {
+      if (&other == &c || other.from != c.from || other.to != c.to) continue;
+      Closure& lost = certainty(other) <= certainty(c) ? c : other;
+      lost.to = lost.from;  // taken out below
+      if (&lost == &c) break;
     }
   }
   closures_.erase(std::remove_if(closures_.begin(), closures_.end(), [](const Closure& c) { return c.from == c.to; }),
@@ -624,28 +646,18 @@ KeyframeOdometer::MapKeyframe* KeyframeOdometer::kept(std::uint64_t id) {
 }
 
 std::optional<Odometer::KeptKeyframe> KeyframeOdometer::kept_keyframe(std::uint64_t id) const {
-  // A merged keyframe is where it was from the one it was merged into
-  // (which had left the newest before it, so is not merged itself; the
-  // loop follows a chain all the same, each link to an older id, should
-  // the rule change).
-  Pose T_kept_id = Pose::Identity();
-  std::vector<const Merged*> chain;
-  const MapKeyframe* m = nullptr;
-  while (!(m = const_cast<KeyframeOdometer*>(this)->kept(id))) {
-    const auto it = std::lower_bound(merged_.begin(), merged_.end(), id,
-                                     [](const Merged& g, std::uint64_t v) { return g.id < v; });
-    if (it == merged_.end() || it->id != id) return std::nullopt;
-    T_kept_id = it->T_into_id * T_kept_id;
-    chain.push_back(&*it);
-    id = it->into;
-  }
-  KeptKeyframe k{m->kf.T_origin_kf * T_kept_id, m->segment, m->graph_covariance};
-  if (k.covariance) {
-    // Carried from the kept one along the chain.
-    for (auto g = chain.rbegin(); g != chain.rend(); ++g) {
-      k.covariance = covariance_carried((*g)->T_into_id, *k.covariance) + (*g)->step_covariance;
-    }
-  }
+  auto& self = const_cast<KeyframeOdometer&>(*this);
+  if (const MapKeyframe* m = self.kept(id)) return KeptKeyframe{m->kf.T_origin_kf, m->segment, m->graph_covariance};
+  // A merged keyframe is where it was from the kept one of its place (which
+  // had left the newest before it, so is never merged itself).
+  const auto it = std::lower_bound(merged_.begin(), merged_.end(), id,
+                                   [](const Merged& g, std::uint64_t v) { return g.id < v; });
+  if (it == merged_.end() || it->id != id) return std::nullopt;
+  const MapKeyframe* into = self.kept(it->into);
+  if (!into) return std::nullopt;
+  KeptKeyframe k{into->kf.T_origin_kf * it->T_into_id, into->segment, std::nullopt};
+  if (into->graph_covariance)
+    k.covariance = covariance_carried(it->T_into_id, *into->graph_covariance) + it->step_covariance;
   return k;
 }
 

@@ -315,7 +315,7 @@ class KeyframeOdometer final : public Odometer {
   Matrix6 made_step_covariance_ = Matrix6::Zero();
   std::vector<Closure> closures_;
   // A keyframe merged into the map (merge_place): where it is from the
-  // kept keyframe `into` (its parent then, as the map held the two), and
+  // kept keyframe of its place, `into` (as the map held the two), and
   // the uncertainty of that step, so the snapshots and frames measured
   // from it follow the map still (the newest map_keyframes, by id).
   struct Merged {
