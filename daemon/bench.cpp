@@ -15,6 +15,7 @@
 #include <stdexcept>
 
 #include "core/metrics.h"
+#include "core/pose_graph.h"
 #include "core/profile.h"
 
 namespace vodom {
@@ -289,6 +290,125 @@ nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv
     }
   }
   j["ratio"] = ratios.empty() ? nlohmann::ordered_json(nullptr) : nlohmann::ordered_json(median(ratios));
+  return j;
+}
+
+GraphFigures bench_pose_graph(int keyframes, const std::string& shape, int rounds) {
+  if (keyframes < 2) throw std::invalid_argument("a pose graph needs at least 2 keyframes");
+  if (shape != "day" && shape != "laps") throw std::invalid_argument("unknown graph shape '" + shape + "' (day, laps)");
+  if (rounds < 1) throw std::invalid_argument("at least one round");
+  const KeyframeParams params = std::get<KeyframeParams>(profile_named("default").params);
+  const int lap = shape == "day" ? 500 : 200;
+  const double step_m = 0.2, radius = lap * step_m / (2 * M_PI);
+  // The truth: round and round a circle of `lap` keyframes, rising 1 mm a
+  // keyframe so that no two laps are the same place.
+  std::vector<Pose> truth(static_cast<std::size_t>(keyframes));
+  for (int i = 0; i < keyframes; ++i) {
+    const double a = 2 * M_PI * i / lap;
+    Pose& T = truth[static_cast<std::size_t>(i)];
+    T.linear() = Eigen::AngleAxisd(a, Eigen::Vector3d::UnitY()).toRotationMatrix();
+    T.translation() = Eigen::Vector3d(radius * std::sin(a), -0.001 * i, radius * (1 - std::cos(a)));
+  }
+  auto between = [&](int a, int b) {
+    return truth[static_cast<std::size_t>(a)].inverse(Eigen::Isometry) * truth[static_cast<std::size_t>(b)];
+  };
+  auto information = [](double sigma_m, double sigma_rad) {
+    Matrix6 I = Matrix6::Zero();
+    I.diagonal() << Eigen::Vector3d::Constant(1 / (sigma_m * sigma_m)),
+        Eigen::Vector3d::Constant(1 / (sigma_rad * sigma_rad));
+    return I;
+  };
+  PoseGraph g;
+  g.T_origin_node.push_back(truth.front());
+  const Pose bias(Eigen::AngleAxisd(0.01 * M_PI / 180, Eigen::Vector3d::UnitY()).toRotationMatrix());
+  for (int i = 1; i < keyframes; ++i) {
+    Pose step = between(i - 1, i);
+    step.translation() *= 1.01;
+    step = step * bias;
+    // As uncertain as it is wrong, with the graph's floors (KeyframeOdometer::edge_noise).
+    const double sigma_m = std::hypot(0.01 * step_m, params.loop.floor_m);
+    const double sigma_rad = std::hypot(0.01 * M_PI / 180, params.loop.floor_deg * M_PI / 180);
+    g.edges.push_back({i - 1, i, step, information(sigma_m, sigma_rad)});
+    g.T_origin_node.push_back(g.T_origin_node.back() * step);
+  }
+  const Matrix6 closure_information = information(0.001, 0.05 * M_PI / 180);
+  auto close = [&](int from, int to) {
+    if (from >= 0 && to < keyframes && from < to) g.edges.push_back({from, to, between(from, to), closure_information});
+  };
+  if (shape == "laps") {
+    for (int i = lap; i < keyframes; i += 5) close(i - lap, i);
+  } else {
+    for (int i = lap; i < keyframes; i += lap) {
+      for (int k = 0; k < 3; ++k) close(5 * k, i + 5 * k);
+      for (int k = 0; k < 4; ++k) close(i - 100 + 5 * k, i + 100 + 5 * k);
+    }
+  }
+  g.fixed.assign(static_cast<std::size_t>(keyframes), false);
+  g.fixed.front() = true;
+
+  GraphFigures f;
+  f.shape = shape;
+  f.keyframes = keyframes;
+  f.edges = static_cast<int>(g.edges.size());
+  f.closures = f.edges - (keyframes - 1);
+  auto error_m = [&](const PoseGraph& graph, std::size_t i) {
+    return (graph.T_origin_node[i].translation() - truth[i].translation()).norm();
+  };
+  auto largest_error_mm = [&](const PoseGraph& graph) {
+    double worst = 0;
+    for (std::size_t i = 0; i < truth.size(); ++i) worst = std::max(worst, error_m(graph, i));
+    return 1e3 * worst;
+  };
+  // What the closures measure against what the poses say: the misfit the
+  // solve takes out.
+  auto closed_error_mm = [&](const PoseGraph& graph) {
+    double worst = 0;
+    for (std::size_t e = static_cast<std::size_t>(keyframes - 1); e < graph.edges.size(); ++e) {
+      const PoseGraphEdge& c = graph.edges[e];
+      const Pose T = graph.T_origin_node[static_cast<std::size_t>(c.from)].inverse(Eigen::Isometry) *
+                     graph.T_origin_node[static_cast<std::size_t>(c.to)];
+      worst = std::max(worst, (T.translation() - c.T_from_to.translation()).norm());
+    }
+    return 1e3 * worst;
+  };
+  f.error_before_mm = largest_error_mm(g);
+  f.closed_before_mm = closed_error_mm(g);
+  using Clock = std::chrono::steady_clock;
+  auto ms = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); };
+  for (int r = 0; r < rounds; ++r) {
+    PoseGraph solved = g;
+    const auto t0 = Clock::now();
+    const PoseGraphReport report = optimize_pose_graph(solved, params.loop.iterations);
+    const auto t1 = Clock::now();
+    const auto covariances = pose_graph_covariances(solved);
+    const auto t2 = Clock::now();
+    if (!report.solved || !covariances) throw std::runtime_error("the pose graph could not be solved");
+    f.solve_rounds.push_back(ms(t0, t1));
+    f.covariance_rounds.push_back(ms(t1, t2));
+    f.iterations = report.iterations;
+    f.error_after_mm = largest_error_mm(solved);
+    f.closed_after_mm = closed_error_mm(solved);
+    f.sigma_far_mm = 0;
+    for (const Matrix6& C : *covariances)
+      f.sigma_far_mm = std::max(f.sigma_far_mm, 1e3 * std::sqrt(C.topLeftCorner<3, 3>().trace()));
+  }
+  f.solve_ms = median(f.solve_rounds);
+  f.covariances_ms = median(f.covariance_rounds);
+  return f;
+}
+
+nlohmann::ordered_json graph_json(const GraphFigures& f) {
+  nlohmann::ordered_json j;
+  j["graph"] = {{"shape", f.shape}, {"keyframes", f.keyframes}, {"edges", f.edges}, {"closures", f.closures}};
+  j["rounds"] = f.solve_rounds.size();
+  j["solve_ms"] = f.solve_ms;
+  j["iterations"] = f.iterations;
+  j["covariances_ms"] = f.covariances_ms;
+  j["error_mm"] = {{"before", f.error_before_mm}, {"after", f.error_after_mm}};
+  j["closed_error_mm"] = {{"before", f.closed_before_mm}, {"after", f.closed_after_mm}};
+  j["sigma_far_mm"] = f.sigma_far_mm;
+  j["solve_rounds_ms"] = f.solve_rounds;
+  j["covariances_rounds_ms"] = f.covariance_rounds;
   return j;
 }
 

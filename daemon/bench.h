@@ -59,4 +59,33 @@ void render_in_child(const synth::SynthOptions& options, const std::string& out_
 //  "ratio":default/seed fps (the median of the rounds' ratios) or null}
 nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv::Size size);
 
+// `vodom bench --graph N`: what a loop closure costs on a map of N
+// keyframes. The graph is made in the bench, as the keyframe method makes
+// it (docs/architecture.md, "Loop closure"): keyframes 0.2 m apart, each
+// measured from the one before with the drift model's uncertainty, and
+// closures to places walked before. Shape "day": a walk of 500 keyframes
+// (100 m) back to the first station, again and again, closing three loops
+// there and four to the room walked 200 keyframes before; shape "laps":
+// one room of 200 keyframes round and round, a closure every 5 keyframes
+// to the lap before. The steps are measured 1 % long and turning 0.01°
+// too far about the vertical, so the walk drifts as an odometer's does,
+// and are given that much uncertainty; the closures measure the truth,
+// to 1 mm and 0.05°.
+struct GraphFigures {
+  std::string shape;
+  int keyframes = 0, edges = 0, closures = 0, iterations = 0;
+  double solve_ms = 0, covariances_ms = 0;  // the median round's
+  double error_before_mm = 0, error_after_mm = 0;  // the largest keyframe position error from the truth
+  double closed_before_mm = 0, closed_after_mm = 0;  // the closures' largest misfit in position
+  double sigma_far_mm = 0;  // the largest position sigma the covariances give (about the fixed first keyframe)
+  std::vector<double> solve_rounds, covariance_rounds;
+};
+
+// Solves and then takes the covariances of the graph `rounds` times, each
+// from the same drifted poses, with the default profile's iterations.
+// Throws std::invalid_argument for an unknown shape or fewer than 2 keyframes,
+// std::runtime_error when the graph cannot be solved.
+GraphFigures bench_pose_graph(int keyframes, const std::string& shape, int rounds);
+nlohmann::ordered_json graph_json(const GraphFigures& figures);
+
 }  // namespace vodom

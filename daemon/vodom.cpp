@@ -899,9 +899,36 @@ int cmd_record(const std::vector<std::string>& args) {
   return writer.frames() > 0 ? 0 : 1;
 }
 
+// `vodom bench --graph N`: one closure's pose graph work (bench_pose_graph).
+int bench_graph(int keyframes, const std::string& shape, int rounds, bool json) {
+  GraphFigures f;
+  try {
+    f = bench_pose_graph(keyframes, shape, rounds);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(std::string("--graph: ") + e.what());
+  }
+  if (json) {
+    std::printf("%s\n", graph_json(f).dump().c_str());
+    return 0;
+  }
+  std::printf(
+      "pose graph, %s: %d keyframes, %d edges of which %d closures; the work of one closure (solve, then every\n"
+      "keyframe's covariance), %d rounds, the median shown; one thread\n\n",
+      f.shape.c_str(), f.keyframes, f.edges, f.closures, rounds);
+  std::printf("%-28s %10.1f ms (%d iterations)\n", "solve", f.solve_ms, f.iterations);
+  std::printf("%-28s %10.1f ms\n", "covariances", f.covariances_ms);
+  std::printf("%-28s %10.1f mm before, %.1f mm after\n", "largest error from the truth", f.error_before_mm,
+              f.error_after_mm);
+  std::printf("%-28s %10.1f mm before, %.1f mm after\n", "the closures' largest misfit", f.closed_before_mm,
+              f.closed_after_mm);
+  std::printf("%-28s %10.1f mm\n", "largest position sigma", f.sigma_far_mm);
+  return 0;
+}
+
 int cmd_bench(const std::vector<std::string>& args) {
   std::string sequence, scenario = "line", size = "1280x1024", profiles_text = "seed,default";
-  int frames = 150, rounds = 3, threads = 0;
+  int frames = 150, rounds = 3, threads = 0, graph = 0;
+  std::string graph_shape = "day";
   bool json = false;
   po::options_description o("vodom bench options");
   o.add_options()("help,h", "this help")(
@@ -915,14 +942,19 @@ int cmd_bench(const std::vector<std::string>& args) {
       "runs of every profile, taking turns; the median is reported (default 3)")(
       "threads", po::value(&threads),
       "threads per frame, as vodomd's `threads` (default 0: one per core)")(
+      "graph", po::value(&graph),
+      "instead of frames: the pose graph a loop closure solves on a map of N keyframes")(
+      "graph-shape", po::value(&graph_shape),
+      "day (back at the first station every 100 m, default) or laps (one room round and round)")(
       "json", po::bool_switch(&json), "print one JSON line");
   parse(args, o,
         "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] "
-        "[--threads N] [--json]");
+        "[--threads N] [--json]\n       vodom bench --graph N [--graph-shape day|laps] [--rounds N] [--json]");
   if (frames < 2) throw UsageError("--frames must be at least 2");
   if (threads < 0) throw UsageError("--threads must be 0 or more");
   cv::setNumThreads(threads > 0 ? threads : -1);  // -1: OpenCV's default, one per core
   if (rounds < 1) throw UsageError("--rounds must be at least 1");
+  if (graph != 0) return bench_graph(graph, graph_shape, rounds, json);
   std::vector<std::string> profiles;
   for (std::size_t pos = 0; pos <= profiles_text.size();) {
     const std::size_t comma = std::min(profiles_text.find(',', pos), profiles_text.size());
@@ -1061,7 +1093,7 @@ const std::vector<Subcommand>& subcommands() {
       {"synth", "--scenario NAME --out DIR [--size WxH] [--frames N] [--seed N] [--scans]", cmd_synth},
       {"run", "--sequence DIR [--profile default|seed] [--trajectory OUT] [--format tum|kitti]", cmd_run},
       {"eval", "--groundtruth FILE --trajectory FILE [--format tum|kitti] [--json] [--plot OUT.png [--frames FRAMES.csv]]", cmd_eval},
-      {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--threads N] [--json]",
+      {"bench", "[--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] [--threads N] [--json] | --graph N",
        cmd_bench},
       {"cameras", "(the connected cameras: serial, node, formats, controls)", cmd_cameras},
       {"record", "--out DIR --left CAM --right CAM --calibration C.yml [--seconds S | --frames N]", cmd_record},

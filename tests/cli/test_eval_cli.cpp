@@ -249,6 +249,51 @@ TEST(BenchCli, BothProfilesOnTheSameFramesAsOneJsonLine) {
   EXPECT_NE(out.find("unknown profile 'turbo'"), std::string::npos) << out;
 }
 
+TEST(BenchCli, APoseGraphIsSolvedAndTimedAsOneJsonLine) {
+  std::string out;
+  const std::string vodom = test::binary("vodom").string();
+  ASSERT_EQ(test::run_command(vodom + " bench --graph 1000 --rounds 3 --json", &out), 0) << out;
+  const auto j = nlohmann::json::parse(out);
+  // A day's shape: back at the first station after 500 keyframes, three
+  // closures there and four to the room 200 keyframes before.
+  EXPECT_EQ(j["graph"]["shape"], "day");
+  EXPECT_EQ(j["graph"]["keyframes"].get<int>(), 1000);
+  EXPECT_EQ(j["graph"]["closures"].get<int>(), 7);
+  EXPECT_EQ(j["graph"]["edges"].get<int>(), 999 + 7);
+  EXPECT_EQ(j["rounds"].get<int>(), 3);
+  for (const char* what : {"solve", "covariances"}) {
+    std::vector<double> rounds = j[std::string(what) + "_rounds_ms"].get<std::vector<double>>();
+    ASSERT_EQ(rounds.size(), 3u) << what;
+    std::sort(rounds.begin(), rounds.end());
+    EXPECT_DOUBLE_EQ(j[std::string(what) + "_ms"].get<double>(), rounds[1]) << what;
+    EXPECT_GT(rounds[0], 0.0) << what;
+  }
+  EXPECT_GE(j["iterations"].get<int>(), 1);
+  EXPECT_LE(j["iterations"].get<int>(), 10);  // the default profile's LoopParams::iterations
+  // The solve takes out what the closures measure (1 422 mm of misfit
+  // before, 0.2 mm after) and with it half the drift (2 932 mm at worst
+  // before, 1 501 mm after, mid-way round a lap); the bounds are those
+  // plus a half.
+  EXPECT_GT(j["closed_error_mm"]["before"].get<double>(), 1000.0);
+  EXPECT_LT(j["closed_error_mm"]["after"].get<double>(), 0.3);
+  EXPECT_GT(j["error_mm"]["before"].get<double>(), 2000.0);
+  EXPECT_LT(j["error_mm"]["after"].get<double>(), 0.75 * j["error_mm"]["before"].get<double>());
+  const double sigma = j["sigma_far_mm"].get<double>();
+  EXPECT_GT(sigma, 1.0);
+  EXPECT_TRUE(std::isfinite(sigma));
+
+  // Laps of one room: a closure every 5 keyframes after the first lap of 200.
+  ASSERT_EQ(test::run_command(vodom + " bench --graph 400 --graph-shape laps --rounds 1 --json", &out), 0) << out;
+  const auto laps = nlohmann::json::parse(out);
+  EXPECT_EQ(laps["graph"]["closures"].get<int>(), 40);
+  EXPECT_LT(laps["closed_error_mm"]["after"].get<double>(), 0.3);
+
+  EXPECT_EQ(test::run_command(vodom + " bench --graph 1 2>&1", &out), 2);
+  EXPECT_NE(out.find("at least 2 keyframes"), std::string::npos) << out;
+  EXPECT_EQ(test::run_command(vodom + " bench --graph 100 --graph-shape spiral 2>&1", &out), 2);
+  EXPECT_NE(out.find("unknown graph shape 'spiral'"), std::string::npos) << out;
+}
+
 // `vodom synth` renders a real day's conditions on request, says which, and
 // refuses what makes no sense.
 TEST(SynthCli, RendersTheConditionsOfARealDay) {
