@@ -2,6 +2,7 @@
 // starts the capture and odometry threads, serves the API, tells systemd how
 // it is doing (READY, WATCHDOG while both threads make progress, STATUS,
 // STOPPING) and stops cleanly on SIGTERM.
+#include <malloc.h>
 #include <systemd/sd-daemon.h>
 
 #include <utility>  // before Asio: Boost 1.74 with C++20 needs it (std::exchange)
@@ -186,7 +187,17 @@ int vodomd_main(int argc, char** argv, const CameraSystem& cameras) {
     const auto period = std::chrono::microseconds(watchdog ? watchdog_usec / 2 : 1'000'000);
     asio::steady_timer tick(io);
     std::string last_status;
+    auto last_trim = std::chrono::steady_clock::now();
     std::function<void()> on_tick = [&] {
+      // Once a minute, the memory the allocator holds free goes back to the
+      // system: a keyframe's work and a relocalization over the map leave
+      // megabytes of it behind at their high-water mark (a looping replay:
+      // 8.6 MB after a camera came back, all of it free), and a box that
+      // runs for weeks should show what it holds, not what it once held.
+      if (std::chrono::steady_clock::now() - last_trim >= std::chrono::seconds(60)) {
+        malloc_trim(0);
+        last_trim = std::chrono::steady_clock::now();
+      }
       const double capture_idle = pipeline.capture_idle_s(), worker_idle = pipeline.worker_idle_s();
       const bool healthy = capture_idle < config.stall_timeout_s && worker_idle < config.stall_timeout_s;
       const PipelineStats st = pipeline.stats();

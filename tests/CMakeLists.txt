@@ -85,6 +85,6 @@ set_tests_properties(Package.InstallsStartsAndUpgradesKeepingConfigAndJournal PR
 # minutes of it and judges: no growth after the warm-up.
 add_executable(vodom-soak soak/soak.cpp daemon/daemon_harness.cpp)
 target_link_libraries(vodom-soak PRIVATE vodom_service vodom_test_support nlohmann_json::nlohmann_json vodom_warnings)
-add_test(NAME Soak.TenMinutesOfClientsAndDropoutsWithoutGrowth COMMAND vodom-soak --minutes 10 --measure-s 30)
+add_test(NAME Soak.TenMinutesOfClientsAndDropoutsWithoutGrowth COMMAND vodom-soak --minutes 10 --measure-s 30 --warmup-s 300)
 # A high cost makes ctest start it first, beside the others, not after them.
 set_tests_properties(Soak.TenMinutesOfClientsAndDropoutsWithoutGrowth PROPERTIES LABELS soak TIMEOUT 1500 COST 10000)

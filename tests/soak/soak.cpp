@@ -531,10 +531,9 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
 
   // No growth after the warm-up: resident memory within 5 MB of where it
   // stood then, descriptors and threads as they were (both cameras in).
-  // The odometer's map of keyframes grows by design until it holds its
-  // capacity (a replay going round adds keyframes; how fast depends on the
-  // frame rate the machine reaches): its own memory is set aside, and held
-  // to its capacity instead. Where resident memory stood is the median of
+  // The odometer's map of keyframes grows with the keyframes it cannot
+  // merge until it holds its capacity: its own memory is set aside, and
+  // held to its capacity instead. Where resident memory stood is the median of
   // the first three rows after the warm-up: one row alone can be a low
   // point (a run on a loaded machine: 5.3 MB under the row before and
   // 7.0 MB under the next, where the rest stayed within 1.3 MB), and a

@@ -116,7 +116,9 @@ int FakeV4l2::close(int fd) {
 }
 
 void FakeV4l2::fill(Device& d, std::size_t index, std::uint32_t& used) {
-  const cv::Mat p = d.spec.image ? d.spec.image(d.sequence) : pattern(d.size, d.sequence);
+  // The scene at this frame's slot: a camera plugged in again shows what
+  // the others show at the same instant, not its own first frames.
+  const cv::Mat p = d.spec.image ? d.spec.image(d.slot_base + d.sequence) : pattern(d.size, d.sequence);
   std::vector<unsigned char>& b = d.buffers[index];
   const int w = d.size.width, h = d.size.height;
   switch (d.fourcc) {

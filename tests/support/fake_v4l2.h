@@ -33,7 +33,10 @@ struct FakeCameraSpec {
   std::int64_t phase_ns = 0;  // time stamp offset of this camera's frames
   // Sequence numbers skipped after these frames (drops in the driver).
   std::set<std::int64_t> drop_after;
-  // The 8-bit image of frame `sequence` (GREY only); the test pattern when unset.
+  // The 8-bit image at a slot (GREY only): the scene at that instant, the
+  // same for every camera, counted at the fps from the first camera plugged
+  // (a camera plugged in later, or again, starts at the current slot). The
+  // test pattern of the camera's own sequence number when unset.
   std::function<cv::Mat(std::int64_t)> image;
 };
 
