@@ -336,6 +336,47 @@ TEST(KeyframeOdometer, TheMapOfADayFitsItsMemory) {
   EXPECT_LT(5000.0 * per_keyframe, 300.0 * 1024 * 1024);
 }
 
+// A place walked over and over is merged into the map it first made: the
+// first 80 frames of `stations` forth and back, ten passes (as vodomd's soak
+// replays them, there at 640x512 and with a camera pulled out). Each pass
+// makes keyframes; the map keeps few of the later passes' (measured below).
+TEST(KeyframeOdometer, AWalkForthAndBackAgainAndAgainIsMergedIntoTheMap) {
+  synth::SyntheticSource source(test::small_options("stations", 80));
+  std::vector<StereoFrame> frames;
+  while (auto f = source.next()) frames.push_back(std::move(*f));
+  ASSERT_EQ(frames.size(), 80u);
+  KeyframeOdometer odometer(source.calibration(), std::get<KeyframeParams>(profile_named("default").params));
+  const std::int64_t dt = frames[1].t_ns - frames[0].t_ns;
+  const int n = static_cast<int>(frames.size());
+  std::vector<std::size_t> map_after;
+  int made = 0, lost = 0;
+  std::int64_t k = 0;
+  for (int pass = 0; pass < 10; ++pass) {
+    for (int j = 0; j + 1 < n; ++j) {
+      StereoFrame f = frames[static_cast<std::size_t>(pass % 2 == 0 ? j : n - 1 - j)];
+      f.index = k;
+      f.t_ns = f.t_ns_right = frames[0].t_ns + k * dt;
+      ++k;
+      const OdometryResult r = odometer.process(f);
+      made += r.keyframe;
+      lost += r.state == TrackingState::lost;
+    }
+    map_after.push_back(odometer.map_keyframes());
+  }
+  std::printf("[ figures  ] forth and back: the map holds");
+  for (const std::size_t m : map_after) std::printf(" %zu", m);
+  std::printf(" keyframes after each pass, of %d made\n", made);
+  EXPECT_EQ(lost, 0);
+  EXPECT_GT(made, 0);
+  // Measured at 320x256: 23 38 41 42 43 44 45 46 47 48 after the passes, of
+  // 172 made. The third to the tenth pass keep 7 of some 100 (one a pass:
+  // what is left unmerged is not found yet); the bound is that plus a half.
+  // Without merging the map holds all it made.
+  ASSERT_EQ(map_after.size(), 10u);
+  EXPECT_LE(map_after[9], map_after[2] + 11);
+  EXPECT_GT(static_cast<std::size_t>(made), 3 * map_after[9]);
+}
+
 // Something dark or bright close to the rig (a visitor's coat, a lamp)
 // covers a fifth of the view for a frame, in both cameras: the mean grey
 // level of the images moves by a fifth, the light on the rest of the scene

@@ -537,8 +537,9 @@ int soak(const Options& o, const fs::path& work, std::FILE* report) {
   // the first three rows after the warm-up: one row alone can be a low
   // point (a run on a loaded machine: 5.3 MB under the row before and
   // 7.0 MB under the next, where the rest stayed within 1.3 MB), and a
-  // leak still shows in the rows after (1 MB a minute fails it at t=540 s
-  // of the suite's ten minutes).
+  // leak still shows in the rows after (the suite's ten minutes judged from
+  // 300 s, after vodomd's one rise of 10-12 MB in its first four minutes:
+  // 1.5 MB a minute fails it by the last row).
   const Row* base = nullptr;
   for (const Row& r : rows) {
     if (r.map_keyframes > r.map_capacity) {
