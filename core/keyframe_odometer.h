@@ -88,6 +88,8 @@ class KeyframeOdometer final : public Odometer {
   std::size_t map_keyframes() const override { return map_.size(); }
   std::size_t map_bytes() const override;
   std::size_t map_capacity() const override;
+  // The loop closures the map's pose graph holds.
+  std::size_t map_closures() const { return closures_.size(); }
 
  private:
   struct Track {

@@ -12,6 +12,7 @@
 #include <cstring>
 #include <fstream>
 #include <functional>
+#include <optional>
 #include <stdexcept>
 
 #include "core/metrics.h"
@@ -375,23 +376,26 @@ GraphFigures bench_pose_graph(int keyframes, const std::string& shape, int round
   f.closed_before_mm = closed_error_mm(g);
   using Clock = std::chrono::steady_clock;
   auto ms = [](Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); };
+  // Every round solves the same graph from the same poses; the figures of
+  // the result are the last round's.
+  PoseGraph solved;
+  std::optional<std::vector<Matrix6>> covariances;
   for (int r = 0; r < rounds; ++r) {
-    PoseGraph solved = g;
+    solved = g;
     const auto t0 = Clock::now();
     const PoseGraphReport report = optimize_pose_graph(solved, params.loop.iterations);
     const auto t1 = Clock::now();
-    const auto covariances = pose_graph_covariances(solved);
+    covariances = pose_graph_covariances(solved);
     const auto t2 = Clock::now();
     if (!report.solved || !covariances) throw std::runtime_error("the pose graph could not be solved");
     f.solve_rounds.push_back(ms(t0, t1));
     f.covariance_rounds.push_back(ms(t1, t2));
     f.iterations = report.iterations;
-    f.error_after_mm = largest_error_mm(solved);
-    f.closed_after_mm = closed_error_mm(solved);
-    f.sigma_far_mm = 0;
-    for (const Matrix6& C : *covariances)
-      f.sigma_far_mm = std::max(f.sigma_far_mm, 1e3 * std::sqrt(C.topLeftCorner<3, 3>().trace()));
   }
+  f.error_after_mm = largest_error_mm(solved);
+  f.closed_after_mm = closed_error_mm(solved);
+  for (const Matrix6& C : *covariances)
+    f.sigma_far_mm = std::max(f.sigma_far_mm, 1e3 * std::sqrt(C.topLeftCorner<3, 3>().trace()));
   f.solve_ms = median(f.solve_rounds);
   f.covariances_ms = median(f.covariance_rounds);
   return f;

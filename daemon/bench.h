@@ -62,8 +62,7 @@ nlohmann::ordered_json bench_json(const std::vector<ProfileFigures>& figures, cv
 // `vodom bench --graph N`: what a loop closure costs on a map of N
 // keyframes. The graph is made in the bench, as the keyframe method makes
 // it (docs/architecture.md, "Loop closure"): keyframes 0.2 m apart, each
-// measured from the one before with the drift model's uncertainty, and
-// closures to places walked before. Shape "day": a walk of 500 keyframes
+// measured from the one before, and closures to places walked before. Shape "day": a walk of 500 keyframes
 // (100 m) back to the first station, again and again, closing three loops
 // there and four to the room walked 200 keyframes before; shape "laps":
 // one room of 200 keyframes round and round, a closure every 5 keyframes

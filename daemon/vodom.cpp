@@ -947,9 +947,16 @@ int cmd_bench(const std::vector<std::string>& args) {
       "graph-shape", po::value(&graph_shape),
       "day (back at the first station every 100 m, default) or laps (one room round and round)")(
       "json", po::bool_switch(&json), "print one JSON line");
-  parse(args, o,
-        "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] "
-        "[--threads N] [--json]\n       vodom bench --graph N [--graph-shape day|laps] [--rounds N] [--json]");
+  const po::variables_map vm =
+      parse(args, o,
+            "vodom bench [--sequence DIR | --scenario NAME] [--profile seed,default] [--frames N] [--rounds N] "
+            "[--threads N] [--json]\n       vodom bench --graph N [--graph-shape day|laps] [--rounds N] [--json]");
+  // The graph's bench runs no frames: an option of theirs beside it would be ignored.
+  for (const char* frames_only : {"sequence", "scenario", "size", "frames", "profile", "threads"}) {
+    if (graph != 0 && vm.count(frames_only))
+      throw UsageError(std::string("--graph runs no frames: --") + frames_only + " does not go with it");
+  }
+  if (graph == 0 && vm.count("graph-shape")) throw UsageError("--graph-shape goes with --graph N");
   if (frames < 2) throw UsageError("--frames must be at least 2");
   if (threads < 0) throw UsageError("--threads must be 0 or more");
   cv::setNumThreads(threads > 0 ? threads : -1);  // -1: OpenCV's default, one per core

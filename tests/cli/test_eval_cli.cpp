@@ -292,6 +292,10 @@ TEST(BenchCli, APoseGraphIsSolvedAndTimedAsOneJsonLine) {
   EXPECT_NE(out.find("at least 2 keyframes"), std::string::npos) << out;
   EXPECT_EQ(test::run_command(vodom + " bench --graph 100 --graph-shape spiral 2>&1", &out), 2);
   EXPECT_NE(out.find("unknown graph shape 'spiral'"), std::string::npos) << out;
+  EXPECT_EQ(test::run_command(vodom + " bench --graph 100 --scenario line 2>&1", &out), 2);
+  EXPECT_NE(out.find("--scenario does not go with it"), std::string::npos) << out;
+  EXPECT_EQ(test::run_command(vodom + " bench --graph-shape laps 2>&1", &out), 2);
+  EXPECT_NE(out.find("--graph-shape goes with --graph N"), std::string::npos) << out;
 }
 
 // `vodom synth` renders a real day's conditions on request, says which, and

@@ -348,8 +348,8 @@ TEST(KeyframeOdometer, AWalkForthAndBackAgainAndAgainIsMergedIntoTheMap) {
   KeyframeOdometer odometer(source.calibration(), std::get<KeyframeParams>(profile_named("default").params));
   const std::int64_t dt = frames[1].t_ns - frames[0].t_ns;
   const int n = static_cast<int>(frames.size());
-  std::vector<std::size_t> map_after;
-  int made = 0, lost = 0;
+  std::vector<std::size_t> map_after, closures_after;
+  int made = 0, lost = 0, closed = 0;
   std::int64_t k = 0;
   for (int pass = 0; pass < 10; ++pass) {
     for (int j = 0; j + 1 < n; ++j) {
@@ -360,16 +360,20 @@ TEST(KeyframeOdometer, AWalkForthAndBackAgainAndAgainIsMergedIntoTheMap) {
       const OdometryResult r = odometer.process(f);
       made += r.keyframe;
       lost += r.state == TrackingState::lost;
+      closed += r.loop_closed;
     }
     map_after.push_back(odometer.map_keyframes());
+    closures_after.push_back(odometer.map_closures());
   }
   std::printf("[ figures  ] forth and back: the map holds");
   for (const std::size_t m : map_after) std::printf(" %zu", m);
-  std::printf(" keyframes after each pass, of %d made\n", made);
+  std::printf(" keyframes after each pass, of %d made; closures", made);
+  for (const std::size_t c : closures_after) std::printf(" %zu", c);
+  std::printf(", of %d closed\n", closed);
   EXPECT_EQ(lost, 0);
   EXPECT_GT(made, 0);
   // Measured at 320x256: 23 38 41 42 43 44 45 46 47 48 after the passes, of
-  // 172 made. The third to the tenth pass keep 7 of some 100 (one a pass:
+  // 172 made (its 30 closures are all on pairs of their own, all kept). The third to the tenth pass keep 7 of some 100 (one a pass:
   // what is left unmerged is not found yet); the bound is that plus a half.
   // Without merging the map holds all it made.
   ASSERT_EQ(map_after.size(), 10u);
